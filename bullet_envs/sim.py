@@ -9,13 +9,25 @@ from __future__ import annotations
 
 import os
 import pkgutil
+from pathlib import Path
 from typing import Optional, Sequence
 
 import numpy as np
 import pybullet
 from pybullet_utils import bullet_client
 
-from bullet_envs.assets import asset_path
+try:
+    from bullet_envs.assets import ASSET_DIR
+except ImportError:  # a source checkout shadowing a non-editable install: assets/ is beside us
+    ASSET_DIR = Path(__file__).resolve().parent.parent / "assets"
+
+
+def asset_path(relative: str) -> str:
+    """Absolute path of ``assets/<relative>``; FileNotFoundError naming it if missing."""
+    path = Path(ASSET_DIR) / relative
+    if not path.is_file():
+        raise FileNotFoundError(f"asset {relative!r} not found in {ASSET_DIR}")
+    return str(path)
 
 RENDERERS = ("auto", "tiny", "egl")
 
