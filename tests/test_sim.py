@@ -1,0 +1,34 @@
+import numpy as np
+import pytest
+
+from bullet_envs.sim import BulletSim, asset_path
+
+
+def test_each_sim_has_its_own_client_and_close_frees_it():
+    a, b = BulletSim(0.002, 20), BulletSim(0.002, 20)
+    assert a.client._client != b.client._client
+    box = a.p.createMultiBody(1.0, a.p.createCollisionShape(a.p.GEOM_BOX, halfExtents=[0.1] * 3),
+                              basePosition=[0, 0, 1])
+    a.step()
+    assert a.p.getNumBodies() == 1 and b.p.getNumBodies() == 0
+    z = a.p.getBasePositionAndOrientation(box)[0][2]
+    assert z < 1.0  # fell under gravity for 20 x 2 ms
+    a.close()
+    assert a.closed
+    a.close()  # idempotent
+    b.close()
+
+
+def test_tiny_render_shape():
+    sim = BulletSim(0.002, 1, renderer="tiny")
+    view, proj = sim.orbit_camera((0, 0, 0), 2.0, 0, -30, 60, 1.5)
+    img = sim.render(48, 32, view, proj)
+    assert img.shape == (32, 48, 3) and img.dtype == np.uint8
+    sim.close()
+
+
+def test_bad_renderer_and_missing_asset():
+    with pytest.raises(ValueError, match="unknown renderer"):
+        BulletSim(0.002, 1, renderer="opengl")
+    with pytest.raises(FileNotFoundError, match="nope.urdf"):
+        asset_path("nope.urdf")
