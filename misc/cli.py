@@ -1,0 +1,316 @@
+"""The ``misc`` command line: train, eval, video and plot.
+
+``misc train`` with no arguments runs the short MISC demo on FetchPush (preset
+``demo``) and ends with a plot and a video in the run directory. Every subcommand has
+``--help``. Heavy imports (torch, stable-baselines3, matplotlib, the envs) happen inside
+the subcommands so that ``misc --help`` is fast.
+
+Bad input that the config, trainer or loaders report as ValueError / FileNotFoundError
+(unknown env ids, algorithms, objectives or presets, a missing or corrupt checkpoint, an
+estimator whose input sizes do not fit) is printed as one line on stderr and the command
+exits with status 2.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import List, Optional, Sequence
+
+EXIT_BAD_INPUT = 2
+
+# Maps ``misc train`` flags (argparse dest) to TrainConfig fields.
+_TRAIN_FIELDS = {
+    "env": "env_id", "algo": "algo", "reward": "reward", "objective": "objective",
+    "seed": "seed", "steps": "total_steps", "preset": "preset", "run_dir": "run_dir",
+    "her": "her", "w_task": "w_task", "w_mi": "w_mi", "estimator_from": "estimator_from",
+    "policy_from": "policy_from", "n_envs": "n_envs", "device": "device",
+    "eval_every": "eval_every", "eval_episodes": "eval_episodes",
+    "checkpoint_every": "checkpoint_every", "zero_goals": "zero_goals",
+}
+
+
+class _Formatter(argparse.HelpFormatter):
+    """Shows ``(default: X)`` only for options whose default is set and not a flag."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if ("%(default)" not in text and action.default is not None
+                and action.default is not argparse.SUPPRESS
+                and not isinstance(action.default, bool) and action.option_strings):
+            text += " (default: %(default)s)"
+        return text
+
+
+class BadInput(Exception):
+    """A user error found by the CLI itself (reported like ValueError)."""
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def _nonneg_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not value >= 0:
+        raise argparse.ArgumentTypeError(f"expected a non-negative number, got {text}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="misc",
+        description="Train, evaluate, film and plot MISC (mutual-information state "
+                    "control) agents on the headless PyBullet Fetch and PlayGround envs.",
+        epilog="Run 'misc train' with no arguments for the short FetchPush demo.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+
+    # ------------------------------------------------------------------ train
+    t = sub.add_parser(
+        "train", help="train an agent (no arguments: the short MISC demo on FetchPush)",
+        description="Train one run. Settings come from the defaults, then --preset, then "
+                    "--config FILE (YAML with TrainConfig fields), then the flags given "
+                    "here, later ones overriding earlier ones. With no arguments at all "
+                    "this runs the MISC demo on FetchPush (preset 'demo', a few minutes) "
+                    "and writes a plot and a video into the run directory. A run "
+                    "directory that already holds a checkpoint is resumed.",
+        formatter_class=_Formatter)
+    t.add_argument("--env", metavar="ID", default=None,
+                   help="env id, e.g. bullet_envs/FetchPush-v0 or bullet_envs/PlayGround-v0")
+    t.add_argument("--algo", default=None, help="ddpg | td3 | sac | ppo")
+    t.add_argument("--reward", default=None,
+                   help="reward mode: task | misc | misc-r | misc-p | misc-f | misc-t")
+    t.add_argument("--objective", default=None, metavar="SPEC",
+                   help="controllable:goal state names, e.g. grip_pos:object_pos or "
+                        "robot_pos:ball_pos+blue_ball_pos (default: per env family)")
+    t.add_argument("--seed", type=int, default=None, help="random seed")
+    t.add_argument("--steps", type=_positive_int, default=None, metavar="N",
+                   help="training budget in environment steps")
+    t.add_argument("--preset", default=None, help="named hyper-parameter set (e.g. paper, demo)")
+    t.add_argument("--config", default=None, metavar="FILE",
+                   help="YAML file of TrainConfig fields; flags given here override it")
+    t.add_argument("--run-dir", default=None, metavar="DIR", help="run directory")
+    t.add_argument("--her", action="store_true", default=None,
+                   help="hindsight experience replay (task reward)")
+    t.add_argument("--w-task", type=_nonneg_float, default=None, metavar="W",
+                   help="weight of the task reward")
+    t.add_argument("--w-mi", type=_nonneg_float, default=None, metavar="W",
+                   help="weight of the MI reward")
+    t.add_argument("--estimator-from", default=None, metavar="RUN_DIR",
+                   help="MISC run whose frozen estimator to use (misc-r, misc-p, misc-t)")
+    t.add_argument("--policy-from", default=None, metavar="RUN_DIR",
+                   help="MISC run whose actor and critic to start from (misc-f)")
+    t.add_argument("--n-envs", type=_positive_int, default=None, metavar="N",
+                   help="parallel environments")
+    t.add_argument("--eval-every", type=_positive_int, default=None, metavar="STEPS",
+                   help="evaluate every this many environment steps")
+    t.add_argument("--eval-episodes", type=_positive_int, default=None, metavar="N",
+                   help="episodes per evaluation")
+    t.add_argument("--checkpoint-every", type=_positive_int, default=None, metavar="STEPS",
+                   help="checkpoint every this many environment steps")
+    goals = t.add_mutually_exclusive_group()
+    goals.add_argument("--zero-goals", dest="zero_goals", action="store_true", default=None,
+                       help="hide the goal from the policy (default for reward misc)")
+    goals.add_argument("--no-zero-goals", dest="zero_goals", action="store_false",
+                       help="let the policy see the goal")
+    t.add_argument("--device", default=None, help="torch device (cpu, cuda, auto)")
+    t.add_argument("--no-progress", action="store_true", help="no progress bar")
+    t.add_argument("--report", dest="report", action="store_true", default=None,
+                   help="after training, write plot.png and video.mp4 into the run "
+                        "directory (default: only for the demo)")
+    t.add_argument("--no-report", dest="report", action="store_false",
+                   help="skip the plot and video after training")
+    t.set_defaults(func=cmd_train)
+
+    # ------------------------------------------------------------------ eval
+    e = sub.add_parser(
+        "eval", help="success rate of a run's checkpoint",
+        description="Evaluate the deterministic policy of a run's checkpoint on seeded "
+                    "episodes; success = info['is_success'] at the last step.",
+        formatter_class=_Formatter)
+    e.add_argument("run_dir", metavar="RUN_DIR", help="run directory written by 'misc train'")
+    e.add_argument("--episodes", type=_positive_int, default=20, help="number of episodes")
+    e.add_argument("--seed", type=int, default=10_000,
+                   help="seed of the first episode (episode i uses seed + i)")
+    e.add_argument("--checkpoint", default="latest",
+                   help="which checkpoint: latest, or a checkpoint name / step")
+    e.set_defaults(func=cmd_eval)
+
+    # ------------------------------------------------------------------ video
+    v = sub.add_parser(
+        "video", help="MP4 of a checkpoint's rollouts (with the MI reward strip)",
+        description="Roll out the deterministic policy of a run's checkpoint and write "
+                    "an MP4. With --mi-strip each frame gets a strip below it plotting the "
+                    "per-step MI reward of the episode so far, the current step "
+                    "highlighted (computed with the run's own estimator).",
+        formatter_class=_Formatter)
+    v.add_argument("run_dir", metavar="RUN_DIR", help="run directory written by 'misc train'")
+    v.add_argument("--episodes", type=_positive_int, default=2, help="number of episodes")
+    v.add_argument("--seed", type=int, default=0, help="seed of the first episode")
+    v.add_argument("--checkpoint", default="latest", help="which checkpoint")
+    v.add_argument("--out", default=None, metavar="FILE",
+                   help="output MP4 (default: RUN_DIR/video.mp4)")
+    v.add_argument("--mi-strip", dest="mi_strip", action="store_true", default=True,
+                   help="draw the MI reward strip under the frames")
+    v.add_argument("--no-mi-strip", dest="mi_strip", action="store_false",
+                   help="frames only")
+    v.add_argument("--width", type=_positive_int, default=None, help="frame width in pixels")
+    v.add_argument("--height", type=_positive_int, default=None, help="frame height in pixels")
+    v.add_argument("--fps", type=float, default=None, help="frames per second "
+                   "(default: the env's render_fps)")
+    v.set_defaults(func=cmd_video)
+
+    # ------------------------------------------------------------------ plot
+    p = sub.add_parser(
+        "plot", help="learning curves of several runs and seeds",
+        description="Plot the evaluation curves (eval.csv) of runs. Runs are grouped by "
+                    "label (default: reward mode/algorithm from their config.yaml) and the "
+                    "seeds of a group pooled: mean over seeds with a 95%% Student-t "
+                    "confidence band (mean +- t_0.975,n-1 * s/sqrt(n)).",
+        formatter_class=_Formatter)
+    p.add_argument("runs", nargs="+", metavar="RUN_DIR_OR_GLOB",
+                   help="run directories, globs of them ('runs/push-*'), or folders of runs")
+    p.add_argument("--out", default="plot.png", metavar="FILE", help="output PNG")
+    p.add_argument("--metric", action="append", default=None,
+                   help="eval.csv column(s) to plot, repeatable or comma separated "
+                        "(success_rate, mean_task_reward, mi_estimate, mi_reward_mean, ...); "
+                        "default success_rate")
+    p.add_argument("--label", action="append", default=None,
+                   help="group label for the runs of each RUN_DIR_OR_GLOB, one per "
+                        "pattern in order (default: from each run's config)")
+    p.add_argument("--title", default=None, help="figure title")
+    p.set_defaults(func=cmd_plot)
+    return parser
+
+
+# ---------------------------------------------------------------------------- train
+def _train_overrides(args: argparse.Namespace) -> dict:
+    return {field: getattr(args, dest) for dest, field in _TRAIN_FIELDS.items()
+            if getattr(args, dest, None) is not None}
+
+
+def make_train_config(args: argparse.Namespace):
+    """The TrainConfig of ``misc train`` flags: the YAML of ``--config`` (if any) with
+    the flags given on the command line written over it, then validated."""
+    from misc.config import TrainConfig
+
+    data: dict = {}
+    if args.config is not None:
+        import yaml
+        path = Path(args.config)
+        if not path.is_file():
+            raise FileNotFoundError(f"config file not found: {path}")
+        try:
+            loaded = yaml.safe_load(path.read_text())
+        except yaml.YAMLError as exc:
+            raise ValueError(f"could not parse {path}: {exc}".replace("\n", " ")) from None
+        if loaded is None:
+            loaded = {}
+        if not isinstance(loaded, dict):
+            raise ValueError(f"{path} must hold a mapping of TrainConfig fields")
+        data.update(loaded)
+    data.update(_train_overrides(args))
+    cfg = TrainConfig.from_dict(data)
+    cfg.validate()
+    return cfg
+
+
+def _is_demo(argv: Sequence[str]) -> bool:
+    return list(argv) == ["train"]
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    if getattr(args, "demo", False):
+        from misc.demo import run_demo
+        run_demo(progress=not args.no_progress)
+        return 0
+    from misc.train import train
+
+    cfg = make_train_config(args)
+    run_dir = Path(train(cfg, progress=not args.no_progress))
+    print(f"run directory: {run_dir}")
+    report = args.report if args.report is not None else (cfg.preset == "demo")
+    if report:
+        from misc.demo import report as write_report
+        write_report(run_dir, progress=not args.no_progress)
+    else:
+        print(f"next: misc eval {run_dir} | misc video {run_dir} | misc plot {run_dir}")
+    return 0
+
+
+# ---------------------------------------------------------------------------- eval
+def cmd_eval(args: argparse.Namespace) -> int:
+    from misc.checkpoint import load_run
+    from misc.evaluate import evaluate
+
+    loaded = load_run(args.run_dir, which=args.checkpoint)
+    env = loaded.make_env()
+    try:
+        result = evaluate(loaded.predict, env, args.episodes, seed=args.seed)
+    finally:
+        env.close()
+    rate = float(result["success_rate"])
+    print(f"{args.run_dir}: success rate {rate:.3f} over {result.get('episodes', args.episodes)} "
+          f"episodes (seed {args.seed}), mean task reward "
+          f"{float(result['mean_task_reward']):.3f}")
+    return 0
+
+
+# ---------------------------------------------------------------------------- video
+def cmd_video(args: argparse.Namespace) -> int:
+    from misc.video import video_from_run
+
+    res = video_from_run(args.run_dir, out=args.out, episodes=args.episodes, seed=args.seed,
+                         checkpoint=args.checkpoint, mi_strip=args.mi_strip,
+                         width=args.width, height=args.height, fps=args.fps)
+    print(f"video: {res.path}  ({len(res.successes)} episodes, success rate "
+          f"{res.success_rate:.2f})")
+    return 0
+
+
+# ---------------------------------------------------------------------------- plot
+def cmd_plot(args: argparse.Namespace) -> int:
+    from misc.plot import metrics_arg, plot_runs
+
+    metrics = metrics_arg(args.metric or ["success_rate"])
+    out = plot_runs(args.runs, args.out, metrics=metrics, labels=args.label, title=args.title)
+    print(f"plot: {out}")
+    return 0
+
+
+# ---------------------------------------------------------------------------- main
+def _one_line(exc: BaseException) -> str:
+    text = str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)
+    text = " ".join(text.split())
+    return text or type(exc).__name__
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    """Entry point of the ``misc`` console script. Returns the exit status (0 on
+    success, 2 on bad input)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    args.demo = _is_demo(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (ValueError, FileNotFoundError, BadInput) as exc:
+        print(f"misc {args.command}: error: {_one_line(exc)}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print(f"misc {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,76 @@
+"""The short MISC demo that ``misc train`` runs when given no arguments.
+
+It trains MISC (intrinsic MI reward only, goals hidden from the policy) with DDPG on
+``bullet_envs/FetchPush-v0`` under the ``demo`` preset of :mod:`misc.config` -- a budget
+that finishes in a few minutes on a laptop CPU -- and then writes into the run directory
+
+* ``plot.png``: success rate and MI estimate over training (from eval.csv);
+* ``video.mp4``: rollouts of the trained deterministic policy with the per-step MI reward
+  drawn in a strip under each frame.
+
+A demo run directory that already holds a finished run is resumed, i.e. only the plot and
+the video are made again.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Dict, Optional
+
+DEMO_ENV = "bullet_envs/FetchPush-v0"
+DEMO_RUN_DIR = Path("runs") / "demo-fetchpush-misc"
+REPORT_METRICS = ("success_rate", "mi_estimate")
+
+
+def demo_config(run_dir=None):
+    """The TrainConfig of the demo: MISC on FetchPush under preset ``demo``."""
+    from misc.config import TrainConfig
+
+    cfg = TrainConfig.from_dict({"env_id": DEMO_ENV, "reward": "misc", "preset": "demo",
+                                 "run_dir": str(run_dir or DEMO_RUN_DIR)})
+    cfg.validate()
+    return cfg
+
+
+def report(run_dir, video_episodes: int = 2, progress: bool = True,
+           echo: bool = True) -> Dict[str, Path]:
+    """Write ``plot.png`` (success rate and MI estimate over training) and ``video.mp4``
+    (policy rollouts with the MI strip) into ``run_dir``; print and return their paths."""
+    from misc.plot import plot_runs
+    from misc.video import video_from_run
+
+    run_dir = Path(run_dir)
+    plot = plot_runs([str(run_dir)], run_dir / "plot.png", metrics=REPORT_METRICS)
+    if echo:
+        print(f"plot:  {plot}")
+    res = video_from_run(run_dir, out=run_dir / "video.mp4", episodes=video_episodes,
+                         mi_strip=True, progress=progress)
+    if echo:
+        print(f"video: {res.path}  (success in {sum(res.successes)}/{len(res.successes)} "
+              "filmed episodes)")
+    return {"plot": plot, "video": res.path}
+
+
+def run_demo(run_dir=None, progress: bool = True) -> Dict[str, Path]:
+    """Train the demo, then :func:`report` on it. Returns the plot, video and run paths."""
+    from misc.train import train
+
+    cfg = demo_config(run_dir)
+    start = time.perf_counter()
+    print(f"MISC demo: {cfg.algo} on {cfg.env_id}, intrinsic MI reward only, "
+          f"{cfg.total_steps} steps -> {cfg.run_dir}")
+    out_dir = Path(train(cfg, progress=progress))
+    print(f"run directory: {out_dir}")
+    paths = report(out_dir, progress=progress)
+    paths["run_dir"] = out_dir
+    print(f"demo finished in {time.perf_counter() - start:.0f} s")
+    return paths
+
+
+def main(argv: Optional[list] = None) -> int:  # pragma: no cover - convenience
+    run_demo()
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())
