@@ -200,8 +200,8 @@ def _train_overrides(args: argparse.Namespace) -> dict:
 
 
 def make_train_config(args: argparse.Namespace):
-    """The TrainConfig of ``misc train`` flags: the YAML of ``--config`` (if any) with
-    the flags given on the command line written over it, then validated."""
+    """The resolved, validated TrainConfig of ``misc train`` flags: the YAML of
+    ``--config`` (if any) with the flags given on the command line written over it."""
     from misc.config import TrainConfig
 
     data: dict = {}
@@ -220,9 +220,7 @@ def make_train_config(args: argparse.Namespace):
             raise ValueError(f"{path} must hold a mapping of TrainConfig fields")
         data.update(loaded)
     data.update(_train_overrides(args))
-    cfg = TrainConfig.from_dict(data)
-    cfg.validate()
-    return cfg
+    return TrainConfig.from_dict(data).validate()
 
 
 def _is_demo(argv: Sequence[str]) -> bool:
@@ -234,9 +232,9 @@ def cmd_train(args: argparse.Namespace) -> int:
         from misc.demo import run_demo
         run_demo(progress=not args.no_progress)
         return 0
+    cfg = make_train_config(args)  # bad input is reported before the heavy imports
     from misc.train import train
 
-    cfg = make_train_config(args)
     run_dir = Path(train(cfg, progress=not args.no_progress))
     print(f"run directory: {run_dir}")
     report = args.report if args.report is not None else (cfg.preset == "demo")

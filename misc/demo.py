@@ -23,13 +23,12 @@ REPORT_METRICS = ("success_rate", "mi_estimate")
 
 
 def demo_config(run_dir=None):
-    """The TrainConfig of the demo: MISC on FetchPush under preset ``demo``."""
+    """The resolved TrainConfig of the demo: MISC on FetchPush under preset ``demo``."""
     from misc.config import TrainConfig
 
     cfg = TrainConfig.from_dict({"env_id": DEMO_ENV, "reward": "misc", "preset": "demo",
                                  "run_dir": str(run_dir or DEMO_RUN_DIR)})
-    cfg.validate()
-    return cfg
+    return cfg.validate()
 
 
 def report(run_dir, video_episodes: int = 2, progress: bool = True,

@@ -1,0 +1,236 @@
+"""The ``misc`` command line: --help everywhere, bad input -> one line on stderr and exit
+status 2, and an end-to-end tiny train -> eval -> video -> plot on a real env (skipped
+while the trainer or the env cannot be used yet)."""
+import importlib
+import shutil
+import subprocess
+import sys
+
+import pytest
+import yaml
+
+from misc.cli import build_parser, main
+
+SUBCOMMANDS = ("train", "eval", "video", "plot")
+FETCH = "bullet_envs/FetchPush-v0"
+
+
+def _usable(env_id):
+    """Whether the trainer modules import and ``env_id`` can be made and stepped."""
+    try:
+        for mod in ("misc.train", "misc.checkpoint", "misc.evaluate"):
+            importlib.import_module(mod)
+        import gymnasium as gym
+
+        import bullet_envs  # noqa: F401
+        env = gym.make(env_id)
+        env.reset(seed=0)
+        env.step(env.action_space.sample())
+        env.close()
+        return True
+    except Exception:
+        return False
+
+
+def _one_error_line(err):
+    lines = [line for line in err.strip().splitlines() if line.strip()]
+    assert len(lines) == 1, f"expected one line on stderr, got: {err!r}"
+    assert "Traceback" not in err
+    return lines[0]
+
+
+# ------------------------------------------------------------------------ help
+def test_console_script_help_is_installed():
+    exe = shutil.which("misc")
+    cmd = [exe] if exe else [sys.executable, "-m", "misc.cli"]
+    out = subprocess.run(cmd + ["--help"], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0
+    for name in SUBCOMMANDS:
+        assert name in out.stdout
+
+
+def test_help_does_not_import_heavy_modules():
+    code = ("import sys; from misc.cli import build_parser; build_parser(); "
+            "heavy = [m for m in ('torch', 'stable_baselines3', 'matplotlib', 'pybullet') "
+            "if m in sys.modules]; print(heavy); sys.exit(bool(heavy))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stdout + out.stderr
+
+
+@pytest.mark.parametrize("name", SUBCOMMANDS)
+def test_every_subcommand_has_help(name, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main([name, "--help"])
+    assert exc.value.code == 0
+    text = capsys.readouterr().out
+    assert f"usage: misc {name}" in text
+
+
+def test_train_flags_cover_the_brief():
+    train = build_parser()._subparsers._group_actions[0].choices["train"]
+    flags = {s for a in train._actions for s in a.option_strings}
+    for flag in ("--env", "--algo", "--reward", "--objective", "--seed", "--steps", "--preset",
+                 "--config", "--run-dir", "--her", "--w-task", "--w-mi", "--estimator-from",
+                 "--policy-from", "--no-progress"):
+        assert flag in flags
+
+
+def test_missing_subcommand_or_argument_is_usage_error(capsys):
+    for argv in ([], ["eval"], ["video"], ["plot"], ["train", "--steps", "0"]):
+        with pytest.raises(SystemExit) as exc:
+            main(argv)
+        assert exc.value.code == 2
+    capsys.readouterr()
+
+
+# ------------------------------------------------------------------------ bad input
+@pytest.mark.parametrize("argv, needle", [
+    (["--env", "nope/NoSuchEnv-v0"], "unknown env id 'nope/NoSuchEnv-v0'"),
+    (["--algo", "a2c"], "unknown algo 'a2c'"),
+    (["--reward", "bonus"], "unknown reward 'bonus'"),
+    (["--preset", "huge"], "unknown preset 'huge'"),
+    (["--reward", "misc-r"], "needs estimator_from"),
+    (["--config", "/nonexistent/cfg.yaml"], "config file not found"),
+])
+def test_train_bad_input_exits_2_with_one_line(argv, needle, capsys):
+    assert main(["train", "--no-progress"] + argv) == 2
+    line = _one_error_line(capsys.readouterr().err)
+    assert line.startswith("misc train: error:") and needle in line
+
+
+def test_train_bad_config_file(tmp_path, capsys):
+    bad_key = tmp_path / "a.yaml"
+    bad_key.write_text("algo: ddpg\nlearning_rate: 0.1\n")
+    assert main(["train", "--config", str(bad_key)]) == 2
+    line = _one_error_line(capsys.readouterr().err)
+    assert "learning_rate" in line and "valid keys" in line
+    broken = tmp_path / "b.yaml"
+    broken.write_text("algo: [ddpg\n")
+    assert main(["train", "--config", str(broken)]) == 2
+    assert "could not parse" in _one_error_line(capsys.readouterr().err)
+    not_a_map = tmp_path / "c.yaml"
+    not_a_map.write_text("- ddpg\n")
+    assert main(["train", "--config", str(not_a_map)]) == 2
+    _one_error_line(capsys.readouterr().err)
+
+
+def test_config_file_with_flag_overrides(tmp_path):
+    if not _usable(FETCH):
+        pytest.skip("trainer or Fetch env not usable yet")
+    from misc.cli import make_train_config
+
+    cfg_file = tmp_path / "cfg.yaml"
+    cfg_file.write_text(yaml.safe_dump({"algo": "sac", "seed": 5, "total_steps": 1234,
+                                        "algo_kwargs": {"learning_starts": 7}}))
+    args = build_parser().parse_args(["train", "--config", str(cfg_file), "--seed", "9",
+                                      "--run-dir", str(tmp_path / "r")])
+    cfg = make_train_config(args)
+    assert (cfg.algo, cfg.seed, cfg.total_steps) == ("sac", 9, 1234)
+    assert cfg.algo_kwargs["learning_starts"] == 7 and cfg.run_dir == str(tmp_path / "r")
+
+
+def test_bad_objective_exits_2(capsys):
+    if not _usable(FETCH):
+        pytest.skip("trainer or Fetch env not usable yet")
+    assert main(["train", "--objective", "grip_pos:no_such_state"]) == 2
+    assert "no_such_state" in _one_error_line(capsys.readouterr().err)
+
+
+@pytest.mark.parametrize("cmd", ["eval", "video"])
+def test_missing_run_dir_exits_2(cmd, tmp_path, capsys):
+    pytest.importorskip("misc.checkpoint")
+    assert main([cmd, str(tmp_path / "no-such-run")]) == 2
+    line = _one_error_line(capsys.readouterr().err)
+    assert line.startswith(f"misc {cmd}: error:") and "no-such-run" in line
+
+
+def test_video_size_needs_both_dimensions(tmp_path, capsys):
+    pytest.importorskip("misc.checkpoint")
+    assert main(["video", str(tmp_path), "--width", "100"]) == 2
+    assert "--height" in _one_error_line(capsys.readouterr().err)
+
+
+# ------------------------------------------------------------------------ end to end
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    """A tiny MISC DDPG run on FetchPush: 400 steps, training from step 100."""
+    if not _usable(FETCH):
+        pytest.skip("trainer or Fetch env not usable yet")
+    root = tmp_path_factory.mktemp("e2e")
+    cfg_file = root / "tiny.yaml"
+    cfg_file.write_text(yaml.safe_dump({
+        "total_steps": 99_999,  # overridden by --steps
+        "algo_kwargs": {"learning_starts": 100, "gradient_steps": 2, "batch_size": 32},
+        "save_replay_buffer": False,
+    }))
+    run_dir = root / "run"
+    rc = main(["train", "--env", FETCH, "--algo", "ddpg", "--reward", "misc", "--preset",
+               "demo", "--config", str(cfg_file), "--steps", "400", "--eval-every", "200",
+               "--eval-episodes", "2", "--checkpoint-every", "200", "--seed", "1",
+               "--run-dir", str(run_dir), "--no-progress", "--no-report"])
+    assert rc == 0
+    return run_dir
+
+
+def test_e2e_train_writes_run_dir(tiny_run):
+    cfg = yaml.safe_load((tiny_run / "config.yaml").read_text())
+    assert cfg["total_steps"] == 400 and cfg["seed"] == 1 and cfg["reward"] == "misc"
+    assert cfg["algo_kwargs"]["learning_starts"] == 100
+    header = (tiny_run / "eval.csv").read_text().splitlines()[0].split(",")
+    for col in ("step", "success_rate", "mi_estimate"):
+        assert col in header
+
+
+def test_e2e_eval(tiny_run, capsys):
+    assert main(["eval", str(tiny_run), "--episodes", "2", "--seed", "3"]) == 0
+    out = capsys.readouterr().out
+    assert "success rate" in out and "over 2 episodes" in out
+
+
+def test_e2e_video_with_and_without_strip(tiny_run, tmp_path, capsys):
+    from bullet_envs.video import read_mp4
+    from misc.video import STRIP_HEIGHT
+
+    out = tmp_path / "v.mp4"
+    assert main(["video", str(tiny_run), "--episodes", "1", "--out", str(out),
+                 "--width", "160", "--height", "120"]) == 0
+    frames = read_mp4(out)
+    assert frames.shape == (51, 120 + STRIP_HEIGHT, 160, 3)
+    assert frames[:, :120].std() > 1.0  # the scene is not a blank image
+    plain = tmp_path / "p.mp4"
+    assert main(["video", str(tiny_run), "--episodes", "1", "--out", str(plain),
+                 "--no-mi-strip", "--width", "160", "--height", "120"]) == 0
+    assert read_mp4(plain).shape == (51, 120, 160, 3)
+    capsys.readouterr()
+
+
+def test_e2e_plot(tiny_run, tmp_path, capsys):
+    out = tmp_path / "curves.png"
+    assert main(["plot", str(tiny_run), "--out", str(out),
+                 "--metric", "success_rate", "--metric", "mi_estimate"]) == 0
+    assert out.is_file() and out.stat().st_size > 1000
+    capsys.readouterr()
+
+
+def test_e2e_corrupt_checkpoint_exits_2(tiny_run, tmp_path, capsys):
+    broken = tmp_path / "broken"
+    shutil.copytree(tiny_run, broken)
+    zips = sorted((broken / "checkpoints").rglob("*.zip"))
+    assert zips, "the run has no model .zip checkpoint"
+    for z in zips:
+        z.write_bytes(b"this is not a zip file")
+    assert main(["eval", str(broken), "--episodes", "1"]) == 2
+    line = _one_error_line(capsys.readouterr().err)
+    assert line.startswith("misc eval: error:") and ".zip" in line
+
+
+def test_e2e_estimator_that_does_not_fit_exits_2(tiny_run, tmp_path, capsys):
+    """A Fetch estimator (grip_pos:object_pos, 3-d + 3-d) used on PlayGround."""
+    if not _usable("bullet_envs/PlayGround-v0"):
+        pytest.skip("PlayGround env not usable yet")
+    rc = main(["train", "--env", "bullet_envs/PlayGround-v0", "--algo", "sac", "--reward",
+               "misc-r", "--estimator-from", str(tiny_run), "--steps", "200",
+               "--run-dir", str(tmp_path / "t"), "--no-progress", "--no-report"])
+    assert rc == 2
+    line = _one_error_line(capsys.readouterr().err)
+    assert line.startswith("misc train: error:")
