@@ -1,0 +1,423 @@
+"""Off-policy MISC: DDPG / TD3 / SAC whose replay buffer adds the intrinsic reward at
+sampling time and whose ``train()`` also trains the estimator on whole episodes.
+
+Classes (subclasses of SB3's algorithms, extended at their documented seams):
+
+* :class:`MISCTD3` -- TD3 plus
+  ``action_l2``: actor loss += action_l2 * mean(a^2), a = actor output in [-1, 1] units
+  (the paper's DDPG uses 1.0; SB3 has no such term), and
+  ``random_eps``: during collection, with this probability per env step an action is drawn
+  uniformly from [-1, 1] instead of (deterministic action + Gaussian noise), as in the
+  original baselines code (``_sample_action`` seam).
+* :class:`MISCDDPG` -- MISCTD3 with one critic, ``policy_delay=1`` and no target policy
+  smoothing, as SB3's own DDPG is built from TD3.
+* :class:`MISCSAC` -- SAC with estimator training. No L2 penalty or random-action mix: SAC's
+  squashed-Gaussian policy explores through its entropy bonus, and an L2 penalty on the
+  mean action would fight the entropy term; the paper's SAC runs add neither.
+
+Every class takes ``intrinsic`` (an IntrinsicReward or None), ``mi_updates_per_step``
+(estimator steps per gradient step, may be fractional; default 1) and
+``mi_batch_episodes`` (episodes per estimator batch; default 256, the original). Before the
+RL gradient steps of each ``train(gradient_steps)`` call the estimator (unless None or
+frozen) does ``round(gradient_steps * mi_updates_per_step)`` update steps on
+``replay_buffer.sample_episodes(mi_batch_episodes)`` and the SB3 logger gets
+``misc/mi_estimate``, ``misc/mi_loss`` (what ``update`` returns) and
+``misc/mi_reward_mean`` / ``_std`` / ``_max`` (intrinsic reward of the last sampled batch).
+
+Saving and loading: the estimator is *not* pickled into the SB3 zip (save it with its own
+``save``); load with ``MISCDDPG.load(path, env, intrinsic=estimator)`` (and
+``priority_reward=`` for MISC-p), or call :meth:`set_intrinsic` afterwards. A model built
+with an intrinsic reward refuses to ``train`` without one instead of silently falling back
+to the task reward.
+"""
+from __future__ import annotations
+
+from typing import Any, Dict, Optional, Tuple
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3 import SAC, TD3
+from stable_baselines3.common.noise import NormalActionNoise
+from stable_baselines3.common.utils import polyak_update
+from stable_baselines3.common.vec_env import VecEnv
+from torch.nn import functional as F
+
+from misc.rewards.base import IntrinsicReward
+from misc.sb3.buffers import (
+    EpisodePriorityFlatReplayBuffer,
+    EpisodePriorityReplayBuffer,
+    IntrinsicDictReplayBuffer,
+    IntrinsicHerReplayBuffer,
+    IntrinsicReplayBuffer,
+    NoCompleteEpisodeError,
+)
+
+__all__ = ["MISCTD3", "MISCDDPG", "MISCSAC", "make_offpolicy_model", "PAPER_DDPG", "PAPER_SAC", "ALGOS"]
+
+# The paper's manipulation set-up (spec/misc.md): 3x256 ReLU nets, Adam 1e-3, polyak 0.95
+# (SB3 tau = 1 - 0.95), gamma 0.98, batch 256, buffer 1e6, action L2 1.0, random actions
+# with probability 0.3 else deterministic + N(0, 0.2), 2 episodes then 40 gradient steps.
+# learning_starts = 2 Fetch episodes: SB3 needs data before the first update (the
+# original had no warm-up; SB3's warm-up actions are uniform random, close to the 0.3 mix).
+PAPER_DDPG: Dict[str, Any] = dict(
+    learning_rate=1e-3,
+    buffer_size=1_000_000,
+    learning_starts=100,
+    batch_size=256,
+    tau=0.05,
+    gamma=0.98,
+    train_freq=(2, "episode"),
+    gradient_steps=40,
+    net_arch=[256, 256, 256],
+    action_l2=1.0,
+    random_eps=0.3,
+    noise=0.2,
+    mi_updates_per_step=1.0,
+    mi_batch_episodes=256,
+)
+
+PAPER_SAC: Dict[str, Any] = dict(
+    learning_rate=1e-3,
+    buffer_size=1_000_000,
+    learning_starts=100,
+    batch_size=256,
+    tau=0.05,
+    gamma=0.98,
+    train_freq=(2, "episode"),
+    gradient_steps=40,
+    net_arch=[256, 256, 256],
+    ent_coef="auto",
+    mi_updates_per_step=1.0,
+    mi_batch_episodes=256,
+)
+
+
+class _MISCMixin:
+    """Estimator training, intrinsic-reward plumbing and logging shared by the algorithms."""
+
+    intrinsic: Optional[IntrinsicReward]
+    priority_reward: Optional[Any]
+
+    def _init_misc(self, intrinsic, priority_reward, replay_buffer_kwargs, mi_updates_per_step,
+                   mi_batch_episodes) -> Dict[str, Any]:
+        rb_kwargs = dict(replay_buffer_kwargs or {})
+        for name, given in (("intrinsic", intrinsic), ("priority_reward", priority_reward)):
+            in_kwargs = rb_kwargs.pop(name, None)
+            if in_kwargs is not None and given is not None and in_kwargs is not given:
+                raise ValueError(f"{name} given both as an argument and in replay_buffer_kwargs")
+            setattr(self, name, given if given is not None else in_kwargs)
+        if mi_updates_per_step < 0:
+            raise ValueError(f"mi_updates_per_step must be >= 0, got {mi_updates_per_step}")
+        if int(mi_batch_episodes) <= 0:
+            raise ValueError(f"mi_batch_episodes must be positive, got {mi_batch_episodes}")
+        self.mi_updates_per_step = float(mi_updates_per_step)
+        self.mi_batch_episodes = int(mi_batch_episodes)
+        self._mi_update_debt = 0.0
+        # saved with the model: a model built with an intrinsic reward must get one back
+        self._needs_intrinsic = self.intrinsic is not None and float(rb_kwargs.get("w_mi", 1.0)) != 0.0
+        return rb_kwargs
+
+    # objects handed to the buffer at construction but kept out of SB3's pickled state
+    def _setup_model(self) -> None:
+        saved = self.replay_buffer_kwargs
+        extra: Dict[str, Any] = {"intrinsic": self.intrinsic}
+        cls = self.replay_buffer_class
+        if cls is not None and issubclass(cls, (EpisodePriorityReplayBuffer, EpisodePriorityFlatReplayBuffer)):
+            if self.priority_reward is None:
+                raise ValueError(f"{cls.__name__} needs a priority estimator: pass priority_reward= "
+                                 f"(also to {type(self).__name__}.load)")
+            extra["priority_reward"] = self.priority_reward
+        self.replay_buffer_kwargs = {**saved, **extra}
+        try:
+            super()._setup_model()
+        finally:
+            self.replay_buffer_kwargs = saved
+
+    def _excluded_save_params(self):
+        return super()._excluded_save_params() + ["intrinsic", "priority_reward"]
+
+    def set_intrinsic(self, intrinsic: Optional[IntrinsicReward]) -> None:
+        """Attach (or replace) the intrinsic reward used by the buffer and trained here."""
+        self.intrinsic = intrinsic
+        if self.replay_buffer is not None and hasattr(self.replay_buffer, "set_intrinsic"):
+            self.replay_buffer.set_intrinsic(intrinsic)
+
+    def _check_intrinsic(self) -> None:
+        if getattr(self, "_needs_intrinsic", False) and self.intrinsic is None:
+            raise RuntimeError(
+                f"this {type(self).__name__} was built with an intrinsic reward but has none now "
+                "(estimators are not stored in the SB3 zip): load it with "
+                f"{type(self).__name__}.load(path, env, intrinsic=estimator) or call set_intrinsic()")
+        rb = self.replay_buffer
+        if rb is not None and getattr(rb, "intrinsic", None) is not self.intrinsic and hasattr(rb, "set_intrinsic"):
+            rb.set_intrinsic(self.intrinsic)  # e.g. after load_replay_buffer()
+
+    def _train_estimator(self, gradient_steps: int) -> None:
+        est = self.intrinsic
+        if est is None or getattr(est, "frozen", False) or self.mi_updates_per_step == 0:
+            return
+        if not hasattr(self.replay_buffer, "sample_episodes"):
+            raise TypeError(f"estimator training needs a misc.sb3.buffers buffer, got "
+                            f"{type(self.replay_buffer).__name__}")
+        self._mi_update_debt += gradient_steps * self.mi_updates_per_step
+        n = int(self._mi_update_debt + 1e-9)
+        self._mi_update_debt -= n
+        sums: Dict[str, float] = {}
+        done = 0
+        for _ in range(n):
+            try:
+                traj, acts = self.replay_buffer.sample_episodes(self.mi_batch_episodes)
+            except NoCompleteEpisodeError:
+                break
+            stats = est.update(traj, acts) or {}
+            for k, v in stats.items():
+                sums[k] = sums.get(k, 0.0) + float(v)
+            done += 1
+        for k, v in sums.items():
+            self.logger.record(f"misc/{k}", v / done)
+        self.logger.record("misc/mi_updates", done, exclude="tensorboard")
+
+    def _log_intrinsic_stats(self) -> None:
+        stats = getattr(self.replay_buffer, "last_intrinsic_stats", None) or {}
+        for k, v in stats.items():
+            self.logger.record(f"misc/mi_reward_{k}", v)
+
+
+class MISCTD3(_MISCMixin, TD3):
+    """TD3 with the MISC reward plumbing, ``action_l2`` and ``random_eps`` (module doc)."""
+
+    def __init__(self, policy, env, *, intrinsic: Optional[IntrinsicReward] = None, priority_reward=None,
+                 action_l2: float = 0.0, random_eps: float = 0.0, mi_updates_per_step: float = 1.0,
+                 mi_batch_episodes: int = 256, replay_buffer_kwargs: Optional[Dict[str, Any]] = None,
+                 _init_setup_model: bool = True, **kwargs):
+        if action_l2 < 0:
+            raise ValueError(f"action_l2 must be >= 0, got {action_l2}")
+        if not 0.0 <= random_eps <= 1.0:
+            raise ValueError(f"random_eps must be in [0, 1], got {random_eps}")
+        self.action_l2 = float(action_l2)
+        self.random_eps = float(random_eps)
+        rb_kwargs = self._init_misc(intrinsic, priority_reward, replay_buffer_kwargs,
+                                    mi_updates_per_step, mi_batch_episodes)
+        super().__init__(policy, env, replay_buffer_kwargs=rb_kwargs, _init_setup_model=False, **kwargs)
+        self._customise()
+        if _init_setup_model:
+            self._setup_model()
+
+    def _customise(self) -> None:
+        """Hook for subclasses to adjust SB3 settings before the networks are built."""
+
+    # -- collection: the random-action mix --------------------------------------------------
+    def _sample_action(self, learning_starts, action_noise=None, n_envs=1) -> Tuple[np.ndarray, np.ndarray]:
+        action, buffer_action = super()._sample_action(learning_starts, action_noise, n_envs)
+        if self.random_eps > 0.0 and self.num_timesteps >= learning_starts and isinstance(self.action_space, spaces.Box):
+            mask = np.random.random_sample(n_envs) < self.random_eps
+            if mask.any():
+                buffer_action = np.array(buffer_action, copy=True)
+                buffer_action[mask] = np.random.uniform(-1.0, 1.0, size=(int(mask.sum()), buffer_action.shape[-1]))
+                action = self.policy.unscale_action(buffer_action)
+        return action, buffer_action
+
+    # -- the pieces of one gradient step (separate so that tests can check them) ------------
+    def compute_critic_target(self, replay_data) -> th.Tensor:
+        """Bellman target (B, 1): r + (1 - done) * gamma * min_i Q_i'(s', pi'(s') + noise)."""
+        discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
+        with th.no_grad():
+            next_actions = self.actor_target(replay_data.next_observations)
+            if self.target_policy_noise > 0:
+                noise = th.randn_like(next_actions) * self.target_policy_noise
+                next_actions = next_actions + noise.clamp(-self.target_noise_clip, self.target_noise_clip)
+            next_actions = next_actions.clamp(-1, 1)
+            next_q = th.cat(self.critic_target(replay_data.next_observations, next_actions), dim=1)
+            next_q, _ = th.min(next_q, dim=1, keepdim=True)
+            return replay_data.rewards + (1 - replay_data.dones) * discounts * next_q
+
+    def compute_actor_loss(self, observations) -> Tuple[th.Tensor, th.Tensor]:
+        """``(-mean Q1(s, pi(s)) + action_l2 * mean(pi(s)^2), mean(pi(s)^2))``; pi in [-1, 1]."""
+        actions = self.actor(observations)
+        penalty = actions.pow(2).mean()
+        loss = -self.critic.q1_forward(observations, actions).mean()
+        if self.action_l2 > 0:
+            loss = loss + self.action_l2 * penalty
+        return loss, penalty
+
+    def train(self, gradient_steps: int, batch_size: int = 100) -> None:
+        self._check_intrinsic()
+        self._train_estimator(gradient_steps)
+
+        self.policy.set_training_mode(True)
+        self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
+        actor_losses, critic_losses, penalties = [], [], []
+        for _ in range(gradient_steps):
+            self._n_updates += 1
+            replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
+            target_q = self.compute_critic_target(replay_data)
+            current_q = self.critic(replay_data.observations, replay_data.actions)
+            critic_loss = sum(F.mse_loss(q, target_q) for q in current_q)
+            critic_losses.append(critic_loss.item())
+            self.critic.optimizer.zero_grad()
+            critic_loss.backward()
+            self.critic.optimizer.step()
+
+            if self._n_updates % self.policy_delay == 0:
+                actor_loss, penalty = self.compute_actor_loss(replay_data.observations)
+                actor_losses.append(actor_loss.item())
+                penalties.append(penalty.item())
+                self.actor.optimizer.zero_grad()
+                actor_loss.backward()
+                self.actor.optimizer.step()
+                polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+                polyak_update(self.actor.parameters(), self.actor_target.parameters(), self.tau)
+                polyak_update(self.critic_batch_norm_stats, self.critic_batch_norm_stats_target, 1.0)
+                polyak_update(self.actor_batch_norm_stats, self.actor_batch_norm_stats_target, 1.0)
+
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        if actor_losses:
+            self.logger.record("train/actor_loss", np.mean(actor_losses))
+            self.logger.record("train/action_l2", np.mean(penalties))
+        self.logger.record("train/critic_loss", np.mean(critic_losses))
+        self._log_intrinsic_stats()
+
+
+class MISCDDPG(MISCTD3):
+    """DDPG = TD3 with one critic, ``policy_delay=1`` and no target policy smoothing."""
+
+    def __init__(self, policy, env, **kwargs):
+        for k in ("policy_delay", "target_policy_noise", "target_noise_clip"):
+            if k in kwargs:
+                raise ValueError(f"{k} is fixed for DDPG; use MISCTD3 to change it")
+        super().__init__(policy, env, policy_delay=1, target_policy_noise=0.0, target_noise_clip=0.0, **kwargs)
+
+    def _customise(self) -> None:
+        self.policy_kwargs.setdefault("n_critics", 1)
+
+    def learn(self, total_timesteps, callback=None, log_interval=4, tb_log_name="DDPG",
+              reset_num_timesteps=True, progress_bar=False):
+        return super().learn(total_timesteps=total_timesteps, callback=callback, log_interval=log_interval,
+                             tb_log_name=tb_log_name, reset_num_timesteps=reset_num_timesteps,
+                             progress_bar=progress_bar)
+
+
+class MISCSAC(_MISCMixin, SAC):
+    """SAC with the MISC reward plumbing and estimator training (no L2 / random mix)."""
+
+    def __init__(self, policy, env, *, intrinsic: Optional[IntrinsicReward] = None, priority_reward=None,
+                 mi_updates_per_step: float = 1.0, mi_batch_episodes: int = 256,
+                 replay_buffer_kwargs: Optional[Dict[str, Any]] = None, _init_setup_model: bool = True, **kwargs):
+        rb_kwargs = self._init_misc(intrinsic, priority_reward, replay_buffer_kwargs,
+                                    mi_updates_per_step, mi_batch_episodes)
+        super().__init__(policy, env, replay_buffer_kwargs=rb_kwargs, _init_setup_model=_init_setup_model, **kwargs)
+
+    def train(self, gradient_steps: int, batch_size: int = 64) -> None:
+        self._check_intrinsic()
+        self._train_estimator(gradient_steps)
+        super().train(gradient_steps, batch_size)
+        self._log_intrinsic_stats()
+
+
+ALGOS = {"ddpg": MISCDDPG, "td3": MISCTD3, "sac": MISCSAC}
+
+
+def _env_attr(env, name: str):
+    """Attribute of the (first) underlying env of a gym env or VecEnv, or None."""
+    try:
+        if isinstance(env, VecEnv):
+            return env.get_attr(name, indices=[0])[0]
+        return env.get_wrapper_attr(name)
+    except AttributeError:
+        return None
+
+
+def _max_episode_steps(env) -> Optional[int]:
+    spec = _env_attr(env, "spec")
+    steps = getattr(spec, "max_episode_steps", None)
+    return int(steps) if steps else None
+
+
+def make_offpolicy_model(algo: str, env, *, intrinsic: Optional[IntrinsicReward] = None, w_task: float = 1.0,
+                         w_mi: float = 1.0, her: bool = False, priority_reward=None, seed: int = 0,
+                         tensorboard_log: Optional[str] = None, **algo_kwargs):
+    """Build a MISC off-policy model with the right replay buffer.
+
+    :param algo: ``"ddpg"``, ``"td3"`` or ``"sac"``.
+    :param env: a gym env or VecEnv (possibly a VecNormalize, which SB3 then uses to
+        normalise sampled observations; the buffers keep raw ones). Dict observations use
+        ``MultiInputPolicy``, Box observations ``MlpPolicy``.
+    :param intrinsic: reward added at sampling time (None: task reward only).
+    :param w_task, w_mi: reward = w_task * task + w_mi * intrinsic.
+    :param her: HER relabelling (``IntrinsicHerReplayBuffer``, goal-conditioned Dict envs).
+    :param priority_reward: a frozen estimator with ``episode_priority``: MISC-p replay
+        (``EpisodePriorityReplayBuffer``); incompatible with ``her``.
+    :param algo_kwargs: SB3 keyword arguments (e.g. ``**PAPER_DDPG``) plus these extras:
+        ``net_arch`` (-> policy_kwargs), ``noise`` (std of Gaussian action noise in [-1, 1]
+        units; DDPG/TD3), ``action_l2``, ``random_eps`` (DDPG/TD3), ``mi_updates_per_step``,
+        ``mi_batch_episodes``, ``obs_key`` (default: ``env.unwrapped.obs_key``),
+        ``her_kwargs`` (n_sampled_goal, goal_selection_strategy, ...), ``rank_mode`` (MISC-p).
+        ``train_freq=(k, "episode")`` with several envs (SB3 refuses episodic training
+        there) becomes ``(k * max_episode_steps, "step")``: k episodes per env.
+    """
+    name = str(algo).lower()
+    if name not in ALGOS:
+        raise ValueError(f"unknown algo {algo!r}; choices: {', '.join(ALGOS)}")
+    cls = ALGOS[name]
+    kw = dict(algo_kwargs)
+    obs_space = env.observation_space
+    is_dict = isinstance(obs_space, spaces.Dict)
+    if not (is_dict or isinstance(obs_space, spaces.Box)):
+        raise ValueError(f"observation space must be Box or Dict, got {type(obs_space).__name__}")
+
+    obs_key = kw.pop("obs_key", None) if "obs_key" in kw else _env_attr(env, "obs_key")
+    if is_dict and obs_key is None:
+        raise ValueError("the env has Dict observations but no obs_key (env.unwrapped.obs_key); pass obs_key=")
+    if not is_dict:
+        obs_key = None
+    rb_kwargs: Dict[str, Any] = dict(kw.pop("replay_buffer_kwargs", None) or {})
+    rb_kwargs.update(w_task=w_task, w_mi=w_mi, obs_key=obs_key)
+    her_kwargs = kw.pop("her_kwargs", None) or {}
+    rank_mode = kw.pop("rank_mode", None)
+    if priority_reward is not None:
+        if her:
+            raise ValueError("MISC-p (priority_reward) and HER cannot be combined: the paper uses no HER here")
+        rb_class = EpisodePriorityReplayBuffer if is_dict else EpisodePriorityFlatReplayBuffer
+        if rank_mode is not None:
+            rb_kwargs["rank_mode"] = rank_mode
+    elif her:
+        if not is_dict or not {"achieved_goal", "desired_goal"} <= set(obs_space.spaces):
+            raise ValueError("her=True needs a goal-conditioned Dict env (achieved_goal / desired_goal)")
+        rb_class = IntrinsicHerReplayBuffer
+        rb_kwargs.update(her_kwargs)
+    else:
+        rb_class = IntrinsicDictReplayBuffer if is_dict else IntrinsicReplayBuffer
+    if her_kwargs and not her:
+        raise ValueError("her_kwargs given but her=False")
+    if rank_mode is not None and priority_reward is None:
+        raise ValueError("rank_mode given but no priority_reward")
+
+    policy_kwargs = dict(kw.pop("policy_kwargs", None) or {})
+    net_arch = kw.pop("net_arch", None)
+    if net_arch is not None:
+        policy_kwargs["net_arch"] = list(net_arch)
+    noise = kw.pop("noise", None)
+    if name == "sac":
+        for k in ("action_l2", "random_eps"):
+            if kw.get(k):
+                raise ValueError(f"{k} is not supported for SAC (see misc.sb3.offpolicy)")
+            kw.pop(k, None)
+        if noise:
+            kw["action_noise"] = NormalActionNoise(np.zeros(env.action_space.shape), noise * np.ones(env.action_space.shape))
+    elif noise:
+        kw["action_noise"] = NormalActionNoise(np.zeros(env.action_space.shape), noise * np.ones(env.action_space.shape))
+
+    n_envs = env.num_envs if isinstance(env, VecEnv) else 1
+    train_freq = kw.get("train_freq")
+    if n_envs > 1 and isinstance(train_freq, (tuple, list)) and str(train_freq[1]).startswith("episode"):
+        steps = _max_episode_steps(env)
+        if steps is None:
+            raise ValueError("train_freq in episodes needs max_episode_steps with several envs; "
+                             "give train_freq=(n, 'step')")
+        kw["train_freq"] = (int(train_freq[0]) * steps, "step")
+
+    return cls("MultiInputPolicy" if is_dict else "MlpPolicy", env, intrinsic=intrinsic,
+               priority_reward=priority_reward, replay_buffer_class=rb_class, replay_buffer_kwargs=rb_kwargs,
+               policy_kwargs=policy_kwargs or None, seed=seed, tensorboard_log=tensorboard_log, **kw)

@@ -1,0 +1,107 @@
+"""Observation wrappers used by the off-policy set-ups.
+
+* :class:`ZeroGoalWrapper` -- unsupervised MISC pre-training: the policy sees zeros in
+  place of ``desired_goal``; the env's own reward, ``info["is_success"]`` and
+  ``compute_reward`` keep using the true goal.
+* :class:`ClipObservation` -- the paper clips raw observations to [-200, 200] before the
+  running mean/std normalisation. Put it *inside* (below) the VecNormalize, so that the
+  replay buffer stores clipped raw observations and the intrinsic reward sees raw values.
+"""
+from __future__ import annotations
+
+from typing import Any, Dict, Optional, Tuple
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+__all__ = ["ZeroGoalWrapper", "ClipObservation"]
+
+
+class ZeroGoalWrapper(gym.ObservationWrapper):
+    """Replace ``obs[goal_key]`` (default ``"desired_goal"``) by zeros of the same shape.
+
+    The reward returned by ``step`` comes from the wrapped env and so uses the true goal,
+    as do ``info["is_success"]`` and ``compute_reward`` (forwarded unchanged: callers such
+    as HER pass the goal explicitly). The true goal is kept in ``info["true_desired_goal"]``
+    (``reset`` and ``step``). The observation space is unchanged (zeros lie inside it, or
+    the space is widened to include 0 if its bounds exclude it).
+    """
+
+    def __init__(self, env: gym.Env, goal_key: str = "desired_goal"):
+        super().__init__(env)
+        space = env.observation_space
+        if not isinstance(space, spaces.Dict) or goal_key not in space.spaces:
+            keys = list(space.spaces) if isinstance(space, spaces.Dict) else None
+            raise ValueError(f"ZeroGoalWrapper needs a Dict observation with key {goal_key!r}; "
+                             f"got {type(space).__name__} with keys {keys}")
+        goal_space = space.spaces[goal_key]
+        if not isinstance(goal_space, spaces.Box):
+            raise ValueError(f"observation[{goal_key!r}] must be a Box, got {type(goal_space).__name__}")
+        self.goal_key = goal_key
+        self._zeros = np.zeros(goal_space.shape, dtype=goal_space.dtype)
+        if not goal_space.contains(self._zeros):
+            low = np.minimum(goal_space.low, 0).astype(goal_space.dtype)
+            high = np.maximum(goal_space.high, 0).astype(goal_space.dtype)
+            new = dict(space.spaces)
+            new[goal_key] = spaces.Box(low, high, dtype=goal_space.dtype)
+            self.observation_space = spaces.Dict(new)
+        self._true_goal: Optional[np.ndarray] = None
+
+    def observation(self, observation: Dict[str, np.ndarray]) -> Dict[str, np.ndarray]:
+        self._true_goal = np.array(observation[self.goal_key], copy=True)
+        out = dict(observation)
+        out[self.goal_key] = self._zeros.copy()
+        return out
+
+    def reset(self, **kwargs) -> Tuple[Dict[str, np.ndarray], Dict[str, Any]]:
+        obs, info = super().reset(**kwargs)
+        info = dict(info)
+        info["true_desired_goal"] = self._true_goal
+        return obs, info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = super().step(action)
+        info = dict(info)
+        info["true_desired_goal"] = self._true_goal
+        return obs, reward, terminated, truncated, info
+
+    def compute_reward(self, achieved_goal, desired_goal, info):
+        return self.env.get_wrapper_attr("compute_reward")(achieved_goal, desired_goal, info)
+
+
+class ClipObservation(gym.ObservationWrapper):
+    """Clip every Box entry of the observation (all keys of a Dict) to ``[low, high]``.
+
+    The paper's set-up: raw observations clipped to [-200, 200], then (by a VecNormalize
+    above this wrapper) normalised with a running mean/std and clipped to [-5, 5].
+    """
+
+    def __init__(self, env: gym.Env, low: float = -200.0, high: float = 200.0):
+        super().__init__(env)
+        if not low < high:
+            raise ValueError(f"need low < high, got {low}, {high}")
+        self.low, self.high = float(low), float(high)
+        space = env.observation_space
+        if isinstance(space, spaces.Dict):
+            bad = [k for k, s in space.spaces.items() if not isinstance(s, spaces.Box)]
+            if bad:
+                raise ValueError(f"ClipObservation supports Box entries only; non-Box keys: {bad}")
+            self.observation_space = spaces.Dict({k: self._clip_space(s) for k, s in space.spaces.items()})
+        elif isinstance(space, spaces.Box):
+            self.observation_space = self._clip_space(space)
+        else:
+            raise ValueError(f"ClipObservation supports Box or Dict-of-Box spaces, got {type(space).__name__}")
+
+    def _clip_space(self, s: spaces.Box) -> spaces.Box:
+        low = np.clip(s.low, self.low, self.high).astype(s.dtype)
+        high = np.clip(s.high, self.low, self.high).astype(s.dtype)
+        return spaces.Box(low, high, shape=s.shape, dtype=s.dtype)
+
+    def observation(self, observation):
+        if isinstance(observation, dict):
+            return {k: np.clip(v, self.low, self.high) for k, v in observation.items()}
+        return np.clip(observation, self.low, self.high)
+
+    def compute_reward(self, achieved_goal, desired_goal, info):
+        return self.env.get_wrapper_attr("compute_reward")(achieved_goal, desired_goal, info)
