@@ -1,0 +1,8 @@
+<?xml version="1.0"?>
+<robot name="fetch_gripper">
+  <link name="gripper_link"><inertial><origin xyz="0 0 0"/><mass value="1.2"/><inertia ixx="0.002" iyy="0.002" izz="0.002" ixy="0" ixz="0" iyz="0"/></inertial><visual><origin xyz="0 0 0.05"/><geometry><sphere radius="0.0001"/></geometry></visual><collision><origin xyz="0 0 0.0985" rpy="0 0 0"/><geometry><box size="0.06 0.14 0.07"/></geometry></collision></link>
+  <link name="r_gripper_finger_link"><inertial><origin xyz="0 0 0"/><mass value="0.1"/><inertia ixx="2e-05" iyy="2e-05" izz="2e-05" ixy="0" ixz="0" iyz="0"/></inertial><visual><origin xyz="0 0 0.05"/><geometry><sphere radius="0.0001"/></geometry></visual><collision><origin xyz="0 0 0.025" rpy="0 0 0"/><geometry><box size="0.027 0.014 0.077"/></geometry></collision></link>
+  <joint name="r_gripper_finger_joint" type="prismatic"><parent link="gripper_link"/><child link="r_gripper_finger_link"/><origin xyz="0 0.0075 0" rpy="0 0 0"/><axis xyz="0 1 0"/><limit lower="0" upper="0.05" effort="60" velocity="1.0"/><dynamics damping="0.0"/></joint>
+  <link name="l_gripper_finger_link"><inertial><origin xyz="0 0 0"/><mass value="0.1"/><inertia ixx="2e-05" iyy="2e-05" izz="2e-05" ixy="0" ixz="0" iyz="0"/></inertial><visual><origin xyz="0 0 0.05"/><geometry><sphere radius="0.0001"/></geometry></visual><collision><origin xyz="0 0 0.025" rpy="0 0 0"/><geometry><box size="0.027 0.014 0.077"/></geometry></collision></link>
+  <joint name="l_gripper_finger_joint" type="prismatic"><parent link="gripper_link"/><child link="l_gripper_finger_link"/><origin xyz="0 -0.0075 0" rpy="0 0 0"/><axis xyz="0 -1 0"/><limit lower="0" upper="0.05" effort="60" velocity="1.0"/><dynamics damping="0.0"/></joint>
+</robot>

@@ -1,0 +1,348 @@
+"""The shared base of the PyBullet Fetch tasks (drop-in for Gymnasium-Robotics Fetch*-v4).
+
+Interface (as Fetch-v4):
+
+* ``action_space = Box(-1, 1, (4,), float32)``: ``[dx, dy, dz, gripper]``; the grip target
+  is ``grip_pos + 0.05 * a[:3]`` metres, ``a[3] > 0`` opens the fingers (PickAndPlace).
+  Actions are clipped to the box; a wrong shape or a NaN/inf raises ValueError.
+* ``observation_space = Dict(observation, achieved_goal, desired_goal)``, float64 boxes.
+  ``observation`` has 25 numbers (Reach: 10) laid out as ``self.obs_layout`` names them;
+  every velocity is multiplied by ``dt = 0.04 s`` (a per-step displacement in m or rad).
+* ``compute_reward(achieved_goal, desired_goal, info)`` works on any leading batch shape
+  ``(..., 3)``: sparse ``-(d > 0.05)`` as float32, dense ``-d`` (float64).
+* ``info["is_success"]`` is 0.0/1.0; the env never terminates (use the TimeLimit of 50).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Optional
+
+import gymnasium as gym
+import numpy as np
+import pybullet
+from gymnasium import spaces
+
+from bullet_envs.fetch.robot import FetchRobot
+from bullet_envs.fetch.tasks import FetchTask
+from bullet_envs.layout import ObsLayout
+from bullet_envs.sim import RENDERERS, BulletSim
+
+FINGER_TIP_BELOW_GRIP = 0.0135  # fingertips below the grip site (assets/fetch/build_urdf.py)
+CUBE_HALF = 0.025
+PUCK_RADIUS, PUCK_HALF_HEIGHT = 0.025, 0.02
+TARGET_RADIUS = 0.02
+
+OBJECT_FIELDS = (("grip_pos", 3), ("object_pos", 3), ("object_rel_pos", 3),
+                 ("gripper_state", 2), ("object_rot", 3), ("object_velp", 3),
+                 ("object_velr", 3), ("grip_velp", 3), ("gripper_vel", 2))
+REACH_FIELDS = (("grip_pos", 3), ("gripper_state", 2), ("grip_velp", 3), ("gripper_vel", 2))
+
+
+@dataclass(frozen=True)
+class FetchPhysics:
+    """Simulation settings shared by the four tasks (SI units).
+
+    ``timestep * substeps`` is the control period ``dt`` (0.04 s as in Fetch-v4).
+    ``weld_erp`` makes the gripper constraint soft: with 4 sub-steps a full action moves
+    the grip about 0.03 m per step in free space, as MuJoCo's mocap weld does.
+    """
+
+    timestep: float = 0.01
+    substeps: int = 4
+    solver_iterations: int = 20
+    weld_erp: float = 0.21
+    weld_force: float = 300.0
+    finger_force: float = 60.0
+    finger_open_speed: float = 1.0
+    finger_close_speed: float = 0.45
+    finger_friction: float = 1.0
+
+
+def quat_to_euler_xyz(x: float, y: float, z: float, w: float):
+    """Euler angles (rad) of a unit quaternion in the intrinsic "XYZ" convention
+    (``R = Rx(a) Ry(b) Rz(c)``; scipy ``as_euler("XYZ")`` and Gymnasium-Robotics'
+    ``mat2euler``), as a tuple ``(a, b, c)``."""
+    r00 = 1.0 - 2.0 * (y * y + z * z)
+    r01 = 2.0 * (x * y - w * z)
+    r02 = 2.0 * (x * z + w * y)
+    r12 = 2.0 * (y * z - w * x)
+    r22 = 1.0 - 2.0 * (x * x + y * y)
+    cy = math.sqrt(r22 * r22 + r12 * r12)
+    b = math.atan2(r02, cy)
+    if cy > 1e-9:
+        return math.atan2(-r12, r22), b, math.atan2(-r01, r00)
+    r10 = 2.0 * (x * y + w * z)
+    r11 = 1.0 - 2.0 * (x * x + z * z)
+    return 0.0, b, math.atan2(r10, r11)
+
+
+class FetchEnv(gym.Env):
+    """One Fetch task (``task``) on PyBullet. See the module docstring for the interface.
+
+    Args:
+        task: the task constants (:mod:`bullet_envs.fetch.tasks`).
+        reward_type: "sparse" or "dense".
+        render_mode: None or "rgb_array" (headless; the Fetch default camera).
+        width, height: rendered image size in pixels.
+        renderer: "auto" (EGL when it loads, else TinyRenderer), "egl" or "tiny".
+        physics: simulation settings (:class:`FetchPhysics`).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 25}
+
+    def __init__(self, task: FetchTask, reward_type: str = "sparse",
+                 render_mode: Optional[str] = None, width: int = 480, height: int = 480,
+                 renderer: str = "auto", physics: Optional[FetchPhysics] = None):
+        if reward_type not in ("sparse", "dense"):
+            raise ValueError(f"reward_type must be 'sparse' or 'dense', got {reward_type!r}")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if renderer not in RENDERERS:
+            raise ValueError(f"unknown renderer {renderer!r}; choose one of {RENDERERS}")
+        for name, v in (("width", width), ("height", height)):
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v <= 0:
+                raise ValueError(f"{name} must be a positive int, got {v!r}")
+        self.task = task
+        self.reward_type = reward_type
+        self.render_mode = render_mode
+        self.width, self.height = int(width), int(height)
+        self.physics = physics or FetchPhysics()
+        self.distance_threshold = float(task.distance_threshold)
+        self._sparse = reward_type == "sparse"
+
+        ph = self.physics
+        self.sim = BulletSim(ph.timestep, ph.substeps,
+                             renderer=renderer if render_mode == "rgb_array" else "tiny")
+        self.dt = self.sim.dt
+        self._cid = self.sim.client._client
+        self._build_scene()
+
+        fields = OBJECT_FIELDS if task.has_object else REACH_FIELDS
+        self.obs_layout = ObsLayout(fields)
+        self.obs_key = "observation"
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
+        self.observation_space = spaces.Dict(dict(
+            observation=spaces.Box(-np.inf, np.inf, shape=(self.obs_layout.size,),
+                                   dtype=np.float64),
+            achieved_goal=spaces.Box(-np.inf, np.inf, shape=(3,), dtype=np.float64),
+            desired_goal=spaces.Box(-np.inf, np.inf, shape=(3,), dtype=np.float64),
+        ))
+        self.goal = np.array(task.initial_gripper_xpos, dtype=np.float64)
+        self._goal_t = tuple(self.goal)
+        self._view = self._proj = None
+        self._get_obs()  # defines the grip position the first action is relative to
+
+    # ------------------------------------------------------------------- scene
+    def _build_scene(self) -> None:
+        p, task, ph = self.sim.p, self.task, self.physics
+        p.setPhysicsEngineParameter(numSolverIterations=ph.solver_iterations,
+                                    deterministicOverlappingPairs=1)
+        floor = p.createMultiBody(0.0, p.createCollisionShape(pybullet.GEOM_PLANE),
+                                  p.createVisualShape(pybullet.GEOM_BOX,
+                                                      halfExtents=[4, 4, 0.001],
+                                                      rgbaColor=[0.62, 0.6, 0.56, 1],
+                                                      visualFramePosition=[0, 0, -0.001]))
+        p.changeDynamics(floor, -1, lateralFriction=1.0, restitution=0.0)
+        half = list(task.table_half)
+        self.table = p.createMultiBody(
+            0.0, p.createCollisionShape(pybullet.GEOM_BOX, halfExtents=half),
+            p.createVisualShape(pybullet.GEOM_BOX, halfExtents=half,
+                                rgbaColor=[0.55, 0.42, 0.30, 1]),
+            basePosition=list(task.table_center))
+        p.changeDynamics(self.table, -1, lateralFriction=task.table_friction, restitution=0.0)
+        self.table_top = task.table_center[2] + task.table_half[2]
+
+        self.object = None
+        if task.has_object:
+            self.object = self._make_object()
+
+        # The simulated gripper rests with its fingertips just above the table when the
+        # set-up height would put them into it (Push/Slide), else at the set-up position.
+        gx, gy, gz = task.initial_gripper_xpos
+        gz = max(gz, self.table_top + FINGER_TIP_BELOW_GRIP + 1e-4)
+        self.robot = FetchRobot(self.sim, task.robot_base, (gx, gy, gz), task.block_gripper,
+                                weld_erp=ph.weld_erp, weld_force=ph.weld_force,
+                                finger_force=ph.finger_force,
+                                finger_open_speed=ph.finger_open_speed,
+                                finger_close_speed=ph.finger_close_speed,
+                                finger_friction=ph.finger_friction)
+        self.target = p.createMultiBody(
+            0.0, -1, p.createVisualShape(pybullet.GEOM_SPHERE, radius=TARGET_RADIUS,
+                                         rgbaColor=[1, 0, 0, 1]),
+            basePosition=list(task.initial_gripper_xpos))
+        if self.render_mode == "rgb_array":
+            self.robot._load_arm()  # before the snapshot: restoreState needs the same bodies
+        self._state = p.saveState()
+
+        self._restore = pybullet.restoreState
+        self._reset_base = pybullet.resetBasePositionAndOrientation
+        self._step_sim = pybullet.stepSimulation
+        self._base_state = pybullet.getBasePositionAndOrientation
+        self._base_vel = pybullet.getBaseVelocity
+
+    def _make_object(self) -> int:
+        """The cube (Push, PickAndPlace) or the puck (Slide), resting on the table at
+        ``height_offset``. Its reported position (base frame, also its centre of mass) is
+        where Fetch-v4 reports the object; the shape is shifted by the few millimetres that
+        MuJoCo's soft contact lets it sink (0.3 mm cube, 6.5 mm puck), so that it rests
+        exactly at ``height_offset``."""
+        p, task = self.sim.p, self.task
+        if task.object_shape == "box":
+            lift = CUBE_HALF - (task.height_offset - self.table_top)
+            col = p.createCollisionShape(pybullet.GEOM_BOX, halfExtents=[CUBE_HALF] * 3,
+                                         collisionFramePosition=[0, 0, lift])
+            vis = p.createVisualShape(pybullet.GEOM_BOX, halfExtents=[CUBE_HALF] * 3,
+                                      rgbaColor=[0.15, 0.35, 0.85, 1],
+                                      visualFramePosition=[0, 0, lift])
+        elif task.object_shape == "cylinder":
+            lift = PUCK_HALF_HEIGHT - (task.height_offset - self.table_top)
+            col = p.createCollisionShape(pybullet.GEOM_CYLINDER, radius=PUCK_RADIUS,
+                                         height=2 * PUCK_HALF_HEIGHT,
+                                         collisionFramePosition=[0, 0, lift])
+            vis = p.createVisualShape(pybullet.GEOM_CYLINDER, radius=PUCK_RADIUS,
+                                      length=2 * PUCK_HALF_HEIGHT,
+                                      rgbaColor=[0.15, 0.35, 0.85, 1],
+                                      visualFramePosition=[0, 0, lift])
+        else:
+            raise ValueError(f"unknown object shape {task.object_shape!r}")
+        x, y = task.initial_gripper_xpos[:2]
+        body = p.createMultiBody(task.object_mass, col, vis,
+                                 basePosition=[x, y, task.height_offset])
+        p.changeDynamics(body, -1, lateralFriction=task.object_friction, spinningFriction=0.0,
+                         rollingFriction=0.0, restitution=0.0, linearDamping=0.0,
+                         angularDamping=0.0)
+        return body
+
+    # ------------------------------------------------------------------- reset
+    def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
+        """Restore the set-up state, place the object and sample the goal (Fetch-v4's
+        order of random draws). Returns ``(obs, {})``."""
+        super().reset(seed=seed)
+        cid = self._cid
+        self._restore(stateId=self._state, physicsClientId=cid)
+        task, rng = self.task, self.np_random
+        if task.has_object:
+            home = np.asarray(task.initial_gripper_xpos[:2])
+            xy = home
+            while np.linalg.norm(xy - home) < 0.1:
+                xy = home + rng.uniform(-task.obj_range, task.obj_range, size=2)
+            self._reset_base(self.object, (float(xy[0]), float(xy[1]), task.height_offset),
+                             (0.0, 0.0, 0.0, 1.0), physicsClientId=cid)
+        self.goal = self._sample_goal()
+        self._goal_t = tuple(float(v) for v in self.goal)
+        self.robot.reset()
+        obs, _ = self._get_obs()
+        return obs, {}
+
+    def _sample_goal(self) -> np.ndarray:
+        task, rng = self.task, self.np_random
+        home = np.asarray(task.initial_gripper_xpos, dtype=np.float64)
+        if task.has_object:
+            g = home + rng.uniform(-task.target_range, task.target_range, size=3)
+            g += np.asarray(task.target_offset)
+            g[2] = task.height_offset
+            if task.target_in_the_air and rng.uniform() < 0.5:
+                g[2] += rng.uniform(0, 0.45)
+            return g
+        return home + rng.uniform(-task.target_range, task.target_range, size=3)
+
+    # -------------------------------------------------------------------- step
+    def step(self, action):
+        """Apply ``action`` (4,), advance ``dt`` = 0.04 s, return Gymnasium's 5-tuple."""
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (4,):
+            raise ValueError(f"action must have shape (4,), got {a.shape}")
+        ax, ay, az, ag = a.tolist()
+        if not (math.isfinite(ax) and math.isfinite(ay) and math.isfinite(az)
+                and math.isfinite(ag)):
+            raise ValueError(f"action contains NaN or inf: {a.tolist()}")
+        ax = -1.0 if ax < -1.0 else (1.0 if ax > 1.0 else ax)
+        ay = -1.0 if ay < -1.0 else (1.0 if ay > 1.0 else ay)
+        az = -1.0 if az < -1.0 else (1.0 if az > 1.0 else az)
+        ag = -1.0 if ag < -1.0 else (1.0 if ag > 1.0 else ag)
+        self.robot.apply_action(self._grip, ax, ay, az, ag)
+        step, cid = self._step_sim, self._cid
+        for _ in range(self.sim.substeps):
+            step(physicsClientId=cid)
+        obs, d = self._get_obs()
+        success = d < self.distance_threshold
+        if self._sparse:
+            reward = -1.0 if d > self.distance_threshold else 0.0
+        else:
+            reward = -d
+        return obs, reward, False, False, {"is_success": 1.0 if success else 0.0}
+
+    def _get_obs(self):
+        """The observation dict and the goal distance (m)."""
+        dt, cid = self.dt, self._cid
+        gp, gv, fq, fv = self.robot.read()
+        self._grip = gp
+        gvx, gvy, gvz = gv[0] * dt, gv[1] * dt, gv[2] * dt
+        if self.object is None:
+            vec = (gp[0], gp[1], gp[2], fq[0], fq[1], gvx, gvy, gvz, fv[0] * dt, fv[1] * dt)
+            ach = gp
+        else:
+            op, oq = self._base_state(self.object, physicsClientId=cid)
+            ov, ow = self._base_vel(self.object, physicsClientId=cid)
+            rx, ry, rz = quat_to_euler_xyz(*oq)
+            vec = (gp[0], gp[1], gp[2], op[0], op[1], op[2],
+                   op[0] - gp[0], op[1] - gp[1], op[2] - gp[2], fq[0], fq[1], rx, ry, rz,
+                   ov[0] * dt - gvx, ov[1] * dt - gvy, ov[2] * dt - gvz,
+                   ow[0] * dt, ow[1] * dt, ow[2] * dt, gvx, gvy, gvz, fv[0] * dt, fv[1] * dt)
+            ach = op
+        g = self._goal_t
+        dx, dy, dz = ach[0] - g[0], ach[1] - g[1], ach[2] - g[2]
+        d = math.sqrt(dx * dx + dy * dy + dz * dz)
+        obs = {"observation": np.array(vec), "achieved_goal": np.array(ach),
+               "desired_goal": np.array(g)}
+        return obs, d
+
+    # ------------------------------------------------------------------ reward
+    def compute_reward(self, achieved_goal, desired_goal, info=None):
+        """Reward for goal pairs of shape ``(..., 3)`` (metres); ``info`` is ignored.
+        Sparse: ``-(d > threshold)`` as float32 (-1 or 0); dense: ``-d`` (float64)."""
+        a = np.asarray(achieved_goal, dtype=np.float64)
+        b = np.asarray(desired_goal, dtype=np.float64)
+        if a.shape[-1:] != (3,) or b.shape[-1:] != (3,):
+            raise ValueError(f"goals must have a last dimension of 3, got {a.shape} and "
+                             f"{b.shape}")
+        diff = a - b
+        d = np.sqrt(np.sum(diff * diff, axis=-1))
+        if self._sparse:
+            return -(d > self.distance_threshold).astype(np.float32)
+        return -d
+
+    def compute_terminated(self, achieved_goal, desired_goal, info=None):
+        """Fetch never terminates an episode."""
+        return False
+
+    def compute_truncated(self, achieved_goal, desired_goal, info=None):
+        """Truncation comes from the TimeLimit wrapper only."""
+        return False
+
+    # ------------------------------------------------------------------ render
+    def _camera(self):
+        """Fetch-v4's default camera: distance 2.5, azimuth 132 deg, elevation -14 deg,
+        look-at (1.3, 0.75, 0.55), vertical field of view 45 deg."""
+        dist, az, el = 2.5, math.radians(132.0), math.radians(-14.0)
+        look = (1.3, 0.75, 0.55)
+        fwd = (math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el))
+        eye = [look[i] - dist * fwd[i] for i in range(3)]
+        p = self.sim.p
+        view = p.computeViewMatrix(eye, list(look), [0, 0, 1])
+        proj = p.computeProjectionMatrixFOV(45.0, self.width / self.height, 0.05, 10.0)
+        return view, proj
+
+    def render(self):
+        """An RGB uint8 image (height, width, 3) in "rgb_array" mode, else None."""
+        if self.render_mode != "rgb_array":
+            return None
+        if self._view is None:
+            self._view, self._proj = self._camera()
+        self.robot.sync_arm()
+        self.sim.p.resetBasePositionAndOrientation(self.target, self._goal_t, (0, 0, 0, 1))
+        return self.sim.render(self.width, self.height, self._view, self._proj)
+
+    def close(self):
+        self.sim.close()

@@ -1,0 +1,229 @@
+"""The Fetch robot of the PyBullet Fetch tasks: gripper control and the visible arm.
+
+Physics: the gripper (``assets/fetch/fetch_gripper.urdf``: a palm whose base frame is the
+grip site, and two prismatic fingers) is a free body held pointing down by a fixed
+constraint to the world. Each env step moves the constraint's target to
+``grip_pos + 0.05 * a[:3]`` (clipped to the arm's reach) with a constraint ERP below one,
+so the grip follows like MuJoCo's soft mocap weld: about 0.03 m per step in free space,
+stopped by contacts (table, object). The fingers are position motors (0..0.05 m each).
+
+Visuals: when an env renders, the full Fetch (``assets/fetch/fetch.urdf``: base, torso
+lift, 7-DOF arm, gripper, fingers) is loaded without collisions and its joints are set
+by inverse kinematics so that its ``grip`` link sits on the simulated gripper, with the
+fingers copied from the simulation. The arm costs nothing while an env does not render.
+"""
+from __future__ import annotations
+
+import math
+from typing import Optional, Sequence, Tuple
+
+import numpy as np
+import pybullet
+
+from bullet_envs.sim import BulletSim
+
+# Fetch arm geometry used for the reach limit (metres; see assets/fetch/build_urdf.py).
+SHOULDER_OFFSET = (-0.086875 + 0.119525 + 0.117, 0.0, 0.37743 + 0.34858 + 0.06)
+TORSO_TRAVEL = 0.386
+ARM_REACH = 0.219 + 0.133 + 0.197 + 0.1245      # shoulder lift -> wrist flex
+WRIST_TO_GRIP = 0.1385 + 0.16645 + 0.0635        # wrist flex -> grip site (pointing down)
+MIN_FORWARD = 0.30                               # grip at least this far in front of the base
+
+# Gripper pointing down: the arm's gripper_link x axis (approach) along world -z, its y
+# axis (finger slide) along world y. The simulated gripper's frame is world-aligned.
+ARM_GRIPPER_DOWN = (0.0, math.sqrt(0.5), 0.0, math.sqrt(0.5))
+IDENTITY = (0.0, 0.0, 0.0, 1.0)
+
+# A Fetch-like rest posture for the null-space IK: torso down, elbow up, wrist down.
+_REST_ARM = (0.0, 0.0, -0.6, 0.0, 1.6, 0.0, 0.6, 0.0)
+
+
+class FetchRobot:
+    """Fetch gripper control on one :class:`BulletSim`.
+
+    Args:
+        sim: the simulation.
+        base_pos: world position of the Fetch base (x, y, z), metres.
+        grip_pos: grip-site position after set-up, metres.
+        block_gripper: hold the fingers closed (Reach, Push, Slide).
+        move_scale: metres of target offset per unit action (0.05 in Fetch).
+        weld_erp: ERP of the gripper constraint per physics sub-step (softness).
+        weld_force: force limit of the gripper constraint, N.
+        finger_force: force limit of each finger motor, N.
+        finger_open_speed, finger_close_speed: finger speed limits, m/s.
+    """
+
+    FINGER_MAX = 0.05
+
+    def __init__(self, sim: BulletSim, base_pos: Sequence[float], grip_pos: Sequence[float],
+                 block_gripper: bool, move_scale: float = 0.05, weld_erp: float = 0.2,
+                 weld_force: float = 300.0, finger_force: float = 60.0,
+                 finger_open_speed: float = 1.0, finger_close_speed: float = 0.5,
+                 finger_friction: float = 1.0):
+        self.sim = sim
+        self.cid = sim.client._client
+        self.base_pos = tuple(float(v) for v in base_pos)
+        self.initial_grip_pos = tuple(float(v) for v in grip_pos)
+        self.block_gripper = bool(block_gripper)
+        self.move_scale = float(move_scale)
+        self.weld_erp = float(weld_erp)
+        self.weld_force = float(weld_force)
+        self.finger_force = float(finger_force)
+        self.finger_open_speed = float(finger_open_speed)
+        self.finger_close_speed = float(finger_close_speed)
+
+        p = sim.p
+        self.body = sim.load_urdf("fetch/fetch_gripper.urdf", base_pos=self.initial_grip_pos,
+                                  base_orn=IDENTITY)
+        self.fingers = (0, 1)  # right, left
+        for link in (-1, 0, 1):
+            p.changeDynamics(self.body, link, lateralFriction=finger_friction,
+                             spinningFriction=0.0, rollingFriction=0.0, restitution=0.0,
+                             linearDamping=0.0, angularDamping=0.0)
+        for j in self.fingers:
+            p.changeDynamics(self.body, j, jointLowerLimit=0.0, jointUpperLimit=self.FINGER_MAX)
+        self.weld = p.createConstraint(self.body, -1, -1, -1, pybullet.JOINT_FIXED, (0, 0, 0),
+                                       (0, 0, 0), self.initial_grip_pos,
+                                       childFrameOrientation=IDENTITY)
+
+        # Shoulder segment (over the torso travel) for the reach limit.
+        bx, by, bz = self.base_pos
+        self._shoulder = (bx + SHOULDER_OFFSET[0], by + SHOULDER_OFFSET[1],
+                          bz + SHOULDER_OFFSET[2])
+        self._min_x = bx + MIN_FORWARD
+
+        # Bound calls (the step is the hot path).
+        self._change_constraint = pybullet.changeConstraint
+        self._motor = pybullet.setJointMotorControl2
+        self._base_state = pybullet.getBasePositionAndOrientation
+        self._base_vel = pybullet.getBaseVelocity
+        self._joint_states = pybullet.getJointStates
+        self._finger_target = None
+        self.arm: Optional[int] = None
+        self.reset()
+
+    # ------------------------------------------------------------------ control
+    def reset(self) -> None:
+        """Put the weld target and finger motors back to the set-up (the body state itself
+        is restored by the env's saved state)."""
+        self._change_constraint(self.weld, self.initial_grip_pos, IDENTITY,
+                                maxForce=self.weld_force, erp=self.weld_erp,
+                                physicsClientId=self.cid)
+        self._finger_target = None
+        self._set_fingers(0.0, 0.0, self.finger_close_speed)
+
+    def _set_fingers(self, right: float, left: float, speed: float) -> None:
+        target = (right, left, speed)
+        if target == self._finger_target:
+            return
+        self._finger_target = target
+        motor, body, cid = self._motor, self.body, self.cid
+        force = self.finger_force * (4.0 if self.block_gripper else 1.0)
+        motor(body, 0, pybullet.POSITION_CONTROL, targetPosition=right, force=force,
+              maxVelocity=speed, physicsClientId=cid)
+        motor(body, 1, pybullet.POSITION_CONTROL, targetPosition=left, force=force,
+              maxVelocity=speed, physicsClientId=cid)
+
+    def clip_to_reach(self, x: float, y: float, z: float) -> Tuple[float, float, float]:
+        """Clip a grip-site target (metres) to what the Fetch arm can reach with the gripper
+        pointing down: the wrist (``WRIST_TO_GRIP`` above the grip) within ``ARM_REACH`` of
+        the shoulder (which the torso lifts by up to ``TORSO_TRAVEL``), and the grip at
+        least ``MIN_FORWARD`` in front of the base."""
+        if x < self._min_x:
+            x = self._min_x
+        sx, sy, sz = self._shoulder
+        wz = z + WRIST_TO_GRIP
+        cz = min(max(wz, sz), sz + TORSO_TRAVEL)   # nearest shoulder height
+        dx, dy, dz = x - sx, y - sy, wz - cz
+        d2 = dx * dx + dy * dy + dz * dz
+        if d2 > ARM_REACH * ARM_REACH:
+            s = ARM_REACH / math.sqrt(d2)
+            x, y, z = sx + dx * s, sy + dy * s, cz + dz * s - WRIST_TO_GRIP
+        return x, y, z
+
+    def apply_action(self, grip_pos: Sequence[float], ax: float, ay: float, az: float,
+                     ag: float) -> None:
+        """Set the weld target from an already clipped action (floats in [-1, 1])."""
+        s = self.move_scale
+        target = self.clip_to_reach(grip_pos[0] + ax * s, grip_pos[1] + ay * s,
+                                    grip_pos[2] + az * s)
+        self._change_constraint(self.weld, target, IDENTITY, maxForce=self.weld_force,
+                                erp=self.weld_erp, physicsClientId=self.cid)
+        if not self.block_gripper:
+            # As Fetch's position actuators: target = current opening + a[3], clipped.
+            q = self._last_fingers
+            fmax = self.FINGER_MAX
+            r = min(max(q[0] + ag, 0.0), fmax)
+            l = min(max(q[1] + ag, 0.0), fmax)
+            speed = self.finger_open_speed if ag > 0.0 else self.finger_close_speed
+            self._set_fingers(r, l, speed)
+
+    # ------------------------------------------------------------------- state
+    def read(self):
+        """Grip pos (3,), grip linear velocity (3,) in m/s, finger positions (2,) in m and
+        finger velocities (2,) in m/s, as tuples."""
+        cid = self.cid
+        pos = self._base_state(self.body, physicsClientId=cid)[0]
+        vel = self._base_vel(self.body, physicsClientId=cid)[0]
+        (qr, vr, _, _), (ql, vl, _, _) = self._joint_states(self.body, self.fingers,
+                                                            physicsClientId=cid)
+        self._last_fingers = (qr, ql)
+        return pos, vel, (qr, ql), (vr, vl)
+
+    # ----------------------------------------------------------------- visuals
+    def _load_arm(self) -> None:
+        p = self.sim.p
+        self.arm = self.sim.load_urdf("fetch/fetch.urdf", base_pos=self.base_pos, fixed=True)
+        n = p.getNumJoints(self.arm)
+        self._arm_movable = []
+        lower, upper, ranges = [], [], []
+        for j in range(n):
+            info = p.getJointInfo(self.arm, j)
+            name = info[1].decode()
+            if name == "grip_site":
+                self._arm_grip_link = j
+            if name == "r_gripper_finger_joint":
+                self._arm_r = j
+            if name == "l_gripper_finger_joint":
+                self._arm_l = j
+            if info[2] != pybullet.JOINT_FIXED:
+                self._arm_movable.append(j)
+                lo, hi = info[8], info[9]
+                if hi < lo:  # continuous joints
+                    lo, hi = -math.pi, math.pi
+                lower.append(lo)
+                upper.append(hi)
+                ranges.append(hi - lo)
+        for j in range(-1, n):
+            p.setCollisionFilterGroupMask(self.arm, j, 0, 0)
+        rest = list(_REST_ARM) + [0.0, 0.0]
+        self._ik_limits = (lower, upper, ranges, rest)
+        # Hold every arm joint where it is put (no sagging between renders).
+        p.setJointMotorControlArray(self.arm, self._arm_movable, pybullet.VELOCITY_CONTROL,
+                                    forces=[0.0] * len(self._arm_movable))
+        for j, q in zip(self._arm_movable, rest):
+            p.resetJointState(self.arm, j, q)
+
+    def sync_arm(self) -> float:
+        """Pose the visible arm on the simulated gripper (for rendering). Returns the
+        remaining distance (m) between the arm's grip link and the simulated grip site."""
+        p = self.sim.p
+        if self.arm is None:
+            self._load_arm()
+        pos, _, fingers, _ = self.read()
+        lower, upper, ranges, rest = self._ik_limits
+        err = float("inf")
+        for _ in range(3):
+            q = p.calculateInverseKinematics(
+                self.arm, self._arm_grip_link, pos, ARM_GRIPPER_DOWN, lowerLimits=lower,
+                upperLimits=upper, jointRanges=ranges, restPoses=rest, maxNumIterations=200,
+                residualThreshold=1e-5)
+            for j, v in zip(self._arm_movable, q):
+                p.resetJointState(self.arm, j, v)
+            p.resetJointState(self.arm, self._arm_r, fingers[0])
+            p.resetJointState(self.arm, self._arm_l, fingers[1])
+            got = p.getLinkState(self.arm, self._arm_grip_link, computeForwardKinematics=True)[4]
+            err = float(np.linalg.norm(np.subtract(got, pos)))
+            if err < 1e-3:
+                break
+        return err

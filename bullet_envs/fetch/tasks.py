@@ -1,0 +1,78 @@
+"""The four Fetch tasks as tables of constants (numbers from Gymnasium-Robotics Fetch-v4;
+see /work/shared/spec/fetch.md). Each env class only passes its table to the shared
+:class:`bullet_envs.fetch.base.FetchEnv`."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional, Tuple
+
+Vec3 = Tuple[float, float, float]
+
+ROBOT_BASE = (0.6919, 0.7441, 0.0)
+SLIDE_ROBOT_BASE = (0.3369, 0.7441, 0.0)
+TABLE_CENTER = (1.3, 0.75, 0.2)
+TABLE_HALF = (0.25, 0.35, 0.2)
+SLIDE_TABLE_CENTER = (1.32442, 0.75018, 0.2)
+SLIDE_TABLE_HALF = (0.625, 0.45, 0.2)
+
+
+@dataclass(frozen=True)
+class FetchTask:
+    """Constants of one Fetch task.
+
+    Distances in metres. ``object_shape`` is ``None`` (Reach), ``"box"`` (5 cm cube) or
+    ``"cylinder"`` (puck, radius 0.025, height 0.04). Frictions are PyBullet per-body
+    coefficients; PyBullet multiplies the two bodies' values, so ``table_friction *
+    object_friction`` is the object-table friction (1.0; 0.1 on the Slide table) and
+    ``object_friction`` (times the fingers' 1.0) the finger-object friction.
+    """
+
+    name: str
+    has_object: bool
+    block_gripper: bool
+    gripper_extra_height: float
+    target_in_the_air: bool
+    target_offset: Vec3
+    obj_range: float
+    target_range: float
+    distance_threshold: float
+    initial_gripper_xpos: Vec3
+    height_offset: Optional[float]
+    robot_base: Vec3 = ROBOT_BASE
+    table_center: Vec3 = TABLE_CENTER
+    table_half: Vec3 = TABLE_HALF
+    table_friction: float = 1.0
+    object_shape: Optional[str] = None
+    object_friction: float = 1.0
+    object_mass: float = 2.0
+
+
+REACH = FetchTask(
+    name="Reach", has_object=False, block_gripper=True, gripper_extra_height=0.2,
+    target_in_the_air=True, target_offset=(0.0, 0.0, 0.0), obj_range=0.15,
+    target_range=0.15, distance_threshold=0.05,
+    initial_gripper_xpos=(1.34184, 0.74910, 0.53472), height_offset=None)
+
+PUSH = FetchTask(
+    name="Push", has_object=True, block_gripper=True, gripper_extra_height=0.0,
+    target_in_the_air=False, target_offset=(0.0, 0.0, 0.0), obj_range=0.15,
+    target_range=0.15, distance_threshold=0.05,
+    initial_gripper_xpos=(1.34554, 0.74902, 0.41362), height_offset=0.42470,
+    object_shape="box")
+
+PICK_AND_PLACE = FetchTask(
+    name="PickAndPlace", has_object=True, block_gripper=False, gripper_extra_height=0.2,
+    target_in_the_air=True, target_offset=(0.0, 0.0, 0.0), obj_range=0.15,
+    target_range=0.15, distance_threshold=0.05,
+    initial_gripper_xpos=(1.34194, 0.74910, 0.53472), height_offset=0.42470,
+    object_shape="box")
+
+SLIDE = FetchTask(
+    name="Slide", has_object=True, block_gripper=True, gripper_extra_height=-0.02,
+    target_in_the_air=False, target_offset=(0.4, 0.0, 0.0), obj_range=0.1,
+    target_range=0.3, distance_threshold=0.05,
+    initial_gripper_xpos=(0.99273, 0.74904, 0.41266), height_offset=0.41354,
+    robot_base=SLIDE_ROBOT_BASE, table_center=SLIDE_TABLE_CENTER, table_half=SLIDE_TABLE_HALF,
+    table_friction=0.1, object_shape="cylinder", object_friction=1.0)
+
+TASKS = {t.name: t for t in (REACH, PUSH, PICK_AND_PLACE, SLIDE)}
