@@ -1,0 +1,362 @@
+"""Every hyper-parameter of a training run in one place: :class:`TrainConfig`.
+
+A config is written by hand (Python or YAML), optionally names a *preset* ("paper",
+"demo") and is *resolved* before training: fields left at ``None`` are filled first from
+the preset, then from per-algorithm defaults; ``algo_kwargs`` and ``mi`` are merged
+dictionaries (defaults < preset < user). The resolved config is what a run directory
+stores as ``config.yaml``, so a run can be repeated from that file alone.
+
+Variants (``reward``):
+
+==========  =================================================================
+task        the env's task reward only (baseline; ``her=True`` gives DDPG+HER)
+misc        MI reward only (``w_task=0``), estimator trained online, goals zeroed
+misc-r      task reward + MI reward of a *frozen* estimator from ``estimator_from``
+misc-p      task reward only, episodes replayed by MI priority (frozen estimator)
+misc-f      policy (actor, critic) + normaliser from ``policy_from``, then task only
+misc-t      misc-r with an estimator trained on another task (input sizes must fit)
+==========  =================================================================
+
+Example::
+
+    cfg = TrainConfig(env_id="bullet_envs/FetchPush-v0", algo="ddpg", reward="misc",
+                      preset="demo")
+    cfg = cfg.resolve()          # fills total_steps, n_envs, algo_kwargs, objective ...
+    cfg.to_yaml("run/config.yaml")
+"""
+from __future__ import annotations
+
+import copy
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Dict, Optional, Union
+
+ALGOS = ("ddpg", "td3", "sac", "ppo")
+OFFPOLICY_ALGOS = ("ddpg", "td3", "sac")
+REWARDS = ("task", "misc", "misc-r", "misc-p", "misc-f", "misc-t")
+#: rewards that need a frozen estimator from ``estimator_from``
+FROZEN_ESTIMATOR_REWARDS = ("misc-r", "misc-p", "misc-t")
+VEC_ENVS = ("dummy", "subproc")
+
+#: default objective per env family (first match on the env id wins)
+DEFAULT_OBJECTIVES = (
+    ("bullet_envs/FetchReach", None),  # Reach has no object: no default MI objective
+    ("bullet_envs/Fetch", "grip_pos:object_pos"),
+    ("bullet_envs/PlayGroundTwoBalls", "robot_pos:ball_pos+blue_ball_pos"),
+    ("bullet_envs/PlayGround", "robot_pos:ball_pos"),
+)
+
+#: Presets. ``fields`` sets TrainConfig fields (only where the user left them None),
+#: ``by_algo[algo]`` adds algorithm-specific fields; ``algo_kwargs`` the string
+#: ``"paper"`` stands for the paper's dict of that algorithm (PAPER_DDPG / PAPER_SAC of
+#: misc.sb3.offpolicy, PAPER_PPO of misc.sb3.onpolicy), looked up when resolving;
+#: ``("paper", {...})`` is that dict updated with the overrides.
+PRESETS: Dict[str, Dict[str, Any]] = {
+    "paper": {
+        "doc": "the paper's set-up: DDPG/SAC manipulation (4 M steps; 2 envs here instead "
+               "of 16 workers x 2) or PPO navigation (3 envs, 500 iterations of 1024 steps)",
+        "fields": {"n_envs": 2, "eval_every": 10_000, "eval_episodes": 20,
+                   "checkpoint_every": 50_000, "total_steps": 4_000_000},
+        "by_algo": {
+            "ddpg": {"algo_kwargs": "paper"},
+            "td3": {"algo_kwargs": "paper"},
+            "sac": {"algo_kwargs": "paper"},
+            "ppo": {"algo_kwargs": "paper", "n_envs": 3, "total_steps": 500 * 1024 * 3,
+                    "eval_every": 10 * 1024 * 3, "eval_episodes": 10,
+                    "checkpoint_every": 50 * 1024 * 3},
+        },
+    },
+    "demo": {
+        "doc": "a short MISC run (FetchPush by default) that finishes in a few minutes on "
+               "2 cores: 20k steps, 64-unit nets, few gradient steps",
+        "fields": {"n_envs": 2, "total_steps": 20_000, "eval_every": 5_000,
+                   "eval_episodes": 5, "checkpoint_every": 5_000,
+                   "mi": {"hidden": [64]}},
+        "by_algo": {
+            algo: {"algo_kwargs": ("paper", {"net_arch": [64, 64], "batch_size": 128,
+                                             "buffer_size": 50_000, "learning_starts": 1_000,
+                                             "gradient_steps": 10, "mi_batch_episodes": 64})}
+            for algo in OFFPOLICY_ALGOS
+        } | {"ppo": {"algo_kwargs": {"net_arch": [64, 64], "n_steps": 500, "batch_size": 250,
+                                     "n_epochs": 5}}},
+    },
+}
+
+#: defaults used when neither the user nor the preset set a field
+BASE_DEFAULTS: Dict[str, Any] = {
+    "total_steps": 100_000,
+    "n_envs": 1,
+    "eval_every": 10_000,
+    "eval_episodes": 10,
+    "checkpoint_every": 50_000,
+}
+
+
+def _default_objective(env_id: str) -> Optional[str]:
+    for prefix, spec in DEFAULT_OBJECTIVES:
+        if env_id.startswith(prefix):
+            return spec
+    return None
+
+
+def _paper_algo_kwargs(algo: str) -> Dict[str, Any]:
+    if algo == "ppo":
+        from misc.sb3.onpolicy import PAPER_PPO
+
+        return _to_plain(copy.deepcopy(PAPER_PPO))
+    try:
+        from misc.sb3 import offpolicy
+    except ImportError as e:  # pragma: no cover - until misc.sb3.offpolicy lands
+        raise ImportError(f"preset 'paper' for {algo} needs misc.sb3.offpolicy "
+                          f"(PAPER_DDPG / PAPER_SAC): {e}") from e
+    src = offpolicy.PAPER_SAC if algo == "sac" else offpolicy.PAPER_DDPG
+    return _to_plain(copy.deepcopy(dict(src)))
+
+
+def _to_plain(value):
+    """Tuples to lists, recursively, so that the value survives a YAML round trip."""
+    if isinstance(value, dict):
+        return {str(k): _to_plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_to_plain(v) for v in value]
+    return value
+
+
+def _merge(base: Dict[str, Any], over: Optional[Dict[str, Any]]) -> Dict[str, Any]:
+    """Recursive dict merge: ``over`` wins; nested dicts are merged, not replaced."""
+    out = copy.deepcopy(base)
+    for k, v in (over or {}).items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+@dataclass
+class TrainConfig:
+    """One training run. Fields left ``None`` are filled by :meth:`resolve`.
+
+    Steps are environment steps summed over all ``n_envs`` parallel envs.
+    """
+
+    env_id: str = "bullet_envs/FetchPush-v0"
+    algo: str = "ddpg"                      # ddpg | td3 | sac | ppo
+    reward: str = "misc"                    # task | misc | misc-r | misc-p | misc-f | misc-t
+    her: bool = False                       # HER relabelling (off-policy, Dict obs)
+    objective: Optional[str] = None         # e.g. "grip_pos:object_pos"; None: per env family
+    preset: Optional[str] = None            # "paper", "demo" or None
+    seed: int = 0
+    total_steps: Optional[int] = None
+    n_envs: Optional[int] = None
+    vec_env: str = "dummy"                  # dummy | subproc
+    w_task: Optional[float] = None          # weight of the task reward (misc: 0, else 1)
+    w_mi: Optional[float] = None            # weight of the MI reward (misc, -r, -t: 1, else 0)
+    zero_goals: Optional[bool] = None       # policy sees zero goals (default: reward=="misc")
+    estimator_from: Optional[str] = None    # run dir of a MISC run (misc-r, -p, -t)
+    policy_from: Optional[str] = None       # run dir of a MISC run (misc-f)
+    eval_every: Optional[int] = None        # env steps between evaluations
+    eval_episodes: Optional[int] = None
+    checkpoint_every: Optional[int] = None  # env steps between checkpoints
+    keep_checkpoints: int = 2               # how many step checkpoints to keep (0: all)
+    save_replay_buffer: bool = True         # off-policy: checkpoint the replay buffer too
+    norm_obs: bool = True                   # VecNormalize observations (running mean/std)
+    clip_obs: float = 5.0                   # clip of the normalised observations
+    run_dir: Optional[str] = None           # None: runs/<env>-<algo>-<reward>-s<seed>
+    device: str = "auto"
+    mi: Dict[str, Any] = field(default_factory=dict)          # MISCReward kwargs (+ "cls")
+    algo_kwargs: Dict[str, Any] = field(default_factory=dict)  # algorithm overrides
+
+    # -- construction --------------------------------------------------------------
+    @classmethod
+    def field_names(cls):
+        return tuple(f.name for f in dataclasses.fields(cls))
+
+    @classmethod
+    def from_dict(cls, d: Dict[str, Any]) -> "TrainConfig":
+        """Build from a plain dict; unknown keys are a ValueError listing the valid ones."""
+        if not isinstance(d, dict):
+            raise ValueError(f"a config must be a mapping, got {type(d).__name__}")
+        valid = cls.field_names()
+        unknown = sorted(set(d) - set(valid))
+        if unknown:
+            raise ValueError(f"unknown config key(s) {unknown}; valid keys: {', '.join(valid)}")
+        d = dict(d)
+        for key in ("mi", "algo_kwargs"):
+            if d.get(key) is None:
+                d[key] = {}
+            elif not isinstance(d[key], dict):
+                raise ValueError(f"config key {key!r} must be a mapping, got {d[key]!r}")
+        return cls(**d)
+
+    @classmethod
+    def from_yaml(cls, path: Union[str, Path]) -> "TrainConfig":
+        import yaml
+
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"config file not found: {path}")
+        try:
+            data = yaml.safe_load(path.read_text())
+        except yaml.YAMLError as e:
+            raise ValueError(f"config file {path} is not valid YAML: {e}") from e
+        return cls.from_dict(data or {})
+
+    def to_dict(self) -> Dict[str, Any]:
+        return _to_plain(dataclasses.asdict(self))
+
+    def to_yaml(self, path: Union[str, Path]) -> Path:
+        """Write atomically (tmp file + os.replace)."""
+        import os
+
+        import yaml
+
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(yaml.safe_dump(self.to_dict(), sort_keys=False))
+        os.replace(tmp, path)
+        return path
+
+    def replace(self, **changes) -> "TrainConfig":
+        return dataclasses.replace(copy.deepcopy(self), **changes)
+
+    # -- checks and defaults -------------------------------------------------------
+    def _check_choices(self) -> None:
+        if self.algo not in ALGOS:
+            raise ValueError(f"unknown algo {self.algo!r}; choose one of {', '.join(ALGOS)}")
+        if self.reward not in REWARDS:
+            raise ValueError(f"unknown reward {self.reward!r}; choose one of {', '.join(REWARDS)}")
+        if self.preset is not None and self.preset not in PRESETS:
+            raise ValueError(f"unknown preset {self.preset!r}; choose one of "
+                             f"{', '.join(PRESETS)} (or none)")
+        if self.vec_env not in VEC_ENVS:
+            raise ValueError(f"unknown vec_env {self.vec_env!r}; choose one of {', '.join(VEC_ENVS)}")
+        import gymnasium as gym
+
+        import bullet_envs  # noqa: F401  (registers the ids)
+
+        if self.env_id not in gym.registry:
+            raise ValueError(f"unknown env id {self.env_id!r}; valid ids include "
+                             f"{', '.join(bullet_envs.ALL_IDS)}")
+        if self.her and self.algo not in OFFPOLICY_ALGOS:
+            raise ValueError(f"her=True needs an off-policy algo ({', '.join(OFFPOLICY_ALGOS)}), "
+                             f"not {self.algo!r}")
+        if self.reward == "misc-p" and self.algo not in OFFPOLICY_ALGOS:
+            raise ValueError("reward 'misc-p' (episode priority replay) needs an off-policy algo")
+        if self.reward in FROZEN_ESTIMATOR_REWARDS and not self.estimator_from:
+            raise ValueError(f"reward {self.reward!r} needs estimator_from (the run dir of a "
+                             "MISC run whose estimator is loaded and frozen)")
+        if self.reward == "misc-f" and not self.policy_from:
+            raise ValueError("reward 'misc-f' needs policy_from (the run dir of a MISC run)")
+        for name in ("total_steps", "n_envs", "eval_every", "eval_episodes", "checkpoint_every"):
+            v = getattr(self, name)
+            if v is not None and (not isinstance(v, int) or isinstance(v, bool) or v < 0
+                                  or (v == 0 and name in ("n_envs",))):
+                raise ValueError(f"{name} must be a positive integer, got {v!r}")
+
+    def resolve(self) -> "TrainConfig":
+        """A copy with every ``None`` filled (preset, then defaults) and the choices checked.
+        Does not make the env; :meth:`validate` does (objective names)."""
+        self._check_choices()
+        cfg = copy.deepcopy(self)
+        preset = PRESETS.get(cfg.preset, {}) if cfg.preset else {}
+        layers = [dict(preset.get("fields", {})),
+                  dict(preset.get("by_algo", {}).get(cfg.algo, {}))]
+        preset_fields: Dict[str, Any] = {}
+        for layer in layers:
+            for k, v in layer.items():
+                if k == "algo_kwargs" and isinstance(v, tuple) and v[0] == "paper":
+                    v = _merge(_paper_algo_kwargs(cfg.algo), v[1])
+                elif k == "algo_kwargs" and v == "paper":
+                    v = _paper_algo_kwargs(cfg.algo)
+                if k in ("algo_kwargs", "mi"):
+                    preset_fields[k] = _merge(preset_fields.get(k, {}), v)
+                else:
+                    preset_fields[k] = v
+        for k, v in preset_fields.items():
+            if k in ("algo_kwargs", "mi"):
+                setattr(cfg, k, _merge(v, getattr(cfg, k)))
+            elif getattr(cfg, k) is None:
+                setattr(cfg, k, copy.deepcopy(v))
+        for k, v in BASE_DEFAULTS.items():
+            if getattr(cfg, k) is None:
+                setattr(cfg, k, v)
+        if cfg.objective is None and cfg.reward != "task":
+            cfg.objective = _default_objective(cfg.env_id)
+        if cfg.w_task is None:
+            cfg.w_task = 0.0 if cfg.reward == "misc" else 1.0
+        if cfg.w_mi is None:
+            cfg.w_mi = 1.0 if cfg.reward in ("misc", "misc-r", "misc-t") else 0.0
+        if cfg.zero_goals is None:
+            cfg.zero_goals = cfg.reward == "misc"
+        if cfg.run_dir is None:
+            short = cfg.env_id.split("/")[-1]
+            cfg.run_dir = str(Path("runs") / f"{short}-{cfg.algo}-{cfg.reward}-s{cfg.seed}")
+        cfg.w_task, cfg.w_mi = float(cfg.w_task), float(cfg.w_mi)
+        cfg.algo_kwargs = _to_plain(cfg.algo_kwargs)
+        cfg.mi = _to_plain(cfg.mi)
+        cfg._check_choices()
+        if cfg.reward == "misc" and cfg.w_mi == 0:
+            raise ValueError("reward 'misc' with w_mi=0 trains on no reward at all")
+        return cfg
+
+    def needs_intrinsic(self) -> bool:
+        """Whether the run builds an intrinsic reward (trained or frozen)."""
+        return self.reward in ("misc", "misc-r", "misc-p", "misc-t") or (
+            self.reward == "misc-f" and bool(self.w_mi))
+
+    def validate(self, make_env: bool = True) -> "TrainConfig":
+        """Resolve, then (``make_env``) make one env and check the objective's state names
+        against its ``obs_layout``. Returns the resolved config; raises ValueError."""
+        cfg = self.resolve()
+        if not make_env:
+            return cfg
+        import gymnasium as gym
+
+        env = gym.make(cfg.env_id)
+        try:
+            layout = getattr(env.unwrapped, "obs_layout", None)
+            act_dim = int(env.action_space.shape[0]) if env.action_space.shape else None
+            if cfg.needs_intrinsic() and "cls" not in cfg.mi:
+                if cfg.objective is None:
+                    raise ValueError(f"reward {cfg.reward!r} needs an objective for {cfg.env_id} "
+                                     "(no default for this env), e.g. 'grip_pos:object_pos'")
+                if layout is None:
+                    raise ValueError(f"env {cfg.env_id} has no obs_layout; cannot use an "
+                                     f"MI objective")
+                check_objective(cfg.objective, layout, act_dim)
+        finally:
+            env.close()
+        return cfg
+
+
+def check_objective(spec: str, layout, action_dim: Optional[int] = None):
+    """Parse ``spec`` against ``layout``; a ValueError naming the bad state name and the
+    valid names otherwise. Uses misc.objective.Objective when it is available."""
+    try:
+        from misc.objective import Objective
+    except ImportError:
+        Objective = None
+    if Objective is not None:
+        try:
+            return Objective.parse(spec, layout, action_dim=action_dim)
+        except (KeyError, ValueError) as e:
+            msg = e.args[0] if e.args else str(e)
+            raise ValueError(f"bad objective {spec!r}: {msg}") from None
+    # light fallback: "c1+c2:g1+g2" style names
+    if not isinstance(spec, str) or spec.count(":") != 1:
+        raise ValueError(f"bad objective {spec!r}: expected 'controllable:goal', "
+                         f"e.g. 'grip_pos:object_pos'")
+    for part in spec.replace(":", "+").split("+"):
+        name = part.strip()
+        if name == "action":
+            continue
+        if name not in layout:
+            raise ValueError(f"bad objective {spec!r}: unknown state name {name!r}; "
+                             f"valid names: action, {', '.join(layout.names)}")
+    return None
+
+
+__all__ = ["TrainConfig", "PRESETS", "ALGOS", "REWARDS", "check_objective"]
