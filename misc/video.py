@@ -38,7 +38,7 @@ def draw_mi_strip(frame: np.ndarray, values: Sequence[float], t: int, length: in
 
     The strip plots ``values[0..t]`` (the MI reward of each step so far) as a curve over
     an x axis of ``length`` steps (the episode length), from 0 at the bottom to ``vmax``
-    at the top (default: the maximum of ``values``, at least 1e-8), highlights the current
+    at the top (default: the maximum of the finite ``values``), highlights the current
     value ``values[t]`` with a dot and prints it. ``t = -1`` draws an empty strip (the
     frame before the first step). ``caption`` is printed at the top left.
     """
@@ -60,13 +60,14 @@ def draw_mi_strip(frame: np.ndarray, values: Sequence[float], t: int, length: in
     left, right = 6, w - 6
     top, bottom = 16, height - 6                     # plot area inside the strip
     if vmax is None:
-        vmax = float(np.nanmax(values)) if len(values) else 0.0
+        finite = values[np.isfinite(values)]
+        vmax = float(finite.max()) if len(finite) else 0.0
+    label = f"max {max(float(vmax), 0.0):.3g}"
     vmax = max(float(vmax), 1e-8)
     cv2.line(strip, (left, bottom), (right, bottom), _AXIS, 1)
     scale = 0.35 if w < 400 else 0.45
     if caption:
         cv2.putText(strip, caption, (left, 12), _FONT, scale, _TEXT, 1, cv2.LINE_AA)
-    label = f"max {vmax:.3g}"
     (tw, _), _ = cv2.getTextSize(label, _FONT, scale, 1)
     cv2.putText(strip, label, (right - tw, 12), _FONT, scale, _AXIS, 1, cv2.LINE_AA)
     if t < 0:
@@ -160,8 +161,8 @@ def episode_frames(ep: Episode, mi_strip: bool, index: int = 0,
     """The frames of a recorded episode, each with its MI strip if ``mi_strip``: frame k
     (the state after k steps) shows the rewards of the first k transitions."""
     n = len(ep.mi_rewards)
-    has_mi = n > 0 and np.isfinite(ep.mi_rewards).any()
-    vmax = float(np.nanmax(ep.mi_rewards)) if has_mi else 1.0
+    has_mi = n > 0 and bool(np.isfinite(ep.mi_rewards).any())
+    vmax = float(np.nanmax(ep.mi_rewards)) if has_mi else 0.0
     for k, frame in enumerate(ep.frames):
         if not mi_strip:
             yield frame

@@ -6,9 +6,12 @@ import shutil
 import subprocess
 import sys
 
+import gymnasium as gym
+import numpy as np
 import pytest
 import yaml
 
+from bullet_envs.layout import ObsLayout
 from misc.cli import build_parser, main
 
 SUBCOMMANDS = ("train", "eval", "video", "plot")
@@ -151,6 +154,140 @@ def test_video_size_needs_both_dimensions(tmp_path, capsys):
 
 
 # ------------------------------------------------------------------------ end to end
+class TinyGoalEnv(gym.Env):
+    """A fast goal-conditioned stand-in for Fetch: a point (grip_pos) moved by the action
+    drags an object (object_pos) when near it; success when the object is near the goal.
+    ``dim`` sets the size of both states (2 or 3), ``width``/``height`` the render size."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+    obs_key = "observation"
+
+    def __init__(self, render_mode=None, dim=2, width=64, height=48):
+        self.render_mode, self.dim, self.size = render_mode, dim, (width, height)
+        self.obs_layout = ObsLayout((("grip_pos", dim), ("object_pos", dim)))
+        box = gym.spaces.Box(-1, 1, (dim,), np.float32)
+        self.observation_space = gym.spaces.Dict({
+            "observation": gym.spaces.Box(-1, 1, (2 * dim,), np.float32),
+            "achieved_goal": box, "desired_goal": box})
+        self.action_space = gym.spaces.Box(-1, 1, (dim,), np.float32)
+
+    def _obs(self):
+        return {"observation": np.concatenate([self.pos, self.obj]).astype(np.float32),
+                "achieved_goal": self.obj.astype(np.float32),
+                "desired_goal": self.goal.astype(np.float32)}
+
+    def compute_reward(self, achieved_goal, desired_goal, info):
+        far = np.linalg.norm(achieved_goal - desired_goal, axis=-1) > 0.2
+        return -far.astype(np.float32)
+
+    def reset(self, seed=None, options=None):
+        super().reset(seed=seed)
+        self.pos = self.np_random.uniform(-0.5, 0.5, self.dim)
+        self.obj = np.zeros(self.dim)
+        self.goal = self.np_random.uniform(-0.8, 0.8, self.dim)
+        return self._obs(), {}
+
+    def step(self, action):
+        self.pos = np.clip(self.pos + 0.2 * np.asarray(action, float), -1, 1)
+        if np.linalg.norm(self.pos - self.obj) < 0.3:
+            self.obj = self.pos.copy()
+        ok = bool(np.linalg.norm(self.obj - self.goal) < 0.2)
+        return self._obs(), float(ok) - 1.0, False, False, {"is_success": ok}
+
+    def render(self):
+        w, h = self.size
+        img = np.zeros((h, w, 3), np.uint8)
+        for p, colour in ((self.pos, (255, 255, 255)), (self.obj, (255, 0, 0))):
+            x, y = ((p[:2] + 1) / 2 * [w - 1, h - 1]).astype(int)
+            img[max(y - 2, 0):y + 3, max(x - 2, 0):x + 3] = colour
+        return img
+
+
+TINY, TINY3 = "tests/TinyGoal-v0", "tests/TinyGoal3-v0"
+for _id, _dim in ((TINY, 2), (TINY3, 3)):
+    if _id not in gym.registry:
+        gym.register(_id, entry_point=TinyGoalEnv, max_episode_steps=10, kwargs={"dim": _dim})
+
+
+@pytest.fixture(scope="module")
+def tiny_env_run(tmp_path_factory):
+    """MISC DDPG on the tiny env through ``misc train``: 300 steps, learning from step 60."""
+    pytest.importorskip("misc.train")
+    root = tmp_path_factory.mktemp("tiny")
+    cfg_file = root / "tiny.yaml"
+    cfg_file.write_text(yaml.safe_dump({
+        "env_id": TINY, "objective": "grip_pos:object_pos", "total_steps": 99_999,
+        "algo_kwargs": {"learning_starts": 60, "gradient_steps": 2, "batch_size": 16},
+        "mi": {"hidden": [16]}}))
+    run_dir = root / "run"
+    rc = main(["train", "--config", str(cfg_file), "--preset", "demo", "--steps", "300",
+               "--eval-every", "100", "--eval-episodes", "2", "--checkpoint-every", "100",
+               "--run-dir", str(run_dir), "--no-progress", "--no-report"])
+    assert rc == 0
+    return run_dir
+
+
+def test_tiny_train_eval_video_plot(tiny_env_run, tmp_path, capsys):
+    from bullet_envs.video import read_mp4
+    from misc.video import STRIP_HEIGHT
+
+    cfg = yaml.safe_load((tiny_env_run / "config.yaml").read_text())
+    assert cfg["env_id"] == TINY and cfg["total_steps"] == 300  # --steps beat the YAML
+    assert cfg["algo_kwargs"]["learning_starts"] == 60
+    rows = (tiny_env_run / "eval.csv").read_text().strip().splitlines()
+    assert len(rows) >= 4  # header + evaluations at 100, 200, 300 (+ final)
+    capsys.readouterr()
+    assert main(["eval", str(tiny_env_run), "--episodes", "3"]) == 0
+    assert "over 3 episodes" in capsys.readouterr().out
+    video = tmp_path / "v.mp4"
+    assert main(["video", str(tiny_env_run), "--episodes", "2", "--out", str(video),
+                 "--width", "96", "--height", "80"]) == 0
+    frames = read_mp4(video)
+    assert frames.shape == (2 * 11, 80 + STRIP_HEIGHT, 96, 3)
+    # the strip differs from the scene (dark grey background with text and a curve)
+    assert (frames[:, 80:] != frames[:1, 80:]).any() or frames[:, 80:].std() > 0
+    assert main(["video", str(tiny_env_run), "--episodes", "1", "--out", str(video),
+                 "--no-mi-strip"]) == 0
+    assert read_mp4(video).shape == (11, 48, 64, 3)
+    png = tmp_path / "p.png"
+    assert main(["plot", str(tiny_env_run), "--out", str(png), "--metric",
+                 "success_rate,mi_estimate"]) == 0
+    assert png.is_file()
+    capsys.readouterr()
+
+
+def test_tiny_corrupt_and_missing_checkpoints_exit_2(tiny_env_run, tmp_path, capsys):
+    broken = tmp_path / "broken"
+    shutil.copytree(tiny_env_run, broken)
+    for z in (broken / "checkpoints").rglob("model.zip"):
+        z.write_bytes(b"this is not a zip file")
+    assert main(["eval", str(broken)]) == 2
+    line = _one_error_line(capsys.readouterr().err)
+    assert "corrupt model file" in line and "model.zip" in line
+    shutil.rmtree(broken / "checkpoints")
+    assert main(["video", str(broken)]) == 2
+    assert "no checkpoint" in _one_error_line(capsys.readouterr().err)
+    assert main(["eval", str(tiny_env_run), "--checkpoint", "123"]) == 2
+    assert "no checkpoint at step 123" in _one_error_line(capsys.readouterr().err)
+
+
+def test_tiny_estimator_that_does_not_fit_exits_2(tiny_env_run, tmp_path, capsys):
+    """MISC-r on a 3-d variant of the env with the 2-d run's estimator."""
+    rc = main(["train", "--env", TINY3, "--reward", "misc-r", "--objective",
+               "grip_pos:object_pos", "--estimator-from", str(tiny_env_run), "--steps", "50",
+               "--run-dir", str(tmp_path / "t"), "--no-progress"])
+    assert rc == 2
+    line = _one_error_line(capsys.readouterr().err)
+    assert "does not fit" in line
+
+
+def test_tiny_resume_with_other_settings_exits_2(tiny_env_run, capsys):
+    rc = main(["train", "--env", TINY, "--objective", "grip_pos:object_pos", "--algo", "sac",
+               "--run-dir", str(tiny_env_run), "--no-progress"])
+    assert rc == 2
+    assert "holds a different run" in _one_error_line(capsys.readouterr().err)
+
+
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
     """A tiny MISC DDPG run on FetchPush: 400 steps, training from step 100."""
