@@ -13,10 +13,12 @@ swapped pairs equal to the joint pairs, so the pair bound would be <= 0 for ever
 transition (a reward that is always 0). Instead, action ``a_t`` is paired with the goal
 state it produced, ``s^g_t+1`` (also in the whole-trajectory bound, see
 :meth:`Objective.split_trajectories`), and the per-transition value is the pointwise DV
-term ``T(a_t, s^g_t+1) - log Z``, where ``Z`` is a moving average (rate ``ema_rate``) of
-the bound's denominator ``mean_t exp T(a_t, s^g_pi(t)+1)`` measured on the training
-batches. Averaged over a trajectory this is the DV bound with that denominator. Before
-the first :meth:`MISCReward.update` there is no ``Z`` and the value is 0.
+term ``T(a_t, s^g_t+1) - log Z``, where ``Z`` is the bound's denominator
+``mean_t exp T(a_t, s^g_pi(t)+1)`` averaged over the batch of the latest
+:meth:`MISCReward.update` (measured before that step's gradient update: one step stale,
+but a slow moving average lagged far behind the learning network in tests). Averaged
+over a trajectory this is the DV bound with that denominator. Before the first update
+there is no ``Z`` and the value is 0.
 
 All inputs are flat, raw (un-normalised) state vectors laid out as ``objective.layout``;
 numpy arrays or torch tensors of any float dtype are accepted and NaN/inf raise.
@@ -52,8 +54,8 @@ class MISCReward(IntrinsicReward):
         lr: Adam learning rate (original 1e-3).
         bias_correction: MINE's moving-average correction of the denominator's gradient
             (off in the original).
-        ema_rate: rate of the moving average of the denominator (used by the bias
-            correction and by ``action`` objectives).
+        ema_rate: rate of the moving average of the denominator used by the bias
+            correction.
         device: torch device of the networks and computations.
         seed: seeds the network initialisation and the permutation generator (the
             global torch RNG is left untouched).
@@ -108,6 +110,8 @@ class MISCReward(IntrinsicReward):
         # Moving average of the batch-mean DV denominator mean_t exp T(c_t, g_pi(t)), per
         # goal state; NaN until the first update.
         self._ema = torch.full((objective.n_goals,), float("nan"), device=self.device)
+        # The same batch-mean denominator from the latest update alone ('action' objectives).
+        self._last_den = torch.full((objective.n_goals,), float("nan"), device=self.device)
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -159,7 +163,7 @@ class MISCReward(IntrinsicReward):
         out = torch.empty((o.shape[0], obj.n_goals), dtype=torch.float32, device=self.device)
         with torch.inference_mode():
             if obj.uses_action:
-                log_z = torch.log(self._ema)
+                log_z = torch.log(self._last_den)
             for start in range(0, o.shape[0], self.chunk_size):
                 sl = slice(start, start + self.chunk_size)
                 if obj.uses_action:
@@ -266,6 +270,7 @@ class MISCReward(IntrinsicReward):
             estimate += float((joint - log_den).mean().detach())
             with torch.no_grad():
                 den = torch.exp(log_den).mean()
+                self._last_den[i] = den
                 prev = self._ema[i]
                 self._ema[i] = den if torch.isnan(prev) else (1 - self.ema_rate) * prev + self.ema_rate * den
             if self.bias_correction:
@@ -299,6 +304,7 @@ class MISCReward(IntrinsicReward):
             "nets": [net.state_dict() for net in self.nets],
             "optimizer": self.optimizer.state_dict(),
             "ema": self._ema.detach().cpu().clone(),
+            "last_den": self._last_den.detach().cpu().clone(),
             "generator": self._gen.get_state(),
             "n_updates": self.n_updates,
         }
@@ -319,6 +325,7 @@ class MISCReward(IntrinsicReward):
             net.load_state_dict(sd)
         self.optimizer.load_state_dict(state["optimizer"])
         self._ema = torch.as_tensor(state["ema"], dtype=torch.float32).to(self.device).clone()
+        self._last_den = torch.as_tensor(state["last_den"], dtype=torch.float32).to(self.device).clone()
         self._gen.set_state(state["generator"])
         self.n_updates = int(state["n_updates"])
 
