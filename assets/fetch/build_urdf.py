@@ -6,8 +6,13 @@ Two files share one set of gripper numbers so that they stay consistent:
     The Fetch robot: fixed mobile base, torso lift, the 7-DOF arm (shoulder pan, shoulder
     lift, upperarm roll, elbow flex, forearm roll, wrist flex, wrist roll), the gripper
     link and two prismatic fingers, plus a fixed ``grip`` link at the grip site (between
-    the fingertips). Joint origins follow the real Fetch (fetch_description) kinematics;
-    shapes are simple boxes and cylinders in Fetch grey/white. The envs use it to show the
+    the fingertips). Joint origins follow the real Fetch (fetch_description) kinematics,
+    except that the upper arm and forearm are ``ARM_SCALE`` = 1.25 times longer: Fetch-v4's
+    soft weld lets the real-size arm tilt its gripper to reach about 0.9 m in front of the
+    shoulder, while here the gripper stays pointing down, so the arm needs the extra
+    length to cover the same workspace (and the elbow folds to +-2.6 rad instead of
+    +-2.251 so that the longer arm still reaches close to the body). Shapes are simple boxes and cylinders in Fetch
+    grey/white. The envs use it to show the
     arm (its joints are set by IK so that its ``grip`` link sits on the physical gripper).
 
 ``fetch_gripper.urdf``
@@ -39,6 +44,8 @@ TIP_TO_SITE = 0.0135                    # grip site height above the fingertips
 PALM_HALF = (0.035, 0.07, 0.03)         # (approach, slide, width) half extents of the palm
 FINGER_MASS = 0.1
 PALM_MASS = 1.2
+ARM_SCALE = 1.25                        # upper arm and forearm length / the real Fetch's
+ELBOW_LIMIT = 2.6                       # elbow flex range +-, rad (real Fetch: 2.251)
 
 
 def _box(size, xyz="0 0 0", rpy="0 0 0"):
@@ -106,30 +113,34 @@ def fetch_urdf() -> str:
                       "0.119525 0 0.34858", "0 0 1", -1.6056, 1.6056, 33.82, 1.256))
     out.append(_link("shoulder_lift_link", [
         (_cyl(0.06, 0.12, "0 0 0", "1.5708 0 0"), GREY),
-        (_cyl(0.055, 0.16, "0.11 0 0", ry), WHITE)], mass=2.6))
+        (_cyl(0.055, 0.219 * ARM_SCALE - 0.05, f"{0.219 * ARM_SCALE / 2 + 0.02} 0 0", ry),
+         WHITE)], mass=2.6))
     out.append(_joint("shoulder_lift_joint", "revolute", "shoulder_pan_link",
                       "shoulder_lift_link", "0.117 0 0.06", "0 1 0", -1.221, 1.518,
                       131.76, 1.454))
+    k = ARM_SCALE
+    up1, up2, fo1, fo2 = 0.219 * k, 0.133 * k, 0.197 * k, 0.1245 * k
     out.append(_link("upperarm_roll_link", [
-        (_cyl(0.055, 0.14, "0.07 0 0", ry), WHITE),
-        (_cyl(0.05, 0.06, "0.133 0 0", "1.5708 0 0"), GREY)], mass=2.3))
+        (_cyl(0.055, up2 + 0.01, f"{up2 / 2} 0 0", ry), WHITE),
+        (_cyl(0.05, 0.06, f"{up2} 0 0", "1.5708 0 0"), GREY)], mass=2.3))
     out.append(_joint("upperarm_roll_joint", "continuous", "shoulder_lift_link",
-                      "upperarm_roll_link", "0.219 0 0", "1 0 0", effort=76.94, velocity=1.571))
+                      "upperarm_roll_link", f"{up1} 0 0", "1 0 0", effort=76.94,
+                      velocity=1.571))
     out.append(_link("elbow_flex_link", [
         (_cyl(0.05, 0.06, "0 0 0", "1.5708 0 0"), GREY),
-        (_cyl(0.05, 0.15, "0.11 0 0", ry), WHITE)], mass=2.1))
+        (_cyl(0.05, fo1 - 0.03, f"{fo1 / 2 + 0.015} 0 0", ry), WHITE)], mass=2.1))
     out.append(_joint("elbow_flex_joint", "revolute", "upperarm_roll_link", "elbow_flex_link",
-                      "0.133 0 0", "0 1 0", -2.251, 2.251, 66.18, 1.521))
+                      f"{up2} 0 0", "0 1 0", -ELBOW_LIMIT, ELBOW_LIMIT, 66.18, 1.521))
     out.append(_link("forearm_roll_link", [
-        (_cyl(0.045, 0.10, "0.06 0 0", ry), WHITE),
-        (_cyl(0.045, 0.05, "0.1245 0 0", "1.5708 0 0"), GREY)], mass=1.6))
+        (_cyl(0.045, fo2, f"{fo2 / 2} 0 0", ry), WHITE),
+        (_cyl(0.045, 0.05, f"{fo2} 0 0", "1.5708 0 0"), GREY)], mass=1.6))
     out.append(_joint("forearm_roll_joint", "continuous", "elbow_flex_link",
-                      "forearm_roll_link", "0.197 0 0", "1 0 0", effort=29.35, velocity=1.571))
+                      "forearm_roll_link", f"{fo1} 0 0", "1 0 0", effort=29.35, velocity=1.571))
     out.append(_link("wrist_flex_link", [
         (_cyl(0.045, 0.05, "0 0 0", "1.5708 0 0"), GREY),
         (_cyl(0.042, 0.10, "0.075 0 0", ry), WHITE)], mass=1.6))
     out.append(_joint("wrist_flex_joint", "revolute", "forearm_roll_link", "wrist_flex_link",
-                      "0.1245 0 0", "0 1 0", -2.16, 2.16, 25.7, 2.268))
+                      f"{fo2} 0 0", "0 1 0", -2.16, 2.16, 25.7, 2.268))
     out.append(_link("wrist_roll_link", [
         (_cyl(0.04, 0.06, "0.03 0 0", ry), GREY)], mass=0.8))
     out.append(_joint("wrist_roll_joint", "continuous", "wrist_flex_link", "wrist_roll_link",

@@ -51,7 +51,7 @@ class FetchPhysics:
     timestep: float = 0.01
     substeps: int = 4
     solver_iterations: int = 20
-    weld_erp: float = 0.21
+    weld_erp: float = 0.225
     weld_force: float = 300.0
     finger_force: float = 60.0
     finger_open_speed: float = 1.0
@@ -136,8 +136,10 @@ class FetchEnv(gym.Env):
     # ------------------------------------------------------------------- scene
     def _build_scene(self) -> None:
         p, task, ph = self.sim.p, self.task, self.physics
+        # ``erp`` applies to joint limits and user constraints (the gripper weld); contacts
+        # keep their own ERP.
         p.setPhysicsEngineParameter(numSolverIterations=ph.solver_iterations,
-                                    deterministicOverlappingPairs=1)
+                                    deterministicOverlappingPairs=1, erp=ph.weld_erp)
         floor = p.createMultiBody(0.0, p.createCollisionShape(pybullet.GEOM_PLANE),
                                   p.createVisualShape(pybullet.GEOM_BOX,
                                                       halfExtents=[4, 4, 0.001],

@@ -23,11 +23,17 @@ import pybullet
 from bullet_envs.sim import BulletSim
 
 # Fetch arm geometry used for the reach limit (metres; see assets/fetch/build_urdf.py).
-SHOULDER_OFFSET = (-0.086875 + 0.119525 + 0.117, 0.0, 0.37743 + 0.34858 + 0.06)
+ARM_SCALE = 1.25   # upper arm and forearm length / the real Fetch's (see build_urdf.py)
+PAN_AXIS = (-0.086875 + 0.119525, 0.0)          # shoulder pan axis, from the base (x, y)
+SHOULDER_HEIGHT = 0.37743 + 0.34858 + 0.06       # shoulder lift joint height, torso down
+SHOULDER_RADIUS = 0.117                          # shoulder lift joint off the pan axis
 TORSO_TRAVEL = 0.386
-ARM_REACH = 0.219 + 0.133 + 0.197 + 0.1245      # shoulder lift -> wrist flex
+ARM_REACH = ARM_SCALE * (0.219 + 0.133 + 0.197 + 0.1245)  # shoulder lift -> wrist flex
+REACH = ARM_REACH - 0.01                         # the wrist is kept between these two
+INNER_REACH = 0.30                               # distances from the shoulder lift joint
 WRIST_TO_GRIP = 0.1385 + 0.16645 + 0.0635        # wrist flex -> grip site (pointing down)
-MIN_FORWARD = 0.30                               # grip at least this far in front of the base
+MIN_FORWARD = 0.45                               # grip at least this far in front of the base
+MAX_HEIGHT = 0.90                                # grip at most this high above the floor
 
 # Gripper pointing down: the arm's gripper_link x axis (approach) along world -z, its y
 # axis (finger slide) along world y. The simulated gripper's frame is world-aligned.
@@ -36,6 +42,8 @@ IDENTITY = (0.0, 0.0, 0.0, 1.0)
 
 # A Fetch-like rest posture for the null-space IK: torso down, elbow up, wrist down.
 _REST_ARM = (0.0, 0.0, -0.6, 0.0, 1.6, 0.0, 0.6, 0.0)
+_ROLL_LIMITS = {"upperarm_roll_joint": (-1.2, 1.2), "forearm_roll_joint": (-1.2, 1.2),
+                "wrist_roll_joint": (-math.pi, math.pi)}
 
 
 class FetchRobot:
@@ -54,6 +62,8 @@ class FetchRobot:
     """
 
     FINGER_MAX = 0.05
+    IK_ROUNDS = 20
+    FINGER_GAIN = 0.5
 
     def __init__(self, sim: BulletSim, base_pos: Sequence[float], grip_pos: Sequence[float],
                  block_gripper: bool, move_scale: float = 0.05, weld_erp: float = 0.2,
@@ -88,9 +98,9 @@ class FetchRobot:
 
         # Shoulder segment (over the torso travel) for the reach limit.
         bx, by, bz = self.base_pos
-        self._shoulder = (bx + SHOULDER_OFFSET[0], by + SHOULDER_OFFSET[1],
-                          bz + SHOULDER_OFFSET[2])
+        self._shoulder = (bx + PAN_AXIS[0], by + PAN_AXIS[1], bz + SHOULDER_HEIGHT)
         self._min_x = bx + MIN_FORWARD
+        self._max_z = bz + MAX_HEIGHT
 
         # Bound calls (the step is the hot path).
         self._change_constraint = pybullet.changeConstraint
@@ -120,25 +130,31 @@ class FetchRobot:
         motor, body, cid = self._motor, self.body, self.cid
         force = self.finger_force * (4.0 if self.block_gripper else 1.0)
         motor(body, 0, pybullet.POSITION_CONTROL, targetPosition=right, force=force,
-              maxVelocity=speed, physicsClientId=cid)
+              maxVelocity=speed, positionGain=self.FINGER_GAIN, physicsClientId=cid)
         motor(body, 1, pybullet.POSITION_CONTROL, targetPosition=left, force=force,
-              maxVelocity=speed, physicsClientId=cid)
+              maxVelocity=speed, positionGain=self.FINGER_GAIN, physicsClientId=cid)
 
     def clip_to_reach(self, x: float, y: float, z: float) -> Tuple[float, float, float]:
         """Clip a grip-site target (metres) to what the Fetch arm can reach with the gripper
-        pointing down: the wrist (``WRIST_TO_GRIP`` above the grip) within ``ARM_REACH`` of
-        the shoulder (which the torso lifts by up to ``TORSO_TRAVEL``), and the grip at
-        least ``MIN_FORWARD`` in front of the base."""
+        pointing down: the wrist (``WRIST_TO_GRIP`` above the grip) between ``INNER_REACH``
+        and ``REACH`` from the shoulder-lift joint (``SHOULDER_RADIUS`` from the pan axis towards the wrist,
+        raised by the torso by up to ``TORSO_TRAVEL``), the grip at least ``MIN_FORWARD``
+        in front of the base and at most ``MAX_HEIGHT`` above the floor."""
         if x < self._min_x:
             x = self._min_x
-        sx, sy, sz = self._shoulder
+        if z > self._max_z:
+            z = self._max_z
+        px, py, sz = self._shoulder
         wz = z + WRIST_TO_GRIP
         cz = min(max(wz, sz), sz + TORSO_TRAVEL)   # nearest shoulder height
-        dx, dy, dz = x - sx, y - sy, wz - cz
-        d2 = dx * dx + dy * dy + dz * dz
-        if d2 > ARM_REACH * ARM_REACH:
-            s = ARM_REACH / math.sqrt(d2)
-            x, y, z = sx + dx * s, sy + dy * s, cz + dz * s - WRIST_TO_GRIP
+        hx, hy = x - px, y - py
+        h = math.sqrt(hx * hx + hy * hy)
+        r, dz = h - SHOULDER_RADIUS, wz - cz
+        d2 = r * r + dz * dz
+        if d2 > REACH * REACH or d2 < INNER_REACH * INNER_REACH:
+            s = (REACH if d2 > REACH * REACH else INNER_REACH) / math.sqrt(d2)
+            hs = (SHOULDER_RADIUS + r * s) / h
+            x, y, z = px + hx * hs, py + hy * hs, cz + dz * s - WRIST_TO_GRIP
         return x, y, z
 
     def apply_action(self, grip_pos: Sequence[float], ax: float, ay: float, az: float,
@@ -189,8 +205,8 @@ class FetchRobot:
             if info[2] != pybullet.JOINT_FIXED:
                 self._arm_movable.append(j)
                 lo, hi = info[8], info[9]
-                if hi < lo:  # continuous joints
-                    lo, hi = -math.pi, math.pi
+                if hi < lo:  # continuous roll joints: keep the IK near an elbow-up posture
+                    lo, hi = _ROLL_LIMITS.get(name, (-math.pi, math.pi))
                 lower.append(lo)
                 upper.append(hi)
                 ranges.append(hi - lo)
@@ -212,18 +228,27 @@ class FetchRobot:
             self._load_arm()
         pos, _, fingers, _ = self.read()
         lower, upper, ranges, rest = self._ik_limits
+        # Start from the rest posture each time, so that the drawn arm is a function of
+        # the gripper position alone (renders do not depend on the render history).
+        for j, v in zip(self._arm_movable, rest):
+            p.resetJointState(self.arm, j, v)
         err = float("inf")
-        for _ in range(3):
-            q = p.calculateInverseKinematics(
-                self.arm, self._arm_grip_link, pos, ARM_GRIPPER_DOWN, lowerLimits=lower,
-                upperLimits=upper, jointRanges=ranges, restPoses=rest, maxNumIterations=200,
-                residualThreshold=1e-5)
-            for j, v in zip(self._arm_movable, q):
-                p.resetJointState(self.arm, j, v)
-            p.resetJointState(self.arm, self._arm_r, fingers[0])
-            p.resetJointState(self.arm, self._arm_l, fingers[1])
-            got = p.getLinkState(self.arm, self._arm_grip_link, computeForwardKinematics=True)[4]
-            err = float(np.linalg.norm(np.subtract(got, pos)))
-            if err < 1e-3:
+        for k in range(self.IK_ROUNDS):
+            if k < 3:  # posture-keeping (null-space) rounds, then plain damped least squares
+                q = p.calculateInverseKinematics(
+                    self.arm, self._arm_grip_link, pos, ARM_GRIPPER_DOWN, lowerLimits=lower,
+                    upperLimits=upper, jointRanges=ranges, restPoses=rest,
+                    maxNumIterations=100, residualThreshold=1e-6)
+            else:
+                q = p.calculateInverseKinematics(
+                    self.arm, self._arm_grip_link, pos, ARM_GRIPPER_DOWN,
+                    maxNumIterations=100, residualThreshold=1e-6)
+            for j, v, lo, hi in zip(self._arm_movable, q, lower, upper):
+                p.resetJointState(self.arm, j, min(max(v, lo), hi))
+            got = p.getLinkState(self.arm, self._arm_grip_link, computeForwardKinematics=True)
+            err = math.dist(got[4], pos)
+            if err < 2e-4:
                 break
+        p.resetJointState(self.arm, self._arm_r, fingers[0])
+        p.resetJointState(self.arm, self._arm_l, fingers[1])
         return err
