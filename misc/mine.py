@@ -89,6 +89,9 @@ def within_permutations(batch: int, length: int, generator: Optional[torch.Gener
     if length < 2:
         raise ValueError(f"a permutation of time needs at least 2 steps, got length {length}")
     gen_device = generator.device if generator is not None else torch.device("cpu")
+    if length == 2:  # the only non-identity permutation; redrawing would take ~log2(batch) rounds
+        perm = torch.tensor([1, 0], device=gen_device).expand(batch, 2).clone()
+        return perm.to(device) if device is not None else perm
     ident = torch.arange(length, device=gen_device)
     perm = torch.argsort(torch.rand(batch, length, generator=generator, device=gen_device), dim=1)
     bad = (perm == ident).all(dim=1)

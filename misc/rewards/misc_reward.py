@@ -60,8 +60,10 @@ class MISCReward(IntrinsicReward):
         seed: seeds the network initialisation and the permutation generator (the
             global torch RNG is left untouched).
         activation: hidden activation of the statistics networks.
-        chunk_size: :meth:`reward` processes at most this many transitions at a time
-            (bounds peak memory for very large batches).
+        chunk_size: :meth:`reward` processes at most this many transitions at a time.
+            Default (``None``): 2048 on CPU, where activations that stay in cache were 5-15x
+            faster than 65536-row chunks in benchmarks/reward_throughput.py, and 262144 on
+            GPU. Also bounds peak memory for very large batches.
     """
 
     def __init__(self, objective: Objective, alpha: float = 5000.0,
@@ -69,7 +71,7 @@ class MISCReward(IntrinsicReward):
                  hidden: Sequence[int] = (128,), lr: float = 1e-3,
                  bias_correction: bool = False, ema_rate: float = 0.01,
                  device="cpu", seed: int = 0, activation: str = "relu",
-                 chunk_size: int = 65536):
+                 chunk_size: Optional[int] = None):
         if not isinstance(objective, Objective):
             raise TypeError(f"objective must be a misc.objective.Objective, got "
                             f"{type(objective).__name__} (use Objective.parse(spec, layout))")
@@ -83,6 +85,9 @@ class MISCReward(IntrinsicReward):
             raise ValueError(f"ema_rate must be in (0, 1], got {ema_rate}")
         if float(lr) <= 0:
             raise ValueError(f"lr must be positive, got {lr}")
+        self.device = torch.device(device)
+        if chunk_size is None:
+            chunk_size = 2048 if self.device.type == "cpu" else 1 << 18
         if int(chunk_size) <= 0:
             raise ValueError(f"chunk_size must be positive, got {chunk_size}")
         self.objective = objective
@@ -92,7 +97,6 @@ class MISCReward(IntrinsicReward):
         self.lr = float(lr)
         self.bias_correction = bool(bias_correction)
         self.ema_rate = float(ema_rate)
-        self.device = torch.device(device)
         self.seed = int(seed)
         self.activation = activation
         self.chunk_size = int(chunk_size)
@@ -300,7 +304,7 @@ class MISCReward(IntrinsicReward):
             **self._sizes(),
             "alpha": self.alpha, "clip": None if self.clip is None else list(self.clip),
             "lr": self.lr, "bias_correction": self.bias_correction, "ema_rate": self.ema_rate,
-            "seed": self.seed, "chunk_size": self.chunk_size,
+            "seed": self.seed,
             "nets": [net.state_dict() for net in self.nets],
             "optimizer": self.optimizer.state_dict(),
             "ema": self._ema.detach().cpu().clone(),
@@ -377,7 +381,7 @@ class MISCReward(IntrinsicReward):
         kwargs = dict(alpha=state["alpha"], clip=state["clip"], hidden=tuple(state["hidden"]),
                       lr=state["lr"], bias_correction=state["bias_correction"],
                       ema_rate=state["ema_rate"], seed=state["seed"],
-                      activation=state["activation"], chunk_size=state["chunk_size"])
+                      activation=state["activation"])
         kwargs.update(overrides)
         est = cls(objective, **kwargs)
         try:
