@@ -253,3 +253,24 @@ def test_misc_p_probabilities_follow_buffer_contents():
     ids = sorted(int(buf.observations[s, e, 0]) for s, e in zip(starts, envs))
     assert ids == [1003, 1004, 1005]
     assert np.allclose(np.sort(probs), [0, 1 / 3, 2 / 3])
+
+
+def test_discard_unfinished_episodes_after_a_reset_mid_episode():
+    buf = IntrinsicReplayBuffer(100, OBS, ACT, device="cpu")
+    fill(buf, [[5]], 8)                      # one episode + 3 steps of the next
+    buf.discard_unfinished_episodes()        # e.g. resumed from a saved buffer: env reset
+    fill(buf, [[5]], 5)                      # a fresh full episode (ids restart at 1000)
+    traj, _ = buf.sample_episodes(50)
+    assert buf.n_complete_episodes() == 2 and traj.shape == (50, 6, 3)
+    assert np.all(traj[:, :, 1] == np.arange(6))   # no episode glued from two pieces
+
+
+def test_priority_buffer_pickle_and_reattach():
+    buf, _ = _priority_buffer([0.0, 1.0, 2.0], 3)
+    clone = pickle.loads(pickle.dumps(buf))
+    assert clone.priority_reward is None and np.allclose(clone.episode_probabilities()[2], [0, 1 / 3, 2 / 3])
+    with pytest.raises(TypeError):
+        clone.set_priority_reward(ConstantReward())
+    clone.set_priority_reward(IdPriority({1000 + i: 5.0 for i in range(10)}))
+    fill(clone, [[5]], 5)                    # a new episode gets a priority at store time
+    assert clone.n_complete_episodes() == 4

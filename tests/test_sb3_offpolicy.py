@@ -140,13 +140,13 @@ def test_constant_intrinsic_raises_learned_q_by_one_over_one_minus_gamma(algo):
                                      gamma=0.5, tau=0.2, learning_rate=3e-3,
                                      **{**SMALL, "batch_size": 64}, seed=3)
         collect(model, 200)
-        model.train(gradient_steps=400, batch_size=64)
+        model.train(gradient_steps=200, batch_size=64)
         obs = th.as_tensor(model.replay_buffer.observations[:200, 0])
         act = th.as_tensor(model.replay_buffer.actions[:200, 0])
         with th.no_grad():
             q[w_mi] = model.critic(obs, act)[0].mean().item()
     diff = q[1.0] - q[0.0]
-    assert 1.6 < diff < 2.4, q
+    assert 1.8 < diff < 2.2, q
 
 
 # -- HER and VecNormalize ----------------------------------------------------------------------
@@ -286,7 +286,9 @@ def test_make_offpolicy_model_paper_presets():
     assert m.train_freq.frequency == 2 and m.train_freq.unit.value == "episode"
 
     m = make_offpolicy_model("ddpg", venv(n=2), **{**PAPER_DDPG, "buffer_size": 1000})
-    assert m.train_freq.frequency == 2 * HORIZON and m.train_freq.unit.value == "step"
+    assert m.train_freq.frequency == HORIZON and m.train_freq.unit.value == "step"   # 2 episodes in all
+    m = make_offpolicy_model("ddpg", venv(n=4), **{**PAPER_DDPG, "buffer_size": 1000, "train_freq": [3, "episode"]})
+    assert m.train_freq.frequency == HORIZON and m.train_freq.unit.value == "step"   # lists (YAML) work too
 
     s = make_offpolicy_model("sac", venv("TestTinyFlat-v0"), **{**PAPER_SAC, "buffer_size": 1000})
     assert isinstance(s, MISCSAC) and isinstance(s.replay_buffer, IntrinsicReplayBuffer)
@@ -335,10 +337,11 @@ def test_save_load_requires_the_estimator_back(tmp_path):
 
     est = ConstantReward(2.0)
     loaded = MISCDDPG.load(tmp_path / "m.zip", env=venv(), intrinsic=est)
-    loaded.load_replay_buffer(tmp_path / "rb.pkl")
-    assert loaded.replay_buffer.intrinsic is None        # the pickle holds no estimator ...
+    loaded.load_replay_buffer(tmp_path / "rb.pkl")       # the pickle holds no estimator ...
+    assert loaded.replay_buffer.intrinsic is est           # ... the loader re-attaches it
+    loaded.replay_buffer.intrinsic = None                  # and train() does it too
     loaded.set_logger(model.logger)
-    loaded.train(gradient_steps=1, batch_size=8)          # ... train() re-attaches it
+    loaded.train(gradient_steps=1, batch_size=8)
     assert loaded.replay_buffer.intrinsic is est
     r = loaded.replay_buffer.sample(16).rewards
     task = r - 2.0
@@ -394,3 +397,47 @@ def test_fetch_push_integration(her):
     traj, acts = model.replay_buffer.sample_episodes(4)
     assert traj.shape == (4, 51, 25) and acts.shape == (4, 50, 4)
     assert th.allclose(model.replay_buffer.sample(32, env=v).rewards, th.ones(32, 1))
+
+
+def test_priority_estimator_reattached_after_loading_buffer(tmp_path):
+    model = make_offpolicy_model("ddpg", venv(), priority_reward=TablePriority(), **{**SMALL, "learning_starts": 10})
+    model.learn(23)                                    # ends mid-episode
+    model.save(tmp_path / "m.zip")
+    model.save_replay_buffer(tmp_path / "rb.pkl")
+    with pytest.raises(ValueError, match="priority_reward"):
+        MISCDDPG.load(tmp_path / "m.zip", env=venv())
+    prio = TablePriority()
+    loaded = MISCDDPG.load(tmp_path / "m.zip", env=venv(), priority_reward=prio)
+    loaded.load_replay_buffer(tmp_path / "rb.pkl")
+    assert loaded.replay_buffer.priority_reward is prio
+    loaded.learn(20, reset_num_timesteps=False)        # collection resumes after an env reset
+    rb = loaded.replay_buffer
+    starts, envs = rb._episode_starts()
+    assert np.all(rb.ep_length[starts, envs] == HORIZON) and rb.n_complete_episodes() == 8
+
+
+def test_with_the_real_misc_reward():
+    """MISCReward on the tiny env: trained by train(), its reward is what the buffer adds,
+    and it gives MISC-p priorities of stored episodes."""
+    from misc.objective import Objective
+    from misc.rewards.misc_reward import MISCReward
+
+    est = MISCReward(Objective.parse("grip_pos:object_pos", TinyGoalEnv.obs_layout), alpha=50.0)
+    model = collect(make_offpolicy_model("ddpg", venv(), intrinsic=est, w_task=0.0, **SMALL), 40)
+    model.train(gradient_steps=3, batch_size=16)
+    assert est.n_updates == 3
+    buf = model.replay_buffer
+    np.random.seed(5)
+    s = buf.sample(32)
+    np.random.seed(5)
+    inds = np.random.randint(0, buf.size(), size=32)
+    env_inds = np.random.randint(0, 1, size=32)
+    want = est.reward(buf.observations["observation"][inds, env_inds],
+                      buf.next_observations["observation"][inds, env_inds])
+    assert np.allclose(s.rewards.numpy()[:, 0], want, atol=1e-6)
+    assert "misc/mi_estimate" in model.logger.name_to_value
+
+    pmodel = make_offpolicy_model("ddpg", venv(), priority_reward=est.freeze(), **SMALL)
+    collect(pmodel, 20)
+    assert pmodel.replay_buffer.n_complete_episodes() == 4
+    assert np.all(pmodel.replay_buffer.ep_priority >= 0)

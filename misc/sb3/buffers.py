@@ -180,6 +180,12 @@ class _IntrinsicMixin:
         self._current_ep_start[e] = self.pos
         self._on_episode_complete(start, end - start, e)
 
+    def discard_unfinished_episodes(self) -> None:
+        """Forget the episodes in progress: their stored transitions stay sampleable as
+        transitions but never form an episode. Use when the envs are reset mid-episode,
+        e.g. after loading a saved buffer (HER buffers use SB3's truncate_last_trajectory)."""
+        self._current_ep_start[:] = self.pos
+
     def _on_episode_complete(self, start: int, length: int, env_idx: int) -> None:
         pass
 
@@ -393,7 +399,10 @@ class _EpisodePriorityMixin:
         self._probs_cache: Optional[Tuple[np.ndarray, np.ndarray, np.ndarray]] = None
 
     def set_priority_reward(self, priority_reward) -> None:
-        self._init_priority(priority_reward, self.rank_mode)
+        """(Re)attach the priority estimator, e.g. after unpickling; stored priorities stay."""
+        if priority_reward is None or not callable(getattr(priority_reward, "episode_priority", None)):
+            raise TypeError(f"priority_reward needs episode_priority(traj, acts), got {type(priority_reward).__name__}")
+        self.priority_reward = priority_reward
 
     def _on_episode_complete(self, start: int, length: int, env_idx: int) -> None:
         traj, acts = self._episode_arrays(np.array([start]), np.array([env_idx]), length)

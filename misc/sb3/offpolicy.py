@@ -42,6 +42,7 @@ from stable_baselines3 import SAC, TD3
 from stable_baselines3.common.noise import NormalActionNoise
 from stable_baselines3.common.utils import polyak_update
 from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
 from torch.nn import functional as F
 
 from misc.rewards.base import IntrinsicReward
@@ -143,6 +144,17 @@ class _MISCMixin:
         self.intrinsic = intrinsic
         if self.replay_buffer is not None and hasattr(self.replay_buffer, "set_intrinsic"):
             self.replay_buffer.set_intrinsic(intrinsic)
+
+    def load_replay_buffer(self, path, truncate_last_traj: bool = True) -> None:
+        """SB3's loader, then re-attach the estimators (a pickled buffer holds none)."""
+        super().load_replay_buffer(path, truncate_last_traj)
+        rb = self.replay_buffer
+        if truncate_last_traj and hasattr(rb, "discard_unfinished_episodes") and not isinstance(rb, HerReplayBuffer):
+            rb.discard_unfinished_episodes()  # the env is reset when learning resumes
+        if hasattr(rb, "set_intrinsic"):
+            rb.set_intrinsic(self.intrinsic)
+        if hasattr(rb, "set_priority_reward") and self.priority_reward is not None:
+            rb.set_priority_reward(self.priority_reward)
 
     def _check_intrinsic(self) -> None:
         if getattr(self, "_needs_intrinsic", False) and self.intrinsic is None:
@@ -353,9 +365,12 @@ def make_offpolicy_model(algo: str, env, *, intrinsic: Optional[IntrinsicReward]
         ``net_arch`` (-> policy_kwargs), ``noise`` (std of Gaussian action noise in [-1, 1]
         units; DDPG/TD3), ``action_l2``, ``random_eps`` (DDPG/TD3), ``mi_updates_per_step``,
         ``mi_batch_episodes``, ``obs_key`` (default: ``env.unwrapped.obs_key``),
-        ``her_kwargs`` (n_sampled_goal, goal_selection_strategy, ...), ``rank_mode`` (MISC-p).
+        ``her_kwargs`` (n_sampled_goal, goal_selection_strategy, ...), ``rank_mode`` (MISC-p),
+        ``policy`` (default MultiInputPolicy / MlpPolicy).
         ``train_freq=(k, "episode")`` with several envs (SB3 refuses episodic training
-        there) becomes ``(k * max_episode_steps, "step")``: k episodes per env.
+        there) becomes ``(ceil(k / n_envs) * max_episode_steps, "step")``: about k
+        episodes in all between two training rounds, as in the original (2 episodes per
+        worker of 2 envs, then 40 gradient steps).
     """
     name = str(algo).lower()
     if name not in ALGOS:
@@ -416,8 +431,10 @@ def make_offpolicy_model(algo: str, env, *, intrinsic: Optional[IntrinsicReward]
         if steps is None:
             raise ValueError("train_freq in episodes needs max_episode_steps with several envs; "
                              "give train_freq=(n, 'step')")
-        kw["train_freq"] = (int(train_freq[0]) * steps, "step")
+        per_env = -(-int(train_freq[0]) // n_envs)  # ceil: k episodes in all, spread over the envs
+        kw["train_freq"] = (per_env * steps, "step")
 
-    return cls("MultiInputPolicy" if is_dict else "MlpPolicy", env, intrinsic=intrinsic,
+    policy = kw.pop("policy", None) or ("MultiInputPolicy" if is_dict else "MlpPolicy")
+    return cls(policy, env, intrinsic=intrinsic,
                priority_reward=priority_reward, replay_buffer_class=rb_class, replay_buffer_kwargs=rb_kwargs,
                policy_kwargs=policy_kwargs or None, seed=seed, tensorboard_log=tensorboard_log, **kw)
