@@ -1,0 +1,132 @@
+<?xml version="1.0"?>
+<!-- Pioneer 2DX-like differential-drive robot for the PlayGround env.
+     Numbers from /work/shared/spec/playground.md (SocialBot's pioneer2dx model):
+     chassis box 0.445 x 0.277 x 0.17 m, 5.67 kg, centre 0.16 m above the ground;
+     two driven wheels r 0.11 m, width 0.05 m, 1.5 kg, at x = +0.1, y = +-0.17, axle 0.11 m
+     above the ground; a frictionless caster sphere r 0.04 at x = -0.2 (part of the chassis
+     body, so the total mass is 8.67 kg); wheel torque limit 1 N m; a forward camera at
+     (0.25, 0, 0.20) in the chassis frame (the env renders it with a 120 deg FOV).
+     The base link frame is the chassis centre: x forward, y left, z up. -->
+<robot name="pioneer2dx">
+  <material name="chassis_red"><color rgba="0.75 0.12 0.10 1"/></material>
+  <material name="tyre_black"><color rgba="0.08 0.08 0.08 1"/></material>
+  <material name="caster_grey"><color rgba="0.55 0.55 0.55 1"/></material>
+  <material name="camera_black"><color rgba="0.15 0.15 0.2 1"/></material>
+
+  <link name="chassis">
+    <inertial>
+      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <mass value="5.67"/>
+      <!-- solid box: I = m (b^2 + c^2) / 12 -->
+      <inertia ixx="0.049911" ixy="0" ixz="0" iyy="0.107222" iyz="0" izz="0.129816"/>
+    </inertial>
+    <visual>
+      <geometry><box size="0.445 0.277 0.17"/></geometry>
+      <material name="chassis_red"/>
+    </visual>
+    <collision>
+      <geometry><box size="0.445 0.277 0.17"/></geometry>
+    </collision>
+    <!-- caster: sphere centre 0.04 above the ground (0.16 - 0.12) -->
+    <visual>
+      <origin xyz="-0.2 0 -0.12"/>
+      <geometry><sphere radius="0.04"/></geometry>
+      <material name="caster_grey"/>
+    </visual>
+    <collision>
+      <origin xyz="-0.2 0 -0.12"/>
+      <geometry><sphere radius="0.04"/></geometry>
+    </collision>
+    <!-- camera housing (visual only, so the overview video shows where the camera is) -->
+    <visual>
+      <origin xyz="0.235 0 0.20"/>
+      <geometry><box size="0.03 0.06 0.04"/></geometry>
+      <material name="camera_black"/>
+    </visual>
+    <!-- the chassis and caster are frictionless (the caster must be); the wheels grip -->
+    <contact>
+      <lateral_friction value="0.0"/>
+      <rolling_friction value="0.0"/>
+      <spinning_friction value="0.0"/>
+    </contact>
+  </link>
+
+  <link name="left_wheel">
+    <inertial>
+      <mass value="1.5"/>
+      <!-- solid cylinder along y: Iyy = m r^2 / 2, Ixx = Izz = m (3 r^2 + h^2) / 12 -->
+      <inertia ixx="0.004850" ixy="0" ixz="0" iyy="0.009075" iyz="0" izz="0.004850"/>
+    </inertial>
+    <visual>
+      <origin rpy="1.5707963 0 0"/>
+      <geometry><cylinder radius="0.11" length="0.05"/></geometry>
+      <material name="tyre_black"/>
+    </visual>
+    <!-- collision: a sphere of the wheel radius. On flat ground it touches at the same single
+         point as the tyre, but sphere contacts are analytic and smooth, whereas Bullet's
+         cylinder-box contacts jitter and make the robot veer (measured). -->
+    <collision>
+      <geometry><sphere radius="0.11"/></geometry>
+    </collision>
+    <contact>
+      <lateral_friction value="1.0"/>
+      <rolling_friction value="0.0"/>
+      <spinning_friction value="0.0"/>
+    </contact>
+  </link>
+
+  <link name="right_wheel">
+    <inertial>
+      <mass value="1.5"/>
+      <inertia ixx="0.004850" ixy="0" ixz="0" iyy="0.009075" iyz="0" izz="0.004850"/>
+    </inertial>
+    <visual>
+      <origin rpy="1.5707963 0 0"/>
+      <geometry><cylinder radius="0.11" length="0.05"/></geometry>
+      <material name="tyre_black"/>
+    </visual>
+    <!-- collision: a sphere of the wheel radius. On flat ground it touches at the same single
+         point as the tyre, but sphere contacts are analytic and smooth, whereas Bullet's
+         cylinder-box contacts jitter and make the robot veer (measured). -->
+    <collision>
+      <geometry><sphere radius="0.11"/></geometry>
+    </collision>
+    <contact>
+      <lateral_friction value="1.0"/>
+      <rolling_friction value="0.0"/>
+      <spinning_friction value="0.0"/>
+    </contact>
+  </link>
+
+  <!-- camera mount: optical axis along the chassis +x, image up = chassis +z. The env reads
+       this joint's origin and renders a 120 deg (horizontal) field of view from it. The link
+       is merged into the chassis at load time (URDF_MERGE_FIXED_LINKS), so it costs no
+       simulation work and adds no mass. -->
+  <link name="camera_link">
+    <inertial><mass value="0"/><inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/></inertial>
+  </link>
+  <joint name="camera_joint" type="fixed">
+    <parent link="chassis"/>
+    <child link="camera_link"/>
+    <origin xyz="0.25 0 0.20"/>
+  </joint>
+
+  <!-- positive joint velocity (about +y) rolls the wheel forward (+x) -->
+  <joint name="left_wheel_joint" type="continuous">
+    <parent link="chassis"/>
+    <child link="left_wheel"/>
+    <origin xyz="0.1 0.17 -0.05"/>
+    <axis xyz="0 1 0"/>
+    <limit effort="1.0" velocity="100.0"/>
+    <dynamics damping="0.0" friction="0.0"/>
+  </joint>
+
+  <joint name="right_wheel_joint" type="continuous">
+    <parent link="chassis"/>
+    <child link="right_wheel"/>
+    <origin xyz="0.1 -0.17 -0.05"/>
+    <axis xyz="0 1 0"/>
+    <limit effort="1.0" velocity="100.0"/>
+    <dynamics damping="0.0" friction="0.0"/>
+  </joint>
+</robot>

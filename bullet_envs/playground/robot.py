@@ -1,0 +1,206 @@
+"""The Pioneer 2DX-like differential-drive robot of the PlayGround.
+
+The robot is ``assets/playground/pioneer2dx.urdf``: a chassis box, two driven wheels and a
+frictionless caster (numbers in ``/work/shared/spec/playground.md``). Wheel control is
+applied *every physics sub-step* without a Python loop: PyBullet's built-in
+``pdControlPlugin`` evaluates ``torque = clip(kp (q* - q) + kd (qdot* - qdot), +-F)`` inside
+each ``stepSimulation``. With ``kp = 0, kd = 1, F = 1 N m`` that is exactly the original's
+P controller ``clip(1.0 (target - omega), +-1)``; raw torque control ``a * 1 N m`` uses the
+same formula driven into saturation (``qdot* = +-1e9, F = |a|``), which yields exactly
+``a`` N m. Both match a per-sub-step Python loop bit for bit (tested); the Python loop is
+kept as a fallback when the plugin does not load.
+"""
+from __future__ import annotations
+
+import functools
+import math
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from typing import Tuple
+
+import numpy as np
+import pybullet
+
+from bullet_envs.assets import asset_path
+from bullet_envs.playground.quiet import quiet_stdout
+
+
+@dataclass(frozen=True)
+class RobotConstants:
+    """Pioneer 2DX numbers (metres, kilograms, seconds, radians)."""
+
+    urdf: str = "playground/pioneer2dx.urdf"
+    spawn_pos: Tuple[float, float, float] = (0.0, 0.0, 0.16)  # chassis centre, yaw 0
+    wheel_radius: float = 0.11
+    track: float = 0.34              # distance between the wheels
+    torque_limit: float = 1.0        # N m per wheel
+    max_wheel_speed: float = 30.0    # rad/s per unit action (velocity control)
+    p_gain: float = 1.0              # N m per (rad/s), the original's P controller
+    camera_fov_deg: float = 120.0    # horizontal field of view of the robot camera
+    camera_near: float = 0.02
+    camera_far: float = 16.0
+    footprint: float = 0.3           # radius of a circle that holds chassis and wheels
+
+
+ROBOT = RobotConstants()
+CONTROLS = ("velocity", "torque")
+_SATURATE = 1e9  # target velocity that drives the PD formula into its torque clip
+
+
+@functools.lru_cache(maxsize=None)
+def _camera_mount(urdf_file: str) -> Tuple[float, float, float]:
+    """The ``camera_joint`` origin (x, y, z in the chassis frame) read from the URDF."""
+    root = ET.parse(urdf_file).getroot()
+    for joint in root.iter("joint"):
+        if joint.get("name") == "camera_joint":
+            origin = joint.find("origin")
+            x, y, z = (float(v) for v in origin.get("xyz").split())
+            return x, y, z
+    raise ValueError(f"{urdf_file} has no camera_joint")
+
+
+PD_SET = 1  # pdControlPlugin command: set (or replace) the controller of one joint
+
+
+def load_pd_plugin(client: int) -> int:
+    """Load PyBullet's pdControlPlugin into ``client``; its id, or -1 when unavailable."""
+    try:
+        return pybullet.loadPlugin("pdControlPlugin", physicsClientId=client)
+    except pybullet.error:  # pragma: no cover - every pip build has it statically
+        return -1
+
+
+class Pioneer:
+    """Loads the robot into a PyBullet client and drives its wheels.
+
+    Args:
+        client: PyBullet physics client id.
+        control: "velocity" (target ``30 a`` rad/s through the torque-limited P controller)
+            or "torque" (``a * 1`` N m).
+        plugin: id of the client's pdControlPlugin (:func:`load_pd_plugin`) to evaluate the
+            controller inside PyBullet's sub-steps (fast); -1 uses a Python loop over
+            sub-steps (the reference implementation, slower).
+    """
+
+    def __init__(self, client: int, control: str = "velocity", plugin: int = -1):
+        if control not in CONTROLS:
+            raise ValueError(f"unknown control {control!r}; choose one of {CONTROLS}")
+        self.client = cid = client
+        self.control = control
+        urdf = asset_path(ROBOT.urdf)
+        with quiet_stdout():
+            self.body = pybullet.loadURDF(
+                urdf, list(ROBOT.spawn_pos), [0, 0, 0, 1],
+                flags=pybullet.URDF_MERGE_FIXED_LINKS | pybullet.URDF_USE_INERTIA_FROM_FILE,
+                physicsClientId=cid)
+        names = {pybullet.getJointInfo(self.body, j, physicsClientId=cid)[1].decode(): j
+                 for j in range(pybullet.getNumJoints(self.body, physicsClientId=cid))}
+        self.wheels = [names["left_wheel_joint"], names["right_wheel_joint"]]
+        self.camera_mount = _camera_mount(urdf)
+        for link in [-1] + self.wheels:  # no artificial damping: the controller does it all
+            pybullet.changeDynamics(self.body, link, linearDamping=0.0, angularDamping=0.0,
+                                    physicsClientId=cid)
+        # Disable PyBullet's default velocity motors (they would brake the wheels).
+        pybullet.setJointMotorControlArray(self.body, self.wheels, pybullet.VELOCITY_CONTROL,
+                                           forces=[0.0, 0.0], physicsClientId=cid)
+        self.plugin = plugin
+        self.use_plugin = plugin >= 0
+        if self.use_plugin:  # let the plugin see the bodies of this (re)built world
+            pybullet.executePluginCommand(plugin, "", physicsClientId=cid)
+        # hoisted call arguments of the hot path: [set, body, joint] per wheel
+        self._plugin_ints = [[PD_SET, self.body, j] for j in self.wheels]
+        self._target = [0.0, 0.0]
+        self._force = [0.0, 0.0]
+        self._py_torque = [0.0, 0.0]
+        self.apply_action(np.zeros(2))
+
+    # --------------------------------------------------------------- control
+    def apply_action(self, action: np.ndarray) -> None:
+        """Set the wheel command for the next env step. ``action``: (2,) in [-1, 1],
+        [left, right], already validated and clipped."""
+        left, right = float(action[0]), float(action[1])
+        lim = ROBOT.torque_limit
+        if self.control == "velocity":
+            s = ROBOT.max_wheel_speed
+            self._target[0], self._target[1] = s * left, s * right
+            self._force[0] = self._force[1] = lim
+        else:
+            self._target[0] = math.copysign(_SATURATE, left)
+            self._target[1] = math.copysign(_SATURATE, right)
+            self._force[0], self._force[1] = abs(left) * lim, abs(right) * lim
+        if self.use_plugin:
+            gain = ROBOT.p_gain if self.control == "velocity" else 1.0
+            for i in range(2):  # floats: desired q, desired qdot, kd, kp, max force
+                pybullet.executePluginCommand(
+                    self.plugin, "", self._plugin_ints[i],
+                    [0.0, self._target[i], gain, 0.0, self._force[i]],
+                    physicsClientId=self.client)
+        else:
+            self._py_action = (left, right)
+
+    def step_physics(self, substeps: int) -> None:
+        """Run ``substeps`` physics steps with the current wheel command."""
+        cid, step = self.client, pybullet.stepSimulation
+        if self.use_plugin:
+            for _ in range(substeps):
+                step(physicsClientId=cid)
+            return
+        tau = self._py_torque
+        for _ in range(substeps):  # reference path: the controller in Python
+            if self.control == "velocity":
+                states = pybullet.getJointStates(self.body, self.wheels, physicsClientId=cid)
+                for i in range(2):
+                    err = self._target[i] - states[i][1]
+                    tau[i] = min(max(ROBOT.p_gain * err, -self._force[i]), self._force[i])
+            else:
+                tau[0] = self._py_action[0] * ROBOT.torque_limit
+                tau[1] = self._py_action[1] * ROBOT.torque_limit
+            pybullet.setJointMotorControlArray(self.body, self.wheels, pybullet.TORQUE_CONTROL,
+                                               forces=tau, physicsClientId=cid)
+            step(physicsClientId=cid)
+
+    # ----------------------------------------------------------------- state
+    def reset(self) -> None:
+        """Back to the origin, yaw 0, at rest; wheel angles 0; zero command."""
+        cid = self.client
+        pybullet.resetBasePositionAndOrientation(self.body, list(ROBOT.spawn_pos), [0, 0, 0, 1],
+                                                 physicsClientId=cid)
+        pybullet.resetBaseVelocity(self.body, [0, 0, 0], [0, 0, 0], physicsClientId=cid)
+        for j in self.wheels:
+            pybullet.resetJointState(self.body, j, 0.0, 0.0, physicsClientId=cid)
+        self.apply_action(np.zeros(2))
+
+    def stop(self) -> None:
+        """Zero the chassis and wheel velocities (pose and wheel angles unchanged)."""
+        cid = self.client
+        pybullet.resetBaseVelocity(self.body, [0, 0, 0], [0, 0, 0], physicsClientId=cid)
+        for j, (q, _, _, _) in zip(self.wheels, pybullet.getJointStates(
+                self.body, self.wheels, physicsClientId=cid)):
+            pybullet.resetJointState(self.body, j, q, 0.0, physicsClientId=cid)
+
+    def pose(self):
+        """((x, y, z), (qx, qy, qz, qw)) of the chassis centre."""
+        return pybullet.getBasePositionAndOrientation(self.body, physicsClientId=self.client)
+
+    def velocity(self):
+        """((vx, vy, vz), (wx, wy, wz)) of the chassis in the world frame (m/s, rad/s)."""
+        return pybullet.getBaseVelocity(self.body, physicsClientId=self.client)
+
+    def wheel_states(self):
+        """((q_left, qdot_left), (q_right, qdot_right)) in rad and rad/s."""
+        (ql, vl, _, _), (qr, vr, _, _) = pybullet.getJointStates(
+            self.body, self.wheels, physicsClientId=self.client)
+        return (ql, vl), (qr, vr)
+
+    def camera_matrices(self, pos, orn):
+        """View matrix of the robot camera for the chassis pose ``(pos, orn)``."""
+        rot = pybullet.getMatrixFromQuaternion(orn)
+        mx, my, mz = self.camera_mount
+        # columns of rot: chassis x (forward), y (left), z (up) axes in the world frame
+        fx, fy, fz = rot[0], rot[3], rot[6]
+        ux, uy, uz = rot[2], rot[5], rot[8]
+        ex = pos[0] + rot[0] * mx + rot[1] * my + rot[2] * mz
+        ey = pos[1] + rot[3] * mx + rot[4] * my + rot[5] * mz
+        ez = pos[2] + rot[6] * mx + rot[7] * my + rot[8] * mz
+        return pybullet.computeViewMatrix([ex, ey, ez], [ex + fx, ey + fy, ez + fz],
+                                          [ux, uy, uz], physicsClientId=self.client)
