@@ -1,0 +1,169 @@
+"""Throughput of the MISC reward and cost of the whole-trajectory DV bound vs the pair
+surrogate.
+
+1. ``MISCReward.reward`` (the public call: input checks, numpy -> torch, chunked network
+   passes, clip, back to numpy) on batches of N random 25-d Fetch-like transitions with
+   the original estimator (``grip_pos:object_pos``, 128 ReLU hidden units).
+2. Per state, as the trajectory length T grows (B = states // T trajectories): the
+   whole-trajectory bound forward (no grad), forward + backward (what ``update`` costs),
+   and the pair surrogate forward on the same number of transitions.
+
+Prints a table and writes it to ``docs/results/reward_throughput.md``.
+
+    OMP_NUM_THREADS=1 python benchmarks/reward_throughput.py --threads 1
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import shlex
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from bullet_envs.layout import ObsLayout
+from misc.mine import StatisticsNetwork, dv_bound, pair_mi, within_permutations
+from misc.objective import Objective
+from misc.rewards import MISCReward
+
+FETCH = ObsLayout((("grip_pos", 3), ("object_pos", 3), ("object_rel_pos", 3),
+                   ("gripper_state", 2), ("object_rot", 3), ("object_velp", 3),
+                   ("object_velr", 3), ("grip_velp", 3), ("gripper_vel", 2)))
+
+
+def timeit(fn, repeats: int):
+    """(best, median) seconds of ``repeats`` calls after one warm-up call."""
+    fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return min(times), statistics.median(times)
+
+
+def bench_reward(sizes, device="cpu", seed=0):
+    est = MISCReward(Objective.parse("grip_pos:object_pos", FETCH), seed=seed, device=device)
+    rng = np.random.default_rng(seed)
+    rows = []
+    for n in sizes:
+        obs = rng.normal(size=(n, 25)).astype(np.float32)
+        nxt = obs + rng.normal(scale=0.01, size=(n, 25)).astype(np.float32)
+        repeats = max(3, min(50, (1 << 22) // n))
+        best, med = timeit(lambda: est.reward(obs, nxt), repeats)
+        rows.append((n, repeats, best, med, n / best, n / med))
+        print(f"reward N={n:>8}: best {best * 1e3:9.3f} ms  median {med * 1e3:9.3f} ms  "
+              f"{n / best / 1e6:7.3f} M transitions/s (best)", flush=True)
+    rows.append(est.chunk_size)
+    return rows
+
+
+def bench_lengths(lengths, states, seed=0):
+    torch.manual_seed(seed)
+    net = StatisticsNetwork(3, 3, (128,))
+    gen = torch.Generator().manual_seed(seed)
+    rows = []
+    for T in lengths:
+        B = max(1, states // T)
+        n = B * T
+        c, g = torch.randn(B, T, 3), torch.randn(B, T, 3)
+        c0, g0, c1, g1 = (torch.randn(n, 3) for _ in range(4))
+
+        def fwd():
+            with torch.no_grad():
+                perm = within_permutations(B, T, gen)
+                return dv_bound(net, c, g, perm)
+
+        def fwd_bwd():
+            net.zero_grad(set_to_none=True)
+            perm = within_permutations(B, T, gen)
+            (-dv_bound(net, c, g, perm).mean()).backward()
+
+        def pair():
+            with torch.no_grad():
+                return pair_mi(net, c0, g0, c1, g1)
+
+        r = 10
+        t_f, _ = timeit(fwd, r)
+        t_fb, _ = timeit(fwd_bwd, r)
+        t_p, _ = timeit(pair, r)
+        rows.append((T, B, t_f / n, t_fb / n, t_p / n))
+        print(f"T={T:>5} B={B:>6}: bound fwd {t_f / n * 1e9:7.1f} ns/state  fwd+bwd "
+              f"{t_fb / n * 1e9:7.1f} ns/state  pair fwd {t_p / n * 1e9:7.1f} ns/transition",
+              flush=True)
+    return rows
+
+
+def cpu_name():
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's)")
+    p.add_argument("--sizes", type=int, nargs="+", default=[256, 4096, 65536, 1 << 20])
+    p.add_argument("--lengths", type=int, nargs="+", default=[2, 10, 50, 200, 1000])
+    p.add_argument("--states", type=int, default=1 << 16, help="states per timing in part 2")
+    p.add_argument("--out", type=Path, default=Path("docs/results/reward_throughput.md"))
+    p.add_argument("--note", default="", help="free text added to the machine notes")
+    args = p.parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    threads = torch.get_num_threads()
+    print(f"torch {torch.__version__}, {threads} thread(s), {os.cpu_count()} CPUs: {cpu_name()}")
+    reward_rows = bench_reward(args.sizes)
+    chunk = reward_rows.pop()
+    length_rows = bench_lengths(args.lengths, args.states)
+
+    cmd = "python " + shlex.join([sys.argv[0]] + (argv if argv is not None else sys.argv[1:]))
+    env_threads = os.environ.get("OMP_NUM_THREADS", "unset")
+    lines = [
+        "# MISC reward throughput",
+        "",
+        f"Command: `OMP_NUM_THREADS={env_threads} {cmd}`" if env_threads != "unset" else f"Command: `{cmd}`",
+        "",
+        f"Machine: {cpu_name()}, {os.cpu_count()} CPUs, torch {torch.__version__} on CPU, "
+        f"torch threads {threads}, OMP_NUM_THREADS={env_threads}, Python "
+        f"{platform.python_version()}. {args.note}".rstrip(),
+        "",
+        "Run once. Timings are best-of-repeats wall clock (one warm-up call first).",
+        "",
+        f"## `MISCReward.reward` (grip_pos:object_pos, 1x128 ReLU, chunk size {chunk})",
+        "",
+        "| transitions N | repeats | best ms | median ms | M transitions/s (best) | M transitions/s (median) |",
+        "|---:|---:|---:|---:|---:|---:|",
+    ]
+    for n, rep, best, med, tb, tm in reward_rows:
+        lines.append(f"| {n} | {rep} | {best * 1e3:.3f} | {med * 1e3:.3f} | {tb / 1e6:.3f} | {tm / 1e6:.3f} |")
+    lines += [
+        "",
+        f"## Whole-trajectory DV bound vs pair surrogate (about {args.states} states per timing)",
+        "",
+        "Time per state (ns). The bound uses one within-trajectory permutation, so its cost",
+        "per state does not grow with T; the pair surrogate evaluates T four times per",
+        "transition (two joint, two swapped pairs) where the bound evaluates it twice per state.",
+        "",
+        "| T | B | bound fwd ns/state | bound fwd+bwd ns/state | pair fwd ns/transition | pair / bound fwd |",
+        "|---:|---:|---:|---:|---:|---:|",
+    ]
+    for T, B, f, fb, pr in length_rows:
+        lines.append(f"| {T} | {B} | {f * 1e9:.1f} | {fb * 1e9:.1f} | {pr * 1e9:.1f} | {pr / f:.2f} |")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text("\n".join(lines) + "\n")
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
