@@ -102,6 +102,8 @@ class _IntrinsicMixin:
         self.intrinsic = intrinsic
         self.last_intrinsic_stats = {}
         self._batch_intrinsic: List[np.ndarray] = []
+        self._add_count = 0            # bumped by every add(); keys the episode-index cache
+        self._ep_cache = None
 
     def _init_episodes(self) -> None:
         self.ep_start = np.zeros((self.buffer_size, self.n_envs), dtype=np.int64)
@@ -168,6 +170,7 @@ class _IntrinsicMixin:
 
     def _after_add(self, done: np.ndarray) -> None:
         """Called after SB3's add (``self.pos`` already advanced)."""
+        self._add_count += 1
         for e in np.flatnonzero(np.asarray(done).reshape(-1)):
             self._close_episode(int(e))
 
@@ -193,10 +196,24 @@ class _IntrinsicMixin:
         pass
 
     # -- whole episodes ---------------------------------------------------------------------
+    def _episode_index(self) -> Tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+        """``(starts, envs, lengths, modal length)`` of every complete, not overwritten
+        episode; recomputed (one pass over the buffer) only after an add."""
+        if self._ep_cache is None or self._ep_cache[0] != self._add_count:
+            is_start = (self.ep_length > 0) & (self.ep_start == np.arange(self.buffer_size)[:, None])
+            starts, envs = np.nonzero(is_start)
+            lengths = self.ep_length[starts, envs]
+            mode = 0
+            if lengths.size:
+                values, counts = np.unique(lengths, return_counts=True)
+                mode = int(values[np.argmax(counts)])
+            self._ep_cache = (self._add_count, starts, envs, lengths, mode)
+        return self._ep_cache[1:]
+
     def _episode_starts(self) -> Tuple[np.ndarray, np.ndarray]:
         """(start index, env index) of every complete, not overwritten episode."""
-        is_start = (self.ep_length > 0) & (self.ep_start == np.arange(self.buffer_size)[:, None])
-        return np.nonzero(is_start)
+        starts, envs, _, _ = self._episode_index()
+        return starts, envs
 
     def n_complete_episodes(self) -> int:
         return int(self._episode_starts()[0].size)
@@ -225,18 +242,17 @@ class _IntrinsicMixin:
         """
         if batch_size <= 0:
             raise ValueError(f"batch_size must be positive, got {batch_size}")
-        starts, envs = self._episode_starts()
+        starts, envs, lengths, mode = self._episode_index()
         if starts.size == 0:
             raise NoCompleteEpisodeError("no complete episode in the replay buffer yet")
-        lengths = self.ep_length[starts, envs]
         if length is None:
-            values, counts = np.unique(lengths, return_counts=True)
-            length = int(values[np.argmax(counts)])
+            length = mode
         keep = lengths == length
-        if not keep.any():
-            raise NoCompleteEpisodeError(f"no complete episode of length {length}; lengths present: "
-                                         f"{sorted(set(lengths.tolist()))}")
-        starts, envs = starts[keep], envs[keep]
+        if not keep.all():
+            if not keep.any():
+                raise NoCompleteEpisodeError(f"no complete episode of length {length}; lengths present: "
+                                             f"{sorted(set(lengths.tolist()))}")
+            starts, envs = starts[keep], envs[keep]
         pick = np.random.randint(0, starts.size, size=batch_size)
         return self._episode_arrays(starts[pick], envs[pick], length)
 
@@ -354,6 +370,10 @@ class IntrinsicHerReplayBuffer(_IntrinsicMixin, HerReplayBuffer):
                          n_sampled_goal=n_sampled_goal, goal_selection_strategy=goal_selection_strategy,
                          copy_info_dict=copy_info_dict)
         self._init_intrinsic(intrinsic, w_task, w_mi, obs_key)
+
+    def add(self, obs, next_obs, action, reward, done, infos) -> None:
+        super().add(obs, next_obs, action, reward, done, infos)
+        self._add_count += 1
 
     def sample(self, batch_size: int, env: Optional[VecNormalize] = None) -> DictReplayBufferSamples:
         out = super().sample(batch_size, env=env)
