@@ -80,10 +80,11 @@ def build_parser() -> argparse.ArgumentParser:
         "train", help="train an agent (no arguments: the short MISC demo on FetchPush)",
         description="Train one run. Settings come from the defaults, then --preset, then "
                     "--config FILE (YAML with TrainConfig fields), then the flags given "
-                    "here, later ones overriding earlier ones. With no arguments at all "
-                    "this runs the MISC demo on FetchPush (preset 'demo', a few minutes) "
-                    "and writes a plot and a video into the run directory. A run "
-                    "directory that already holds a checkpoint is resumed.",
+                    "here, later ones overriding earlier ones. With no arguments (other "
+                    "than --no-progress / --no-report) this runs the MISC demo on "
+                    "FetchPush (preset 'demo', about a minute on 2 cores) in "
+                    "runs/demo-fetchpush-misc and writes plot.png and video.mp4 there. "
+                    "A run directory that already holds a checkpoint is resumed.",
         formatter_class=_Formatter)
     t.add_argument("--env", metavar="ID", default=None,
                    help="env id, e.g. bullet_envs/FetchPush-v0 or bullet_envs/PlayGround-v0")
@@ -223,23 +224,24 @@ def make_train_config(args: argparse.Namespace):
     return TrainConfig.from_dict(data).validate()
 
 
-def _is_demo(argv: Sequence[str]) -> bool:
-    return list(argv) == ["train"]
+def is_demo(args: argparse.Namespace) -> bool:
+    """``misc train`` runs the demo when no flag that changes the run was given (only
+    --no-progress / --report / --no-report)."""
+    return args.config is None and not _train_overrides(args)
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    if getattr(args, "demo", False):
+    if is_demo(args):
         from misc.demo import run_demo
-        run_demo(progress=not args.no_progress)
+        run_demo(progress=not args.no_progress, report=args.report is not False)
         return 0
     cfg = make_train_config(args)  # bad input is reported before the heavy imports
     from misc.train import train
 
     run_dir = Path(train(cfg, progress=not args.no_progress))
     print(f"run directory: {run_dir}")
-    report = args.report if args.report is not None else (cfg.preset == "demo")
-    if report:
-        from misc.demo import report as write_report
+    if args.report:
+        from misc.demo import write_report
         write_report(run_dir, progress=not args.no_progress)
     else:
         print(f"next: misc eval {run_dir} | misc video {run_dir} | misc plot {run_dir}")
@@ -299,7 +301,6 @@ def main(argv: Optional[List[str]] = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
     args = parser.parse_args(argv)
-    args.demo = _is_demo(argv)
     try:
         return int(args.func(args) or 0)
     except (ValueError, FileNotFoundError, BadInput) as exc:

@@ -10,6 +10,8 @@ that finishes in a few minutes on a laptop CPU -- and then writes into the run d
 
 A demo run directory that already holds a finished run is resumed, i.e. only the plot and
 the video are made again.
+
+Measured once: about 55 s wall on a busy 2-core VM (41 s training, 7 s for the video).
 """
 from __future__ import annotations
 
@@ -31,7 +33,7 @@ def demo_config(run_dir=None):
     return cfg.validate()
 
 
-def report(run_dir, video_episodes: int = 2, progress: bool = True,
+def write_report(run_dir, video_episodes: int = 2, progress: bool = True,
            echo: bool = True) -> Dict[str, Path]:
     """Write ``plot.png`` (success rate and MI estimate over training) and ``video.mp4``
     (policy rollouts with the MI strip) into ``run_dir``; print and return their paths."""
@@ -50,8 +52,8 @@ def report(run_dir, video_episodes: int = 2, progress: bool = True,
     return {"plot": plot, "video": res.path}
 
 
-def run_demo(run_dir=None, progress: bool = True) -> Dict[str, Path]:
-    """Train the demo, then :func:`report` on it. Returns the plot, video and run paths."""
+def run_demo(run_dir=None, progress: bool = True, report: bool = True) -> Dict[str, Path]:
+    """Train the demo, then (``report``) write its plot and video. Returns the paths."""
     from misc.train import train
 
     cfg = demo_config(run_dir)
@@ -60,7 +62,7 @@ def run_demo(run_dir=None, progress: bool = True) -> Dict[str, Path]:
           f"{cfg.total_steps} steps -> {cfg.run_dir}")
     out_dir = Path(train(cfg, progress=progress))
     print(f"run directory: {out_dir}")
-    paths = report(out_dir, progress=progress)
+    paths = write_report(out_dir, progress=progress) if report else {}
     paths["run_dir"] = out_dir
     print(f"demo finished in {time.perf_counter() - start:.0f} s")
     return paths

@@ -110,10 +110,25 @@ class Episode:
 
 
 def _resize(frame: np.ndarray, size: Optional[Tuple[int, int]]) -> np.ndarray:
+    """``frame`` as RGB uint8 of ``size`` = (width, height): centre-cropped to that aspect
+    ratio (no distortion), then resized. ``size=None`` keeps it as it is."""
     frame = np.ascontiguousarray(np.asarray(frame, dtype=np.uint8)[:, :, :3])
-    if size is not None and (frame.shape[1], frame.shape[0]) != tuple(size):
-        frame = cv2.resize(frame, tuple(size), interpolation=cv2.INTER_AREA)
-    return frame
+    if size is None:
+        return frame
+    w, h = int(size[0]), int(size[1])
+    fh, fw = frame.shape[:2]
+    if (fw, fh) == (w, h):
+        return frame
+    if fw * h > fh * w:  # too wide: crop columns
+        cw = max(1, round(fh * w / h))
+        x0 = (fw - cw) // 2
+        frame = frame[:, x0:x0 + cw]
+    elif fw * h < fh * w:  # too tall: crop rows
+        ch = max(1, round(fw * h / w))
+        y0 = (fh - ch) // 2
+        frame = frame[y0:y0 + ch]
+    interp = cv2.INTER_AREA if frame.shape[1] > w else cv2.INTER_LINEAR
+    return np.ascontiguousarray(cv2.resize(frame, (w, h), interpolation=interp))
 
 
 def rollout(env, policy: Callable, seed: Optional[int] = None, intrinsic=None,
@@ -124,7 +139,7 @@ def rollout(env, policy: Callable, seed: Optional[int] = None, intrinsic=None,
 
     ``intrinsic`` (an :class:`misc.rewards.IntrinsicReward` or None) is asked for the
     reward of each transition on the flat states ``obs[obs_key]``; ``size`` = (width,
-    height) resizes frames that the env renders at another size. ``max_steps`` stops
+    height) crops and resizes frames that the env renders at another size. ``max_steps`` stops
     an episode that neither terminates nor truncates (default: 10,000 steps)."""
     if getattr(env, "render_mode", None) != "rgb_array":
         raise ValueError("rollout needs an env made with render_mode='rgb_array'")

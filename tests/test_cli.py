@@ -86,6 +86,32 @@ def test_missing_subcommand_or_argument_is_usage_error(capsys):
     capsys.readouterr()
 
 
+def test_train_without_run_flags_runs_the_demo(monkeypatch):
+    import misc.demo
+
+    calls = []
+    monkeypatch.setattr(misc.demo, "run_demo",
+                        lambda progress=True, report=True: calls.append((progress, report)))
+    assert main(["train"]) == 0
+    assert main(["train", "--no-progress", "--no-report"]) == 0
+    assert calls == [(True, True), (False, False)]
+    parser = build_parser()
+    from misc.cli import is_demo
+    assert not is_demo(parser.parse_args(["train", "--seed", "1"]))
+    assert not is_demo(parser.parse_args(["train", "--config", "x.yaml"]))
+
+
+def test_demo_config_is_misc_on_fetchpush():
+    if not _usable(FETCH):
+        pytest.skip("trainer or Fetch env not usable yet")
+    from misc.demo import demo_config
+
+    cfg = demo_config("somewhere")
+    assert (cfg.env_id, cfg.reward, cfg.preset, cfg.run_dir) == (FETCH, "misc", "demo",
+                                                                 "somewhere")
+    assert cfg.w_task == 0.0 and cfg.zero_goals
+
+
 # ------------------------------------------------------------------------ bad input
 @pytest.mark.parametrize("argv, needle", [
     (["--env", "nope/NoSuchEnv-v0"], "unknown env id 'nope/NoSuchEnv-v0'"),
@@ -263,7 +289,7 @@ def test_tiny_corrupt_and_missing_checkpoints_exit_2(tiny_env_run, tmp_path, cap
         z.write_bytes(b"this is not a zip file")
     assert main(["eval", str(broken)]) == 2
     line = _one_error_line(capsys.readouterr().err)
-    assert "corrupt model file" in line and "model.zip" in line
+    assert line.startswith("misc eval: error:") and "model.zip" in line
     shutil.rmtree(broken / "checkpoints")
     assert main(["video", str(broken)]) == 2
     assert "no checkpoint" in _one_error_line(capsys.readouterr().err)

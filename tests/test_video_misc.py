@@ -7,7 +7,7 @@ import pytest
 from bullet_envs.layout import ObsLayout
 from bullet_envs.video import read_mp4
 from misc.rewards import ConstantReward, IntrinsicReward
-from misc.video import STRIP_HEIGHT, draw_mi_strip, record_video, rollout
+from misc.video import STRIP_HEIGHT, _resize, draw_mi_strip, record_video, rollout
 
 
 class TinyGoalEnv(gym.Env):
@@ -128,3 +128,17 @@ def test_record_video_writes_every_frame_with_strip(tmp_path):
     assert read_mp4(plain.path).shape == (6, 48, 64, 3)
     with pytest.raises(ValueError, match="episodes"):
         record_video(env, lambda obs: np.zeros(2), tmp_path / "x.mp4", episodes=0)
+
+
+def test_resize_crops_to_the_aspect_ratio_instead_of_distorting():
+    frame = np.zeros((100, 100, 3), np.uint8)
+    frame[:10] = 255      # a white band at the top edge, cropped away for a 2:1 frame
+    frame[40:60, 40:60] = 128
+    out = _resize(frame, (80, 40))
+    assert out.shape == (40, 80, 3)
+    assert out.max() < 200                  # the top band lay outside the crop
+    assert out[20, 40, 0] == 128            # the centre square is kept, undistorted
+    sq = (out[..., 0] == 128)
+    rows, cols = sq.any(axis=1).sum(), sq.any(axis=0).sum()
+    assert abs(rows - cols) <= 2
+    assert _resize(frame, None) is not None and _resize(frame, (100, 100)).shape == (100, 100, 3)
