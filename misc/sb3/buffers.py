@@ -375,6 +375,10 @@ class IntrinsicHerReplayBuffer(_IntrinsicMixin, HerReplayBuffer):
         super().add(obs, next_obs, action, reward, done, infos)
         self._add_count += 1
 
+    def truncate_last_trajectory(self) -> None:
+        super().truncate_last_trajectory()
+        self._ep_cache = None
+
     def sample(self, batch_size: int, env: Optional[VecNormalize] = None) -> DictReplayBufferSamples:
         out = super().sample(batch_size, env=env)
         self._publish_stats()
