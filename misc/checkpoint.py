@@ -268,6 +268,8 @@ def load_normalizer(path: Path, venv=None):
         raise ValueError(f"corrupt normaliser file {path} ({type(e).__name__}: {e})") from None
     if not isinstance(norm, VecNormalize):
         raise ValueError(f"{path} does not hold a VecNormalize")
+    # what VecNormalize.__getstate__ dropped, so that the bare normaliser can be saved again
+    norm.venv, norm.class_attributes, norm.returns = None, {}, None
     norm.training = False
     return norm
 
@@ -281,9 +283,14 @@ def load_model(ckpt: Path, state: Dict[str, Any], env=None, device: str = "auto"
     except (ImportError, AttributeError, ValueError) as e:
         raise ValueError(f"checkpoint {ckpt}: cannot import model class "
                          f"{state.get('model_class')!r}: {e}") from None
+    import zipfile
+
+    if not zipfile.is_zipfile(path):
+        raise ValueError(f"corrupt model file {path} (not a zip archive)")
     try:
         return cls.load(str(path), env=env, device=device, **kwargs)
-    except Exception as e:
+    except (zipfile.BadZipFile, EOFError, pickle.UnpicklingError, KeyError, RuntimeError,
+            OSError) as e:
         raise ValueError(f"corrupt model file {path} ({type(e).__name__}: {e})") from None
 
 
@@ -332,11 +339,6 @@ def load_run(run_dir: Union[str, Path], which: Union[str, int] = "latest",
     cfg = load_config(run_dir)
     ckpt = find_checkpoint(run_dir, which)
     state = read_state(ckpt)
-    model = load_model(ckpt, state, env=None, device=device)
-    normalizer = None
-    npath = _file(ckpt, state, "normalizer")
-    if npath is not None:
-        normalizer = load_normalizer(npath)
     intrinsic = None
     epath = _file(ckpt, state, "estimator")
     if epath is not None:
@@ -346,6 +348,24 @@ def load_run(run_dir: Union[str, Path], which: Union[str, int] = "latest",
         intrinsic = load_intrinsic(epath, state.get("intrinsic_class"), layout, action_dim,
                                    template=_template_for(cfg, layout, action_dim))
         intrinsic.freeze()
+    env = None
+    if cfg.her:  # SB3 needs an env to rebuild a HerReplayBuffer
+        from stable_baselines3.common.vec_env import DummyVecEnv
+
+        from misc.train import make_env
+
+        env = DummyVecEnv([lambda: make_env(cfg)])
+    from misc.sb3.build import model_intrinsics
+
+    reward_intr, priority = model_intrinsics(cfg, intrinsic)
+    kwargs = {"intrinsic": reward_intr}
+    if cfg.algo != "ppo":
+        kwargs["priority_reward"] = priority
+    model = load_model(ckpt, state, env=env, device=device, **kwargs)
+    normalizer = None
+    npath = _file(ckpt, state, "normalizer")
+    if npath is not None:
+        normalizer = load_normalizer(npath)
     return LoadedRun(run_dir=run_dir, checkpoint=ckpt, state=state, config=cfg, model=model,
                      intrinsic=intrinsic, normalizer=normalizer)
 

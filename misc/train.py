@@ -240,7 +240,7 @@ class EpisodeRecorder:
         raw_new, raw_next = raw_step_states(vn, loc["new_obs"], dones, loc["infos"],
                                             self.obs_key, self.n_envs)
         acts = loc.get("clipped_actions", loc.get("actions"))
-        acts = np.asarray(acts, dtype=np.float32).reshape(self.n_envs, -1)
+        acts = np.array(acts, dtype=np.float32).reshape(self.n_envs, -1)  # a copy
         if self._last is not None:
             for e in range(self.n_envs):
                 self._states[e].append(self._last[e])

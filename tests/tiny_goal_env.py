@@ -108,3 +108,35 @@ class TinyBoxEnv(_TinyWorld):
 for _id, _cls in (("TinyGoal-v0", TinyGoalEnv), ("TinyBox-v0", TinyBoxEnv)):
     if _id not in registry:
         register(id=_id, entry_point=f"{__name__}:{_cls.__name__}", max_episode_steps=STEPS)
+
+
+class TinyBallEnv(TinyBoxEnv):
+    """TinyBox with other state names (no ``object_pos``): an estimator of TinyGoal does
+    not fit it."""
+
+    obs_layout = ObsLayout((("robot_pos", 3), ("ball_pos", 3)))
+
+
+if "TinyBall-v0" not in registry:
+    register(id="TinyBall-v0", entry_point=f"{__name__}:TinyBallEnv", max_episode_steps=STEPS)
+
+TINY_OFFPOLICY = {"net_arch": [16, 16], "learning_starts": 40, "batch_size": 32,
+                  "gradient_steps": 2, "train_freq": [1, "episode"], "mi_batch_episodes": 8,
+                  "buffer_size": 2000}
+TINY_PPO = {"net_arch": [16, 16], "n_steps": 20, "batch_size": 40, "n_epochs": 2}
+
+
+def tiny_config(run_dir, **kw):
+    """A TrainConfig of a run of a few hundred steps on TinyGoal-v0 (DDPG, MISC)."""
+    from misc.config import TrainConfig
+
+    algo = kw.get("algo", "ddpg")
+    base = dict(env_id="TinyGoal-v0", algo=algo, reward="misc",
+                objective="grip_pos:object_pos", total_steps=200, n_envs=2, eval_every=100,
+                eval_episodes=2, checkpoint_every=100, run_dir=str(run_dir),
+                mi={"hidden": [16]},
+                algo_kwargs=dict(TINY_PPO if algo == "ppo" else TINY_OFFPOLICY))
+    if algo == "sac":
+        base["algo_kwargs"]["ent_coef"] = 0.1
+    base.update(kw)
+    return TrainConfig(**base)

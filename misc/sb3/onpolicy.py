@@ -126,7 +126,7 @@ class _IntrinsicRolloutMixin:
         self.step_dones = np.zeros(shape, dtype=bool)
         self.intrinsic_rewards = np.zeros(shape, dtype=np.float32)
         self.n_captured = 0
-        # per-env in-progress episodes: lists of raw states / actions, spanning rollouts
+        # per-env in-progress episodes: lists of (k, D) / (k, A) chunks, spanning rollouts
         self._ep_states: List[List[np.ndarray]] = [[] for _ in range(self.n_envs)]
         self._ep_actions: List[List[np.ndarray]] = [[] for _ in range(self.n_envs)]
         self.last_intrinsic_stats: Dict[str, float] = {}
@@ -161,13 +161,19 @@ class _IntrinsicRolloutMixin:
         groups: Dict[int, List[Tuple[np.ndarray, np.ndarray]]] = defaultdict(list)
         for e in range(self.n_envs):
             states, acts = self._ep_states[e], self._ep_actions[e]
-            for t in range(self.n_captured):
-                states.append(self.raw_obs[t, e])
-                acts.append(self.env_actions[t, e])
-                if self.step_dones[t, e]:
-                    traj = np.stack(states + [self.raw_next_obs[t, e]])
-                    groups[len(acts)].append((traj, np.stack(acts)))
-                    states, acts = [], []
+            # copies: the buffer's rows are overwritten by the next rollout
+            obs_e = self.raw_obs[:self.n_captured, e].copy()
+            act_e = self.env_actions[:self.n_captured, e].copy()
+            start = 0
+            for t in np.flatnonzero(self.step_dones[:self.n_captured, e]):
+                states.append(obs_e[start:t + 1])
+                acts.append(act_e[start:t + 1])
+                traj = np.concatenate(states + [self.raw_next_obs[t, e][None]])
+                groups[len(traj) - 1].append((traj, np.concatenate(acts)))
+                states, acts, start = [], [], t + 1
+            if start < self.n_captured:
+                states.append(obs_e[start:])
+                acts.append(act_e[start:])
             self._ep_states[e], self._ep_actions[e] = states, acts
         return groups
 
