@@ -373,3 +373,51 @@ def test_reward_on_real_fetch_env():
         assert math.isfinite(est.update(traj[None])["mi_estimate"])
     finally:
         env.close()
+
+
+@pytest.mark.slow
+def test_action_mi_from_random_fetch_rollouts():
+    """The paper's check on random PickAndPlace rollouts: the action carries information
+    about the gripper, none about the object, which random actions almost never move
+    (paper: grip_pos 0.202, grip_velp 0.048, object_pos 0.000, object_velr 0.006 nats).
+    Here a_t is paired with s_{t+1}; one run (seed 0) gave grip_pos 0.016,
+    grip_velp 0.186, object_pos 0.000, object_velr 0.000 on held-out episodes."""
+    gym = pytest.importorskip("gymnasium")
+    try:
+        import bullet_envs  # noqa: F401
+        env = gym.make("bullet_envs/FetchPickAndPlace-v0")
+    except Exception as e:
+        pytest.skip(f"FetchPickAndPlace-v0 cannot be made yet: {type(e).__name__}: {e}")
+
+    def rollouts(n, seed):
+        env.action_space.seed(seed)
+        trajs, acts = [], []
+        for ep in range(n):
+            obs, _ = env.reset(seed=seed + ep)
+            states, actions = [obs["observation"]], []
+            for _ in range(50):
+                a = env.action_space.sample()
+                obs, *_ = env.step(a)
+                states.append(obs["observation"])
+                actions.append(a)
+            trajs.append(states)
+            acts.append(actions)
+        return np.asarray(trajs, np.float32), np.asarray(acts, np.float32)
+
+    try:
+        layout = env.unwrapped.obs_layout
+        train, train_a = rollouts(200, 0)
+        held, held_a = rollouts(50, 10_000)
+    finally:
+        env.close()
+    rng = np.random.default_rng(0)
+    mi = {}
+    for name in ("grip_pos", "grip_velp", "object_pos", "object_velr"):
+        est = MISCReward(Objective.parse(f"action:{name}", layout, action_dim=4), seed=0)
+        for _ in range(300):
+            idx = rng.integers(0, len(train), 64)
+            est.update(train[idx], train_a[idx])
+        mi[name] = est.mi_estimate(held, held_a)
+    assert mi["grip_velp"] > 0.1, mi
+    assert mi["grip_pos"] > mi["object_pos"] + 0.005, mi
+    assert abs(mi["object_pos"]) < 0.005 and abs(mi["object_velr"]) < 0.01, mi

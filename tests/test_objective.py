@@ -129,20 +129,29 @@ def test_action_needs_action_dim():
         Objective.parse(None, PLAYGROUND)
 
 
-def test_objective_on_real_env_layout():
-    """Optional integration: the spec resolves against a real env's published layout."""
+@pytest.mark.parametrize("env_id, spec, layout", [
+    ("bullet_envs/FetchPush-v0", "grip_pos:object_pos", FETCH),
+    ("bullet_envs/PlayGround-v0", "robot_pos:ball_pos", PLAYGROUND),
+    ("bullet_envs/PlayGroundTwoBalls-v0", "robot_pos:ball_pos+blue_ball_pos", TWO_BALLS),
+])
+def test_objective_on_real_env_layout(env_id, spec, layout):
+    """Optional integration: the spec resolves against a real env's published layout, and
+    that layout is the one these tests assume."""
     gym = pytest.importorskip("gymnasium")
     try:
         import bullet_envs  # noqa: F401
-        env = gym.make("bullet_envs/FetchPush-v0")
+        env = gym.make(env_id)
     except Exception as e:  # envs are being written in parallel
-        pytest.skip(f"FetchPush-v0 cannot be made yet: {type(e).__name__}: {e}")
+        pytest.skip(f"{env_id} cannot be made yet: {type(e).__name__}: {e}")
     try:
-        layout = env.unwrapped.obs_layout
-        obj = Objective.parse("grip_pos:object_pos", layout)
+        real = env.unwrapped.obs_layout
+        assert real.fields == layout.fields
+        obj = Objective.parse(spec, real)
         obs, _ = env.reset(seed=0)
-        flat = obs[env.unwrapped.obs_key] if env.unwrapped.obs_key else obs
-        c, (g,) = obj.split(np.asarray(flat)[None])
-        assert c.shape == (1, 3) and g.shape == (1, 3)
+        key = env.unwrapped.obs_key
+        flat = np.asarray(obs[key] if key else obs)
+        assert flat.shape == (real.size,)
+        c, gs = obj.split(flat[None])
+        assert c.shape == (1, 3) and [g.shape for g in gs] == [(1, 3)] * obj.n_goals
     finally:
         env.close()

@@ -28,7 +28,7 @@ from __future__ import annotations
 import math
 import os
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Dict, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
@@ -261,8 +261,10 @@ class MISCReward(IntrinsicReward):
             traj_actions: ``(B, T, act_dim)`` (used only by ``action`` objectives).
 
         Returns:
-            ``{"mi_loss", "mi_estimate"}`` (estimate in nats, before the step); a frozen
-            reward makes no step and returns ``{"mi_estimate"}`` only.
+            ``{"mi_loss", "mi_estimate"}``: the estimate (nats) on this batch before the
+            step, and the minimised loss (``-mi_estimate`` without bias correction, MINE's
+            corrected surrogate with it). A frozen reward makes no step and returns
+            ``{"mi_estimate"}`` only.
         """
         if self.frozen:
             return {"mi_estimate": self.mi_estimate(trajectories, traj_actions)}
@@ -330,7 +332,12 @@ class MISCReward(IntrinsicReward):
         self.optimizer.load_state_dict(state["optimizer"])
         self._ema = torch.as_tensor(state["ema"], dtype=torch.float32).to(self.device).clone()
         self._last_den = torch.as_tensor(state["last_den"], dtype=torch.float32).to(self.device).clone()
-        self._gen.set_state(state["generator"])
+        try:
+            self._gen.set_state(state["generator"])
+        except (RuntimeError, TypeError, ValueError):
+            # e.g. a CPU generator state loaded onto CUDA: the formats differ. Permutations
+            # stay reproducible, just not the same stream as the saving run.
+            self._gen.manual_seed(self.seed + int(state["n_updates"]))
         self.n_updates = int(state["n_updates"])
 
     def save(self, path) -> Path:
