@@ -8,14 +8,16 @@ the subcommands so that ``misc --help`` is fast.
 Bad input that the config, trainer or loaders report as ValueError / FileNotFoundError
 (unknown env ids, algorithms, objectives or presets, a missing or corrupt checkpoint, an
 estimator whose input sizes do not fit) is printed as one line on stderr and the command
-exits with status 2.
+exits with status 2. Set ``MISC_TRACEBACK=1`` in the environment to get the full
+traceback instead (for debugging: a ValueError can also be a bug).
 """
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
-from typing import List, Optional, Sequence
+from typing import List, Optional
 
 EXIT_BAD_INPUT = 2
 
@@ -40,10 +42,6 @@ class _Formatter(argparse.HelpFormatter):
                 and not isinstance(action.default, bool) and action.option_strings):
             text += " (default: %(default)s)"
         return text
-
-
-class BadInput(Exception):
-    """A user error found by the CLI itself (reported like ValueError)."""
 
 
 def _positive_int(text: str) -> int:
@@ -303,7 +301,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (ValueError, FileNotFoundError, BadInput) as exc:
+    except (ValueError, FileNotFoundError) as exc:
+        if os.environ.get("MISC_TRACEBACK"):
+            raise
         print(f"misc {args.command}: error: {_one_line(exc)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:

@@ -127,6 +127,12 @@ def test_train_bad_input_exits_2_with_one_line(argv, needle, capsys):
     assert line.startswith("misc train: error:") and needle in line
 
 
+def test_traceback_on_request(monkeypatch):
+    monkeypatch.setenv("MISC_TRACEBACK", "1")
+    with pytest.raises(ValueError, match="unknown algo"):
+        main(["train", "--algo", "a2c"])
+
+
 def test_train_bad_config_file(tmp_path, capsys):
     bad_key = tmp_path / "a.yaml"
     bad_key.write_text("algo: ddpg\nlearning_rate: 0.1\n")
