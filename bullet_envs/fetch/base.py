@@ -44,19 +44,29 @@ class FetchPhysics:
     """Simulation settings shared by the four tasks (SI units).
 
     ``timestep * substeps`` is the control period ``dt`` (0.04 s as in Fetch-v4).
-    ``weld_erp`` makes the gripper constraint soft: with 4 sub-steps a full action moves
-    the grip about 0.03 m per step in free space, as MuJoCo's mocap weld does.
+    The gripper weld (ERP ``weld_erp``) is led ``weld_follow`` of the way to Fetch's
+    target ``grip + 0.05 a`` in each step, so a full action moves the grip about 0.032 m
+    per step in free space, as MuJoCo's soft mocap weld does.
+    ``weld_force`` (N) caps the weld; above about 400 N the start of a lift jerks a held
+    2 kg cube out of the fingers. ``contact_erp`` is high because at 10 ms steps a sliding
+    object sinks into the table with PyBullet's default (about 1 cm for the puck).
+    Fingers of 1 kg (``assets/fetch``) keep the finger/cube mass ratio small enough for
+    20 solver iterations to hold the cube; ``finger_spinning_friction`` stops it
+    pivoting about the finger normal.
     """
 
     timestep: float = 0.01
     substeps: int = 4
     solver_iterations: int = 20
-    weld_erp: float = 0.225
+    contact_erp: float = 0.6
+    weld_erp: float = 0.8
+    weld_follow: float = 0.68
     weld_force: float = 300.0
-    finger_force: float = 60.0
+    finger_force: float = 200.0
     finger_open_speed: float = 1.0
     finger_close_speed: float = 0.45
     finger_friction: float = 1.0
+    finger_spinning_friction: float = 0.1
 
 
 def quat_to_euler_xyz(x: float, y: float, z: float, w: float):
@@ -139,7 +149,8 @@ class FetchEnv(gym.Env):
         # ``erp`` applies to joint limits and user constraints (the gripper weld); contacts
         # keep their own ERP.
         p.setPhysicsEngineParameter(numSolverIterations=ph.solver_iterations,
-                                    deterministicOverlappingPairs=1, erp=ph.weld_erp)
+                                    deterministicOverlappingPairs=1, erp=ph.weld_erp,
+                                    contactERP=ph.contact_erp)
         floor = p.createMultiBody(0.0, p.createCollisionShape(pybullet.GEOM_PLANE),
                                   p.createVisualShape(pybullet.GEOM_BOX,
                                                       halfExtents=[4, 4, 0.001],
@@ -164,11 +175,12 @@ class FetchEnv(gym.Env):
         gx, gy, gz = task.initial_gripper_xpos
         gz = max(gz, self.table_top + FINGER_TIP_BELOW_GRIP + 1e-4)
         self.robot = FetchRobot(self.sim, task.robot_base, (gx, gy, gz), task.block_gripper,
-                                weld_erp=ph.weld_erp, weld_force=ph.weld_force,
+                                follow=ph.weld_follow, weld_force=ph.weld_force,
                                 finger_force=ph.finger_force,
                                 finger_open_speed=ph.finger_open_speed,
                                 finger_close_speed=ph.finger_close_speed,
-                                finger_friction=ph.finger_friction)
+                                finger_friction=ph.finger_friction,
+                                finger_spinning_friction=ph.finger_spinning_friction)
         self.target = p.createMultiBody(
             0.0, -1, p.createVisualShape(pybullet.GEOM_SPHERE, radius=TARGET_RADIUS,
                                          rgbaColor=[1, 0, 0, 1]),
@@ -179,7 +191,7 @@ class FetchEnv(gym.Env):
 
         self._restore = pybullet.restoreState
         self._reset_base = pybullet.resetBasePositionAndOrientation
-        self._step_sim = pybullet.stepSimulation
+        self._substeps = self.sim.substeps
         self._base_state = pybullet.getBasePositionAndOrientation
         self._base_vel = pybullet.getBaseVelocity
 
@@ -263,10 +275,7 @@ class FetchEnv(gym.Env):
         ay = -1.0 if ay < -1.0 else (1.0 if ay > 1.0 else ay)
         az = -1.0 if az < -1.0 else (1.0 if az > 1.0 else az)
         ag = -1.0 if ag < -1.0 else (1.0 if ag > 1.0 else ag)
-        self.robot.apply_action(self._grip, ax, ay, az, ag)
-        step, cid = self._step_sim, self._cid
-        for _ in range(self.sim.substeps):
-            step(physicsClientId=cid)
+        self.robot.step(self._grip, ax, ay, az, ag, self._substeps)
         obs, d = self._get_obs()
         success = d < self.distance_threshold
         if self._sparse:

@@ -55,7 +55,7 @@ class FetchRobot:
         grip_pos: grip-site position after set-up, metres.
         block_gripper: hold the fingers closed (Reach, Push, Slide).
         move_scale: metres of target offset per unit action (0.05 in Fetch).
-        weld_erp: ERP of the gripper constraint per physics sub-step (softness).
+        follow: fraction of the way to the target the grip is led in one step.
         weld_force: force limit of the gripper constraint, N.
         finger_force: force limit of each finger motor, N.
         finger_open_speed, finger_close_speed: finger speed limits, m/s.
@@ -66,17 +66,17 @@ class FetchRobot:
     FINGER_GAIN = 0.5
 
     def __init__(self, sim: BulletSim, base_pos: Sequence[float], grip_pos: Sequence[float],
-                 block_gripper: bool, move_scale: float = 0.05, weld_erp: float = 0.2,
+                 block_gripper: bool, move_scale: float = 0.05, follow: float = 0.64,
                  weld_force: float = 300.0, finger_force: float = 60.0,
                  finger_open_speed: float = 1.0, finger_close_speed: float = 0.5,
-                 finger_friction: float = 1.0):
+                 finger_friction: float = 1.0, finger_spinning_friction: float = 0.0):
         self.sim = sim
         self.cid = sim.client._client
         self.base_pos = tuple(float(v) for v in base_pos)
         self.initial_grip_pos = tuple(float(v) for v in grip_pos)
         self.block_gripper = bool(block_gripper)
         self.move_scale = float(move_scale)
-        self.weld_erp = float(weld_erp)
+        self.follow = float(follow)
         self.weld_force = float(weld_force)
         self.finger_force = float(finger_force)
         self.finger_open_speed = float(finger_open_speed)
@@ -88,7 +88,7 @@ class FetchRobot:
         self.fingers = (0, 1)  # right, left
         for link in (-1, 0, 1):
             p.changeDynamics(self.body, link, lateralFriction=finger_friction,
-                             spinningFriction=0.0, rollingFriction=0.0, restitution=0.0,
+                             spinningFriction=finger_spinning_friction if link >= 0 else 0.0, rollingFriction=0.0, restitution=0.0,
                              linearDamping=0.0, angularDamping=0.0)
         for j in self.fingers:
             p.changeDynamics(self.body, j, jointLowerLimit=0.0, jointUpperLimit=self.FINGER_MAX)
@@ -104,6 +104,7 @@ class FetchRobot:
 
         # Bound calls (the step is the hot path).
         self._change_constraint = pybullet.changeConstraint
+        self._step_sim = pybullet.stepSimulation
         self._motor = pybullet.setJointMotorControl2
         self._base_state = pybullet.getBasePositionAndOrientation
         self._base_vel = pybullet.getBaseVelocity
@@ -117,8 +118,7 @@ class FetchRobot:
         """Put the weld target and finger motors back to the set-up (the body state itself
         is restored by the env's saved state)."""
         self._change_constraint(self.weld, self.initial_grip_pos, IDENTITY,
-                                maxForce=self.weld_force, erp=self.weld_erp,
-                                physicsClientId=self.cid)
+                                maxForce=self.weld_force, physicsClientId=self.cid)
         self._finger_target = None
         self._set_fingers(0.0, 0.0, self.finger_close_speed)
 
@@ -157,14 +157,21 @@ class FetchRobot:
             x, y, z = px + hx * hs, py + hy * hs, cz + dz * s - WRIST_TO_GRIP
         return x, y, z
 
-    def apply_action(self, grip_pos: Sequence[float], ax: float, ay: float, az: float,
-                     ag: float) -> None:
-        """Set the weld target from an already clipped action (floats in [-1, 1])."""
+    def step(self, grip_pos: Sequence[float], ax: float, ay: float, az: float, ag: float,
+             substeps: int) -> None:
+        """Apply an already clipped action (floats in [-1, 1]) and run ``substeps`` physics
+        steps.
+
+        The target is ``grip_pos + move_scale * a[:3]`` (clipped to the arm's reach), as
+        in Fetch; like MuJoCo's soft weld, the grip covers ``follow`` of the way to it in
+        one step: the weld's pivot slides there at constant speed over the sub-steps, so
+        the gripper moves smoothly (about 0.032 m per step for a full action) and stops
+        against what it touches (the weld force is capped)."""
         s = self.move_scale
-        target = self.clip_to_reach(grip_pos[0] + ax * s, grip_pos[1] + ay * s,
-                                    grip_pos[2] + az * s)
-        self._change_constraint(self.weld, target, IDENTITY, maxForce=self.weld_force,
-                                erp=self.weld_erp, physicsClientId=self.cid)
+        gx, gy, gz = grip_pos
+        tx, ty, tz = self.clip_to_reach(gx + ax * s, gy + ay * s, gz + az * s)
+        f = self.follow / substeps
+        dx, dy, dz = (tx - gx) * f, (ty - gy) * f, (tz - gz) * f
         if not self.block_gripper:
             # As Fetch's position actuators: target = current opening + a[3], clipped.
             q = self._last_fingers
@@ -173,6 +180,12 @@ class FetchRobot:
             l = min(max(q[1] + ag, 0.0), fmax)
             speed = self.finger_open_speed if ag > 0.0 else self.finger_close_speed
             self._set_fingers(r, l, speed)
+        change, step, weld, cid = self._change_constraint, self._step_sim, self.weld, self.cid
+        force = self.weld_force
+        for k in range(1, substeps + 1):
+            change(weld, (gx + dx * k, gy + dy * k, gz + dz * k), IDENTITY, maxForce=force,
+                   physicsClientId=cid)
+            step(physicsClientId=cid)
 
     # ------------------------------------------------------------------- state
     def read(self):
