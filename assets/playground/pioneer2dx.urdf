@@ -8,7 +8,7 @@
      (0.25, 0, 0.20) in the chassis frame (the env renders it with a 120 deg FOV).
      The base link frame is the chassis centre: x forward, y left, z up. -->
 <robot name="pioneer2dx">
-  <material name="chassis_red"><color rgba="0.75 0.12 0.10 1"/></material>
+  <material name="chassis_orange"><color rgba="0.90 0.55 0.10 1"/></material>
   <material name="tyre_black"><color rgba="0.08 0.08 0.08 1"/></material>
   <material name="caster_grey"><color rgba="0.55 0.55 0.55 1"/></material>
   <material name="camera_black"><color rgba="0.15 0.15 0.2 1"/></material>
@@ -22,7 +22,7 @@
     </inertial>
     <visual>
       <geometry><box size="0.445 0.277 0.17"/></geometry>
-      <material name="chassis_red"/>
+      <material name="chassis_orange"/>
     </visual>
     <collision>
       <geometry><box size="0.445 0.277 0.17"/></geometry>
@@ -43,7 +43,10 @@
       <geometry><box size="0.03 0.06 0.04"/></geometry>
       <material name="camera_black"/>
     </visual>
-    <!-- the chassis and caster are frictionless (the caster must be); the wheels grip -->
+    <!-- the chassis and caster are frictionless (the caster must be); the wheels grip:
+         PyBullet multiplies the two surfaces' coefficients, so wheel 2.0 x floor 1.0 = 2.0,
+         "high friction" like the original's mu 100 (with 1.0 the robot skids in tight,
+         fast arcs) -->
     <contact>
       <lateral_friction value="0.0"/>
       <rolling_friction value="0.0"/>
@@ -69,7 +72,7 @@
       <geometry><sphere radius="0.11"/></geometry>
     </collision>
     <contact>
-      <lateral_friction value="1.0"/>
+      <lateral_friction value="2.0"/>
       <rolling_friction value="0.0"/>
       <spinning_friction value="0.0"/>
     </contact>
@@ -92,7 +95,7 @@
       <geometry><sphere radius="0.11"/></geometry>
     </collision>
     <contact>
-      <lateral_friction value="1.0"/>
+      <lateral_friction value="2.0"/>
       <rolling_friction value="0.0"/>
       <spinning_friction value="0.0"/>
     </contact>

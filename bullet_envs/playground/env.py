@@ -262,11 +262,12 @@ class PlayGroundEnv(gym.Env):
         return 200
 
     def render_overview(self, width: Optional[int] = None, height: Optional[int] = None,
-                        shadow: bool = True) -> np.ndarray:
-        """The arena seen from above and behind its open (-x is the back wall) side."""
+                        shadow: bool = False) -> np.ndarray:
+        """The whole arena seen steeply from above, +x (the robot's start heading) up in the
+        image: uint8 (height, width, 3). TinyRenderer (or EGL if the sim loaded it)."""
         w, h = width or self.render_size[0], height or self.render_size[1]
-        view, proj = self.sim.orbit_camera(target=(0.3, 0.0, 0.0), distance=10.5, yaw=-90.0,
-                                           pitch=-62.0, fov=60.0, aspect=w / h)
+        view, proj = self.sim.orbit_camera(target=(0.0, 0.0, 0.0), distance=14.0, yaw=-90.0,
+                                           pitch=-72.0, fov=55.0, aspect=w / h, far=40.0)
         return self.sim.render(w, h, view, proj, shadow=shadow)
 
     def camera_image(self) -> np.ndarray:

@@ -128,6 +128,10 @@ class Pioneer:
             self._target[0] = math.copysign(_SATURATE, left)
             self._target[1] = math.copysign(_SATURATE, right)
             self._force[0], self._force[1] = abs(left) * lim, abs(right) * lim
+        # The plugin takes float32 arguments: round the command the same way on both paths.
+        for i in range(2):
+            self._target[i] = float(np.float32(self._target[i]))
+            self._force[i] = float(np.float32(self._force[i]))
         if self.use_plugin:
             gain = ROBOT.p_gain if self.control == "velocity" else 1.0
             for i in range(2):  # floats: desired q, desired qdot, kd, kp, max force
@@ -135,8 +139,6 @@ class Pioneer:
                     self.plugin, "", self._plugin_ints[i],
                     [0.0, self._target[i], gain, 0.0, self._force[i]],
                     physicsClientId=self.client)
-        else:
-            self._py_action = (left, right)
 
     def step_physics(self, substeps: int) -> None:
         """Run ``substeps`` physics steps with the current wheel command."""
@@ -153,8 +155,8 @@ class Pioneer:
                     err = self._target[i] - states[i][1]
                     tau[i] = min(max(ROBOT.p_gain * err, -self._force[i]), self._force[i])
             else:
-                tau[0] = self._py_action[0] * ROBOT.torque_limit
-                tau[1] = self._py_action[1] * ROBOT.torque_limit
+                tau[0] = math.copysign(self._force[0], self._target[0])
+                tau[1] = math.copysign(self._force[1], self._target[1])
             pybullet.setJointMotorControlArray(self.body, self.wheels, pybullet.TORQUE_CONTROL,
                                                forces=tau, physicsClientId=cid)
             step(physicsClientId=cid)
