@@ -6,8 +6,10 @@ algorithm from its config (e.g. ``misc/ddpg``, ``task+her/ddpg``) -- and the see
 group are pooled: at every evaluation step the curve is the mean over seeds and the band
 is a two-sided 95% Student-t interval, ``mean +- t_{0.975, n-1} * s / sqrt(n)`` with ``s``
 the sample standard deviation (ddof=1) of the ``n`` seeds. A group of one seed is drawn
-without a band. Seeds evaluated at different steps are linearly interpolated onto the
-union of their steps, cut to the range every seed covers.
+without a band; the band of a rate (success_rate) is drawn clipped to [0, 1] (the
+t-interval of :func:`mean_band` itself is not clipped). Seeds evaluated at different
+steps are linearly interpolated onto the union of their steps, cut to the range every
+seed covers.
 
 The figure is drawn with matplotlib's Agg backend (no display needed).
 """
@@ -209,6 +211,9 @@ def group_bands(runs: Sequence[RunCurves], metric: str) -> Dict[str, Band]:
     return {label: mean_band(curves) for label, curves in groups.items()}
 
 
+#: metrics that are fractions: their drawn band is clipped to [0, 1]
+BOUNDED_METRICS = ("success_rate",)
+
 METRIC_TITLES = {
     "success_rate": "success rate",
     "mean_task_reward": "mean task reward per episode",
@@ -244,8 +249,10 @@ def plot_runs(patterns: Sequence[str], out, metrics: Sequence[str] = ("success_r
                 name = f"{label} (n={band.n})"
                 ax.plot(band.steps, band.mean, color=color, label=name, lw=1.8)
                 if band.n > 1:
-                    ax.fill_between(band.steps, band.low, band.high, color=color, alpha=0.25,
-                                    lw=0)
+                    low, high = band.low, band.high
+                    if metric in BOUNDED_METRICS:  # a rate's band is drawn inside [0, 1]
+                        low, high = np.clip(low, 0.0, 1.0), np.clip(high, 0.0, 1.0)
+                    ax.fill_between(band.steps, low, high, color=color, alpha=0.25, lw=0)
             ax.set_ylabel(METRIC_TITLES.get(metric, metric))
             if metric == "success_rate":
                 ax.set_ylim(-0.02, 1.02)
