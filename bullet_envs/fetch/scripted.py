@@ -77,10 +77,10 @@ def _push_geometry(grip, obj, goal):
     return u, dist, along, lateral
 
 
-def _approach(grip, obj, u, spot_dist: float, low_z: float) -> np.ndarray:
-    """Move to ``spot_dist`` behind the object (along -u): over it at travel height, then
-    down to ``low_z``."""
-    spot = np.array([obj[0] - u[0] * spot_dist, obj[1] - u[1] * spot_dist, low_z])
+def _approach(grip, obj, spot) -> np.ndarray:
+    """Move the grip to ``spot`` (3,) next to the object: over the object at travel
+    height, then straight down."""
+    spot = np.array(spot, dtype=np.float64)
     if math.dist(grip[:2], spot[:2]) > 0.012:
         spot[2] = obj[2] + TRAVEL_CLEARANCE              # travel over the object
         if grip[2] < obj[2] + TRAVEL_CLEARANCE - 0.02 and math.dist(grip[:2], obj[:2]) < 0.09:
@@ -112,7 +112,8 @@ def push_policy(obs) -> np.ndarray:
         move[:2] -= np.clip(GAIN * lateral * np.array([-u[1], u[0]]), -0.5, 0.5)
         m = float(np.abs(move).max())
         return _action(move / m if m > 1.0 else move, -1.0)
-    return _action(_approach(grip, obj, u, PUSH_SPOT, obj[2]), -1.0)
+    spot = np.array([obj[0] - u[0] * PUSH_SPOT, obj[1] - u[1] * PUSH_SPOT, obj[2]])
+    return _action(_approach(grip, obj, spot), -1.0)
 
 
 SLIDE_MU_G = 0.981   # puck deceleration on the Slide table (friction 0.1 times g), m/s^2
@@ -120,40 +121,58 @@ SLIDE_MU_G = 0.981   # puck deceleration on the Slide table (friction 0.1 times 
 
 SLIDE_SPEED_PER_ACTION = 0.8   # grip speed (m/s) per unit action in free space (0.032 m/step)
 SLIDE_RAMP = 0.15              # speed-up per step while pushing the puck, m/s
+SLIDE_KICK = 1.1               # puck speed / grip speed while pushed (contact springs back)
+
+
+PAD_HALF = (0.0135, 0.0145)   # closed fingers seen from above: half extents x, y (m)
+PUCK_RADIUS = 0.025
 
 
 def slide_policy(obs) -> np.ndarray:
-    """FetchSlide: get behind the puck, touch it, push it towards the goal at the speed
-    that makes it coast the rest of the way (it decelerates at about ``SLIDE_MU_G``), and
-    let go once it moves that fast."""
+    """FetchSlide: put a vertical edge of the closed fingers behind the puck (a flat face
+    would push it along the face normal, an edge pushes it towards the goal), touch it,
+    speed up while pushing until its speed carries it to the goal (it decelerates at
+    about ``SLIDE_MU_G``), then stop and let it slide."""
     o = obs["observation"]
     grip, obj = o[0:3], o[3:6]
     goal = obs["desired_goal"]
     v_grip = o[20:23] / DT
     v_obj = o[14:17] / DT + v_grip
     speed = float(math.hypot(v_obj[0], v_obj[1]))
-    u, dist, along, lateral = _push_geometry(grip, obj, goal)
-    low = grip[2] < obj[2] + 0.02
-    behind = along < -0.03 and abs(lateral) < 0.012 and low
-    brake = _action(np.clip(-v_grip / SLIDE_SPEED_PER_ACTION, -1.0, 1.0), -1.0)
-    v_need = math.sqrt(2.0 * SLIDE_MU_G * max(dist - 0.01, 0.0))
+    stop = _action(np.zeros(3), -1.0)
+    d = goal[:2] - obj[:2]
+    dist = float(math.hypot(d[0], d[1]))
     if dist < 0.02:
-        return brake
-    touching = behind and along > -PUSH_CONTACT - 0.012
+        return stop
+    u = d / dist
+    perp = np.array([-u[1], u[0]])
+    corner = np.array([math.copysign(PAD_HALF[0], u[0]), math.copysign(PAD_HALF[1], u[1])])
+    rel = grip[:2] + corner - obj[:2]          # leading edge of the fingers, from the puck
+    along, lateral = float(rel @ u), float(rel @ perp)
+    low = grip[2] < obj[2] + 0.02
+    behind = low and along < -PUCK_RADIUS + 0.004 and abs(lateral) < 0.006
+    touching = behind and along > -PUCK_RADIUS - 0.006
+    v_need = math.sqrt(2.0 * SLIDE_MU_G * max(dist - 0.01, 0.0))
     if speed > 0.05 and not (touching and speed < v_need):
-        return brake                      # the puck slides free (or fast enough): keep off
+        return stop                            # the puck slides free (or fast enough)
+    z_push = obj[2] + 0.006
     if behind:
         # Close in gently, then speed up in small steps while in contact (a fast hit
         # kicks the puck off unpredictably) until it moves at v_need.
-        v_along = float(v_grip[0] * u[0] + v_grip[1] * u[1])
-        v_cmd = 0.2 if not touching else min(max(v_along, 0.2) + SLIDE_RAMP, v_need * 1.03)
+        v_along = float(v_grip[:2] @ u)
+        v_cmd = 0.2
+        if touching:
+            v_cmd = min(max(v_along, 0.2) + SLIDE_RAMP, v_need / SLIDE_KICK)
         move = np.zeros(3)
         move[:2] = u * (v_cmd / SLIDE_SPEED_PER_ACTION)
-        move[:2] -= np.clip(GAIN * lateral * np.array([-u[1], u[0]]), -0.3, 0.3)
-        move[2] = GAIN * (obj[2] + 0.006 - grip[2])
+        move[:2] -= np.clip(GAIN * lateral * perp, -0.3, 0.3)
+        move[2] = GAIN * (z_push - grip[2])
         m = float(np.abs(move).max())
         return _action(move / m if m > 1.0 else move, -1.0)
-    return _action(_approach(grip, obj, u, PUSH_SPOT + 0.02, obj[2] + 0.006), -1.0)
+    spot = np.empty(3)
+    spot[:2] = obj[:2] - u * (PUCK_RADIUS + 0.03) - corner
+    spot[2] = z_push
+    return _action(_approach(grip, obj, spot), -1.0)
 
 
 POLICIES = {"Reach": reach_policy, "Push": push_policy, "PickAndPlace": pick_and_place_policy,
