@@ -78,9 +78,13 @@ def save_intrinsic(intrinsic, path: Path) -> None:
 
 def save_checkpoint(run_dir: Union[str, Path], step: int, model, *, intrinsic=None,
                     normalizer=None, save_replay_buffer: bool = False,
-                    extra: Optional[Dict[str, Any]] = None, keep: int = 0) -> Path:
+                    extra: Optional[Dict[str, Any]] = None, keep: int = 0,
+                    replay_max_bytes: Optional[int] = None) -> Path:
     """Write checkpoint ``step`` of ``model`` atomically; prune to the ``keep`` newest
-    (0 keeps all). ``extra`` goes into state.json. Returns the checkpoint directory."""
+    (0 keeps all). ``extra`` goes into state.json. The replay buffer is saved when asked
+    and its arrays take at most ``replay_max_bytes`` (SB3 pickles the whole allocated
+    buffer, not just the filled part); otherwise state.json records the skipped size.
+    Returns the checkpoint directory."""
     ck_root = Path(run_dir) / CKPT_DIR
     ck_root.mkdir(parents=True, exist_ok=True)
     name = checkpoint_name(step)
@@ -96,12 +100,19 @@ def save_checkpoint(run_dir: Union[str, Path], step: int, model, *, intrinsic=No
     if normalizer is not None:
         normalizer.save(str(tmp / NORMALIZER_FILE))
         files["normalizer"] = NORMALIZER_FILE
-    if save_replay_buffer and getattr(model, "replay_buffer", None) is not None:
-        model.save_replay_buffer(tmp / REPLAY_FILE)
-        files["replay_buffer"] = REPLAY_FILE
+    rb = getattr(model, "replay_buffer", None)
+    skipped = None
+    if save_replay_buffer and rb is not None:
+        size = buffer_nbytes(rb)
+        if replay_max_bytes is None or size <= replay_max_bytes:
+            model.save_replay_buffer(tmp / REPLAY_FILE)
+            files["replay_buffer"] = REPLAY_FILE
+        else:
+            skipped = size
     state = {"format": FORMAT, "step": int(step), "model_class": class_path(model),
              "intrinsic_class": class_path(intrinsic) if intrinsic is not None else None,
-             "files": files, "saved_at": time.time()}
+             "files": files, "saved_at": time.time(),
+             "replay_buffer_skipped_bytes": skipped}
     state.update(extra or {})
     with open(tmp / STATE_FILE, "w") as f:
         json.dump(state, f, indent=1)
@@ -119,6 +130,17 @@ def save_checkpoint(run_dir: Union[str, Path], step: int, model, *, intrinsic=No
         for old in list_checkpoints(run_dir)[:-keep]:
             shutil.rmtree(old, ignore_errors=True)
     return final
+
+
+def buffer_nbytes(buffer) -> int:
+    """Bytes of the numpy arrays a replay buffer holds (what pickling it writes)."""
+    total = 0
+    for v in vars(buffer).values():
+        if isinstance(v, np.ndarray):
+            total += v.nbytes
+        elif isinstance(v, dict):
+            total += sum(a.nbytes for a in v.values() if isinstance(a, np.ndarray))
+    return int(total)
 
 
 # -------------------------------------------------------------------------- finding

@@ -69,14 +69,14 @@ PRESETS: Dict[str, Dict[str, Any]] = {
     },
     "demo": {
         "doc": "a short MISC run (FetchPush by default) that finishes in a few minutes on "
-               "2 cores: 20k steps, 64-unit nets, few gradient steps",
-        "fields": {"n_envs": 2, "total_steps": 20_000, "eval_every": 5_000,
+               "2 cores: 25k steps, 64-unit nets, 20 gradient steps per 2 episodes",
+        "fields": {"n_envs": 2, "total_steps": 25_000, "eval_every": 5_000,
                    "eval_episodes": 5, "checkpoint_every": 5_000,
                    "mi": {"hidden": [64]}},
         "by_algo": {
-            algo: {"algo_kwargs": ("paper", {"net_arch": [64, 64], "batch_size": 128,
+            algo: {"algo_kwargs": ("paper", {"net_arch": [64, 64], "batch_size": 256,
                                              "buffer_size": 50_000, "learning_starts": 1_000,
-                                             "gradient_steps": 10, "mi_batch_episodes": 64})}
+                                             "gradient_steps": 20, "mi_batch_episodes": 64})}
             for algo in OFFPOLICY_ALGOS
         } | {"ppo": {"algo_kwargs": {"net_arch": [64, 64], "n_steps": 500, "batch_size": 250,
                                      "n_epochs": 5}}},
@@ -160,7 +160,8 @@ class TrainConfig:
     eval_episodes: Optional[int] = None
     checkpoint_every: Optional[int] = None  # env steps between checkpoints
     keep_checkpoints: int = 2               # how many step checkpoints to keep (0: all)
-    save_replay_buffer: bool = True         # off-policy: checkpoint the replay buffer too
+    save_replay_buffer: bool = True         # off-policy: checkpoint the replay buffer too,
+    replay_buffer_max_mb: float = 2048.0    # ... when its arrays take at most this many MB
     norm_obs: bool = True                   # VecNormalize observations (running mean/std)
     clip_obs: float = 5.0                   # clip of the normalised observations
     run_dir: Optional[str] = None           # None: runs/<env>-<algo>-<reward>-s<seed>

@@ -23,7 +23,9 @@ Resuming after a kill continues the step count and keeps ``eval.csv`` (rows afte
 checkpoint's step are dropped, they will be redone). What a resume loses: the episodes
 in progress at the checkpoint (envs restart from a reset, seeded with
 ``seed + step``), PPO's partial rollout, and the off-policy replay buffer when
-``save_replay_buffer=False`` (the buffer then refills from scratch).
+``save_replay_buffer=False`` or its arrays exceed ``replay_buffer_max_mb`` (the paper's
+1e6-transition Fetch buffer is about 0.5 GB; state.json then notes the skipped size and
+the buffer refills from scratch after a resume).
 """
 from __future__ import annotations
 
@@ -56,7 +58,8 @@ EVAL_COLUMNS = ("step", "episodes", "success_rate", "mean_task_reward", "mi_esti
                 "mi_reward_mean", "mi_reward_std", "mi_reward_max", "wall_time")
 #: fields that may differ between a run's stored config and the config resuming it
 RESUMABLE_CHANGES = ("total_steps", "eval_every", "eval_episodes", "checkpoint_every",
-                     "keep_checkpoints", "save_replay_buffer", "device", "run_dir", "vec_env")
+                     "keep_checkpoints", "save_replay_buffer", "replay_buffer_max_mb", "device",
+                     "run_dir", "vec_env")
 RAW_OBS_CLIP = 200.0
 EVAL_SEED_BASE = 1_000_000
 
@@ -385,7 +388,8 @@ class _Run:
         path = ck.save_checkpoint(self.run_dir, step, self.model, intrinsic=self.intrinsic,
                                   normalizer=self.normalizer(),
                                   save_replay_buffer=self.cfg.save_replay_buffer,
-                                  extra=extra, keep=self.cfg.keep_checkpoints)
+                                  extra=extra, keep=self.cfg.keep_checkpoints,
+                                  replay_max_bytes=int(self.cfg.replay_buffer_max_mb * 2**20))
         self.last_ckpt = int(step)
         return path
 

@@ -159,6 +159,16 @@ def test_resume_after_kill(tmp_path):
     assert load_run(run_dir).model.num_timesteps == total
 
 
+def test_big_replay_buffer_is_skipped_and_resume_still_works(tmp_path):
+    cfg = tiny_config(tmp_path / "rb", total_steps=100, replay_buffer_max_mb=0.01)
+    train(cfg, progress=False)
+    state = ck.read_state(ck.latest_checkpoint(cfg.run_dir))
+    assert "replay_buffer" not in state["files"]
+    assert state["replay_buffer_skipped_bytes"] > 0.01 * 2**20
+    train(cfg.replace(total_steps=200), progress=False)
+    assert [int(x["step"]) for x in rows(cfg.run_dir)] == [100, 200]
+
+
 @pytest.fixture(scope="module")
 def misc_source(tmp_path_factory):
     """A finished tiny MISC run whose estimator and policy the variants load."""
@@ -256,3 +266,31 @@ def test_playground_ppo_misc_smoke(tmp_path):
     out = train(cfg, progress=False)
     r = rows(out)
     assert int(r[-1]["step"]) == 400 and r[-1]["mi_estimate"] != ""
+
+
+@pytest.mark.slow
+def test_misc_ppo_learns_to_move_the_object(tmp_path):
+    """MISC alone (no task reward) on TinyBox: dragging the object is the only way to get
+    MI reward, so the MI reward of the training episodes must grow well above what the
+    first episodes (near-random policy) got."""
+    cfg = tiny_config(tmp_path / "learn", env_id="TinyBox-v0", algo="ppo", n_envs=4,
+                      total_steps=40_000, eval_every=4_000, eval_episodes=5,
+                      checkpoint_every=0, mi={"hidden": [32]},
+                      algo_kwargs={"net_arch": [32, 32], "n_steps": 100, "batch_size": 200,
+                                   "n_epochs": 5, "learning_rate": 1e-3, "ent_coef": 0.0})
+    out = train(cfg, progress=False)
+    r = rows(out)
+    first, last = float(r[0]["mi_reward_mean"]), float(r[-1]["mi_reward_mean"])
+    print("mi_reward_mean per eval:", [round(float(x["mi_reward_mean"]), 4) for x in r])
+    assert last > 2 * first and last > 0.05
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not _can_make("bullet_envs/FetchPush-v0"), reason="FetchPush not available yet")
+def test_demo_preset_finishes(tmp_path):
+    cfg = TrainConfig(preset="demo", run_dir=str(tmp_path / "demo"))
+    out = train(cfg, progress=False)
+    r = rows(out)
+    assert int(r[-1]["step"]) >= cfg.resolve().total_steps
+    assert all(x["mi_estimate"] != "" for x in r)
+    assert load_run(out).predict(load_run(out).make_env().reset(seed=0)[0]).shape == (4,)
