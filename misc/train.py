@@ -232,10 +232,18 @@ class EpisodeRecorder:
         self._acts: List[List[np.ndarray]] = [[] for _ in range(n_envs)]
         self._last: Optional[np.ndarray] = None
 
-    def reset_tracking(self) -> None:
+    def reset_tracking(self, model=None) -> None:
+        """Forget episodes in progress; with ``model``, start from its current raw obs."""
         self._states = [[] for _ in range(self.n_envs)]
         self._acts = [[] for _ in range(self.n_envs)]
         self._last = None
+        if model is not None:
+            vn = model.get_vec_normalize_env()
+            obs = vn.get_original_obs() if vn is not None else model._last_obs
+            if obs is not None:
+                from misc.sb3.onpolicy import _flat
+
+                self._last = _flat(obs, self.obs_key).reshape(self.n_envs, -1).copy()
 
     def step(self, model, loc: Dict[str, Any]) -> None:
         dones = np.asarray(loc["dones"], dtype=bool)
@@ -323,7 +331,7 @@ class RunCallback(BaseCallback):
         self.run = run
 
     def _on_training_start(self) -> None:
-        self.run.recorder.reset_tracking()
+        self.run.recorder.reset_tracking(self.model)
 
     def _on_step(self) -> bool:
         run = self.run

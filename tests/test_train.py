@@ -50,8 +50,9 @@ def test_misc_ddpg_run_writes_its_run_directory(tmp_path):
     assert type(loaded.model).__name__ == "MISCDDPG" and loaded.intrinsic is not None
 
 
-def test_ppo_misc_run_on_box_observations(tmp_path):
-    cfg = tiny_config(tmp_path / "ppo", env_id="TinyBox-v0", algo="ppo")
+@pytest.mark.parametrize("env_id", ["TinyBox-v0", "TinyGoal-v0"])
+def test_ppo_misc_run(tmp_path, env_id):
+    cfg = tiny_config(tmp_path / "ppo", env_id=env_id, algo="ppo")
     out = train(cfg, progress=False)
     r = rows(out)
     assert [int(x["step"]) for x in r] == [100, 200]  # evaluated inside a rollout too
@@ -294,3 +295,21 @@ def test_demo_preset_finishes(tmp_path):
     assert int(r[-1]["step"]) >= cfg.resolve().total_steps
     assert all(x["mi_estimate"] != "" for x in r)
     assert load_run(out).predict(load_run(out).make_env().reset(seed=0)[0]).shape == (4,)
+
+
+def test_recorded_episodes_are_whole(tmp_path):
+    from misc.sb3.build import build_model
+    from misc.train import _Run, make_vec_env, normalize
+
+    cfg = tiny_config(tmp_path / "rec", total_steps=60, eval_every=0,
+                      checkpoint_every=0).validate()
+    venv = normalize(make_vec_env(cfg), cfg)
+    model = build_model(cfg, venv, None)
+    run = _Run(cfg, tmp_path, model, venv, None, "observation")
+    model.learn(60, callback=RunCallback(run))
+    traj, acts = run.recorder.batch()
+    assert traj.shape == (6, 11, 6) and acts.shape == (6, 10, 3)  # 60 steps / 10 per episode
+    np.testing.assert_allclose(traj[:, 0, :3], 0.0)
+    moved = np.clip(traj[:, :-1, :3] + 0.1 * np.clip(acts, -1, 1), -1, 1)
+    np.testing.assert_allclose(traj[:, 1:, :3], moved, atol=1e-6)
+    run.close()
