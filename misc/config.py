@@ -138,7 +138,13 @@ def _merge(base: Dict[str, Any], over: Optional[Dict[str, Any]]) -> Dict[str, An
 class TrainConfig:
     """One training run. Fields left ``None`` are filled by :meth:`resolve`.
 
-    Steps are environment steps summed over all ``n_envs`` parallel envs.
+    Steps are environment steps summed over all ``n_envs`` parallel envs; SB3 collects
+    whole chunks (PPO: ``n_steps * n_envs``, off-policy: ``train_freq``), so a run may end
+    a little past ``total_steps``. ``mi`` holds MISCReward keyword arguments (alpha, clip,
+    hidden, lr, ...); ``mi["cls"] = "module:Class"`` builds another IntrinsicReward
+    from the remaining keys instead (e.g. ``misc.rewards.base:ConstantReward``).
+    ``algo_kwargs`` go to make_offpolicy_model / make_ppo_model (SB3 names plus their
+    extras such as ``net_arch``, ``action_l2``, ``random_eps``, ``mi_batch_episodes``).
     """
 
     env_id: str = "bullet_envs/FetchPush-v0"

@@ -199,6 +199,8 @@ def test_misc_p_replays_by_priority(tmp_path, misc_source):
     out = train(cfg, progress=False)
     loaded = load_run(out)
     assert loaded.intrinsic is not None
+    assert "Priority" in type(loaded.model.replay_buffer).__name__
+    assert loaded.model.replay_buffer.priority_reward is loaded.intrinsic
     assert "replay_buffer" not in ck.read_state(loaded.checkpoint)["files"]
 
 
