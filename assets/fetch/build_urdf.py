@@ -7,7 +7,7 @@ Two files share one set of gripper numbers so that they stay consistent:
     lift, upperarm roll, elbow flex, forearm roll, wrist flex, wrist roll), the gripper
     link and two prismatic fingers, plus a fixed ``grip`` link at the grip site (between
     the fingertips). Joint origins follow the real Fetch (fetch_description) kinematics,
-    except that the upper arm and forearm are ``ARM_SCALE`` = 1.25 times longer: Fetch-v4's
+    except that the upper arm and forearm are ``ARM_SCALE`` = 1.3 times longer: Fetch-v4's
     soft weld lets the real-size arm tilt its gripper to reach about 0.9 m in front of the
     shoulder, while here the gripper stays pointing down, so the arm needs the extra
     length to cover the same workspace (and the elbow folds to +-2.6 rad instead of
@@ -44,7 +44,7 @@ TIP_TO_SITE = 0.0135                    # grip site height above the fingertips
 PALM_HALF = (0.035, 0.07, 0.03)         # (approach, slide, width) half extents of the palm
 FINGER_MASS = 1.0
 PALM_MASS = 1.2
-ARM_SCALE = 1.25                        # upper arm and forearm length / the real Fetch's
+ARM_SCALE = 1.3                        # upper arm and forearm length / the real Fetch's
 ELBOW_LIMIT = 2.6                       # elbow flex range +-, rad (real Fetch: 2.251)
 
 

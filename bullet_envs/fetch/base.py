@@ -100,6 +100,7 @@ class FetchEnv(gym.Env):
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 25}
+    _egl_users = 0  # live envs of this process that hold PyBullet's EGL plugin
 
     def __init__(self, task: FetchTask, reward_type: str = "sparse",
                  render_mode: Optional[str] = None, width: int = 480, height: int = 480,
@@ -122,8 +123,10 @@ class FetchEnv(gym.Env):
         self._sparse = reward_type == "sparse"
 
         ph = self.physics
-        self.sim = BulletSim(ph.timestep, ph.substeps,
-                             renderer=renderer if render_mode == "rgb_array" else "tiny")
+        self.sim = BulletSim(ph.timestep, ph.substeps, renderer=self._pick_renderer(renderer))
+        if self.sim.uses_egl:
+            FetchEnv._egl_users += 1
+        self._holds_egl = self.sim.uses_egl
         self.dt = self.sim.dt
         self._cid = self.sim.client._client
         self._build_scene()
@@ -142,6 +145,17 @@ class FetchEnv(gym.Env):
         self._goal_t = tuple(self.goal)
         self._view = self._proj = None
         self._get_obs()  # defines the grip position the first action is relative to
+
+    def _pick_renderer(self, renderer: str) -> str:
+        """The renderer passed to BulletSim. Without rendering no plugin is loaded. "auto"
+        uses EGL only while no other env of this process holds it: PyBullet's EGL plugin
+        crashes (segfault) when a second client loads it while the first is alive, and on
+        a CPU-only machine (Mesa llvmpipe) it is no faster than TinyRenderer."""
+        if self.render_mode != "rgb_array":
+            return "tiny"
+        if renderer == "auto" and FetchEnv._egl_users > 0:
+            return "tiny"
+        return renderer
 
     # ------------------------------------------------------------------- scene
     def _build_scene(self) -> None:
@@ -181,6 +195,8 @@ class FetchEnv(gym.Env):
                                 finger_close_speed=ph.finger_close_speed,
                                 finger_friction=ph.finger_friction,
                                 finger_spinning_friction=ph.finger_spinning_friction)
+        self.robot.set_table(task.table_center, task.table_half, self.table_top,
+                             FINGER_TIP_BELOW_GRIP)
         self.target = p.createMultiBody(
             0.0, -1, p.createVisualShape(pybullet.GEOM_SPHERE, radius=TARGET_RADIUS,
                                          rgbaColor=[1, 0, 0, 1]),
@@ -192,6 +208,8 @@ class FetchEnv(gym.Env):
         self._restore = pybullet.restoreState
         self._reset_base = pybullet.resetBasePositionAndOrientation
         self._substeps = self.sim.substeps
+        self._collide = pybullet.performCollisionDetection
+        self._moving = (self.robot.body,) + ((self.object,) if self.object is not None else ())
         self._base_state = pybullet.getBasePositionAndOrientation
         self._base_vel = pybullet.getBaseVelocity
 
@@ -234,6 +252,7 @@ class FetchEnv(gym.Env):
         order of random draws). Returns ``(obs, {})``."""
         super().reset(seed=seed)
         cid = self._cid
+        self._forget_contacts()
         self._restore(stateId=self._state, physicsClientId=cid)
         task, rng = self.task, self.np_random
         if task.has_object:
@@ -248,6 +267,17 @@ class FetchEnv(gym.Env):
         self.robot.reset()
         obs, _ = self._get_obs()
         return obs, {}
+
+    def _forget_contacts(self) -> None:
+        """Drop every cached contact manifold, so that no warm-start impulse of the last
+        episode leaks into the next (``restoreState`` does not remove manifolds the saved
+        state lacks): park the moving bodies far apart and run collision detection, which
+        frees the manifolds of pairs that no longer overlap."""
+        cid = self._cid
+        for k, body in enumerate(self._moving):
+            self._reset_base(body, (0.0, 50.0 * (k + 1), 50.0), (0.0, 0.0, 0.0, 1.0),
+                             physicsClientId=cid)
+        self._collide(physicsClientId=cid)
 
     def _sample_goal(self) -> np.ndarray:
         task, rng = self.task, self.np_random
@@ -356,4 +386,8 @@ class FetchEnv(gym.Env):
         return self.sim.render(self.width, self.height, self._view, self._proj)
 
     def close(self):
+        """Free the PyBullet client (idempotent)."""
+        if self._holds_egl:
+            FetchEnv._egl_users -= 1
+            self._holds_egl = False
         self.sim.close()

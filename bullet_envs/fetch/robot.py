@@ -23,7 +23,7 @@ import pybullet
 from bullet_envs.sim import BulletSim
 
 # Fetch arm geometry used for the reach limit (metres; see assets/fetch/build_urdf.py).
-ARM_SCALE = 1.25   # upper arm and forearm length / the real Fetch's (see build_urdf.py)
+ARM_SCALE = 1.3   # upper arm and forearm length / the real Fetch's (see build_urdf.py)
 PAN_AXIS = (-0.086875 + 0.119525, 0.0)          # shoulder pan axis, from the base (x, y)
 SHOULDER_HEIGHT = 0.37743 + 0.34858 + 0.06       # shoulder lift joint height, torso down
 SHOULDER_RADIUS = 0.117                          # shoulder lift joint off the pan axis
@@ -59,6 +59,7 @@ class FetchRobot:
         weld_force: force limit of the gripper constraint, N.
         finger_force: force limit of each finger motor, N.
         finger_open_speed, finger_close_speed: finger speed limits, m/s.
+        finger_friction, finger_spinning_friction: PyBullet friction coefficients.
     """
 
     FINGER_MAX = 0.05
@@ -111,7 +112,17 @@ class FetchRobot:
         self._joint_states = pybullet.getJointStates
         self._finger_target = None
         self.arm: Optional[int] = None
+        self.table: Optional[Tuple[float, float, float, float, float]] = None
         self.reset()
+
+    def set_table(self, center: Sequence[float], half: Sequence[float], top: float,
+                  tip_below_grip: float, margin: float = 0.02) -> None:
+        """Keep the grip target above a table top (metres): while the target is within
+        ``half + margin`` of ``center`` (xy), its z is at least ``top + tip_below_grip``
+        (the fingertips on the table). Pushing harder would only press the fingers into
+        the table (PyBullet's contacts give way by several mm against the weld)."""
+        self.table = (float(center[0]), float(center[1]), float(half[0]) + margin,
+                      float(half[1]) + margin, float(top) + float(tip_below_grip))
 
     # ------------------------------------------------------------------ control
     def reset(self) -> None:
@@ -139,11 +150,15 @@ class FetchRobot:
         pointing down: the wrist (``WRIST_TO_GRIP`` above the grip) between ``INNER_REACH``
         and ``REACH`` from the shoulder-lift joint (``SHOULDER_RADIUS`` from the pan axis towards the wrist,
         raised by the torso by up to ``TORSO_TRAVEL``), the grip at least ``MIN_FORWARD``
-        in front of the base and at most ``MAX_HEIGHT`` above the floor."""
+        in front of the base and at most ``MAX_HEIGHT`` above the floor (and not below
+        the table top where :meth:`set_table` says there is one)."""
         if x < self._min_x:
             x = self._min_x
         if z > self._max_z:
             z = self._max_z
+        tb = self.table
+        if tb is not None and abs(x - tb[0]) < tb[2] and abs(y - tb[1]) < tb[3] and z < tb[4]:
+            z = tb[4]  # over the table: lead the fingertips onto its top, not into it
         px, py, sz = self._shoulder
         wz = z + WRIST_TO_GRIP
         cz = min(max(wz, sz), sz + TORSO_TRAVEL)   # nearest shoulder height

@@ -1,0 +1,137 @@
+"""Physics of the PyBullet Fetch envs is good enough to learn on: scripted controllers
+succeed, a grasped cube stays in the fingers, nothing tunnels or goes NaN under random
+actions. The 100-episode and 100,000-step versions are marked slow."""
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from bullet_envs.fetch import FetchPickAndPlaceEnv
+from bullet_envs.fetch.scripted import POLICIES
+
+
+def success_rate(task, episodes, first_seed=0):
+    env = gym.make(f"bullet_envs/Fetch{task}-v0")
+    policy = POLICIES[task]
+    wins = []
+    for seed in range(first_seed, first_seed + episodes):
+        obs, _ = env.reset(seed=seed)
+        done = False
+        while not done:
+            obs, _, terminated, truncated, info = env.step(policy(obs))
+            done = terminated or truncated
+        wins.append(info["is_success"])
+    env.close()
+    return float(np.mean(wins))
+
+
+@pytest.mark.parametrize("task,episodes,minimum", [
+    ("Reach", 10, 1.0), ("PickAndPlace", 20, 0.95), ("Push", 20, 0.8), ("Slide", 20, 0.6)])
+def test_scripted_controllers_succeed(task, episodes, minimum):
+    assert success_rate(task, episodes, first_seed=1000) >= minimum
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task,minimum", [
+    ("Reach", 1.0), ("PickAndPlace", 0.95), ("Push", 0.8), ("Slide", 0.6)])
+def test_scripted_controllers_succeed_100_episodes(task, minimum):
+    assert success_rate(task, 100) >= minimum
+
+
+def test_random_policy_rarely_succeeds():
+    env = gym.make("bullet_envs/FetchPickAndPlace-v0")
+    env.action_space.seed(0)
+    wins = []
+    for seed in range(10):
+        env.reset(seed=seed)
+        for _ in range(50):
+            _, _, _, _, info = env.step(env.action_space.sample())
+        wins.append(info["is_success"])
+    assert np.mean(wins) <= 0.2
+    env.close()
+
+
+def _grasp(env, seed):
+    """Run the scripted controller until it holds the cube; returns the observation."""
+    obs, _ = env.reset(seed=seed)
+    for _ in range(40):
+        o = obs["observation"]
+        if o[9] + o[10] < 0.056 and abs(o[8]) < 0.02 and np.hypot(o[6], o[7]) < 0.02:
+            # closed on the cube: give the fingers one more step to squeeze
+            return env.step(np.array([0.0, 0.0, 0.0, -1.0]))[0]
+        obs = env.step(POLICIES["PickAndPlace"](obs))[0]
+    raise AssertionError("scripted controller did not grasp the cube")
+
+
+def test_grasped_cube_does_not_slip_while_carried():
+    env = FetchPickAndPlaceEnv()
+    moves = ([0, 0, 1, -1],) * 8 + ([1, 0, 0, -1],) * 6 + ([0, -1, -0.5, -1],) * 6 + \
+            ([-1, 1, 1, -1],) * 6 + ([0, 0, 0, -1],) * 4
+    for seed in range(6):
+        obs = _grasp(env, seed)
+        rel0 = obs["observation"][6:9].copy()
+        z0 = obs["observation"][5]
+        for a in moves:
+            obs = env.step(np.array(a, dtype=float))[0]
+            o = obs["observation"]
+            assert np.abs(o[6:9] - rel0).max() < 0.03, (seed, o[6:9], rel0)
+            assert np.abs(o[11:13]).max() < 0.3              # no tumbling in the fingers
+            # The fingers stay closed on the cube. (The pair may shift sideways together
+            # by up to 2 cm: each finger is its own position motor, as in Fetch.)
+            assert 0.045 < o[9] + o[10] < 0.053 and min(o[9], o[10]) > 0.0
+        assert obs["observation"][5] > z0 + 0.15             # it was really lifted
+    env.close()
+
+
+def random_rollout_checks(task, steps, seed=0):
+    """Random actions for ``steps`` steps (resets every 50): observations finite, object
+    and fingertips never inside the table, object never below the floor."""
+    env = gym.make(f"bullet_envs/Fetch{task}-v0")
+    u = env.unwrapped
+    top = u.table_top
+    tc, th = np.array(u.task.table_center[:2]), np.array(u.task.table_half[:2])
+    env.action_space.seed(seed)
+    env.reset(seed=seed)
+    worst_obj, worst_tip = np.inf, np.inf
+    for t in range(steps):
+        obs, _, _, truncated, _ = env.step(env.action_space.sample())
+        o = obs["observation"]
+        assert np.all(np.isfinite(o)) and np.all(np.isfinite(obs["desired_goal"])), t
+        grip = o[:3]
+        if np.all(np.abs(grip[:2] - tc) < th - 0.02):          # fingertips over the table
+            worst_tip = min(worst_tip, grip[2] - 0.0135 - top)
+        if u.object is not None:
+            obj = o[3:6]
+            assert obj[2] > -0.01, (t, obj)                      # never through the floor
+            if np.all(np.abs(obj[:2] - tc) < th - 0.03):       # resting zone of the table
+                worst_obj = min(worst_obj, obj[2] - u.task.height_offset)
+        if truncated:
+            env.reset()
+    env.close()
+    return worst_obj, worst_tip
+
+
+@pytest.mark.parametrize("task", ["Reach", "Push", "PickAndPlace", "Slide"])
+def test_random_actions_no_nan_no_tunnelling(task):
+    worst_obj, worst_tip = random_rollout_checks(task, 3000)
+    assert worst_tip > -0.005        # fingertips at most 5 mm into the table top
+    if task != "Reach":
+        assert worst_obj > -0.005    # the object at most 5 mm into the table
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", ["Reach", "Push", "PickAndPlace", "Slide"])
+def test_random_actions_100k_steps(task):
+    worst_obj, worst_tip = random_rollout_checks(task, 100_000, seed=1)
+    assert worst_tip > -0.005
+    if task != "Reach":
+        assert worst_obj > -0.005
+
+
+def test_fingers_do_not_pass_through_the_cube():
+    env = FetchPickAndPlaceEnv()
+    obs = _grasp(env, 3)
+    for _ in range(10):  # squeeze hard for a while
+        obs = env.step(np.array([0.0, 0.0, 0.0, -1.0]))[0]
+        o = obs["observation"]
+        assert o[9] + o[10] > 0.045   # the 5 cm cube stays between the fingers
+    env.close()
