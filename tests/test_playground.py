@@ -290,7 +290,9 @@ def _random_rollout(env, steps, seed):
         obs, reward, terminated, truncated, info = env.step(action)
         assert np.isfinite(obs).all() and np.isfinite(reward)
         z = env.obs_layout.get(obs, "robot_pos")[2]
+        roll, pitch, _ = env.obs_layout.get(obs, "robot_rpy")
         assert 0.1 < z < 0.35, f"robot z {z} at step {t}"
+        assert abs(roll) < 0.6 and abs(pitch) < 0.6, f"robot tipped at step {t}"
         for b in bodies:
             p = body_pos(env, b)
             assert p[2] > -0.01 and abs(p[0]) < 5.6 and abs(p[1]) < 5.6, (t, b, p)
@@ -319,6 +321,10 @@ def test_success_continue_zeroes_velocity_and_keeps_ball():
     put(env, env.ball, (x, y + 0.45))  # beside the robot, out of its way
     obs, reward, terminated, truncated, info = env.step(np.array([0.5, 0.5], np.float32))
     assert info["is_success"] and reward == 1.0 and not terminated
+    L = env.obs_layout  # the observation already shows the stopped robot
+    for name in ("robot_vel", "robot_angvel"):
+        assert np.abs(L.get(obs, name)).max() < 1e-6
+    assert L.get(obs, "left_wheel")[2] == 0.0 and L.get(obs, "right_wheel")[2] == 0.0
     vel, angvel = env.robot.velocity()
     assert np.abs(vel).max() < 1e-9 and np.abs(angvel).max() < 1e-9
     assert all(abs(v) < 1e-9 for _, v in env.robot.wheel_states())
@@ -401,6 +407,37 @@ def test_dense_shaping_uses_ball_distance_with_distractions():
             prev = info["distance"]
         else:
             assert total == pytest.approx((d0 - info["distance"]) / d0, abs=1e-9)
+    # the failure test refers to the ball too: > 2 m beyond its initial distance
+    obs, info = env.reset(seed=3)
+    d0 = info["initial_distance"]
+    far = [(x, y) for x in (-4.9, 4.9) for y in (-4.9, 4.9)
+           if math.hypot(x, y) > d0 + 2.05]
+    put(env, env.ball, far[0])
+    obs, r, term, _, info = env.step(np.zeros(2, np.float32))
+    assert term and info["is_failure"] and r == -1.0
+    env.close()
+
+
+def test_ball_properties_and_bounce():
+    env = make()
+    mass = pybullet.getDynamicsInfo(env.ball, -1, physicsClientId=env._cid)[0]
+    assert mass == pytest.approx(BALL.mass)
+    lo, hi = pybullet.getAABB(env.ball, physicsClientId=env._cid)
+    assert np.subtract(hi, lo) == pytest.approx([2 * BALL.radius] * 3, abs=0.01)
+    # dropped from 1 m (bottom), it bounces back to about 0.6^2 of the height
+    put(env, env.ball, (-2.0, 2.0), z=1.0 + BALL.radius)
+    peak, falling, bounced = 0.0, True, False
+    for _ in range(400):
+        pybullet.stepSimulation(physicsClientId=env._cid)
+        z = body_pos(env, env.ball)[2] - BALL.radius
+        vz = pybullet.getBaseVelocity(env.ball, physicsClientId=env._cid)[0][2]
+        if falling and vz > 0:
+            falling, bounced = False, True
+        if bounced:
+            peak = max(peak, z)
+            if vz < 0:
+                break
+    assert peak == pytest.approx(0.36, abs=0.06)
     env.close()
 
 
@@ -526,6 +563,12 @@ def test_image_observation_size_and_content():
     u = env.unwrapped
     np.testing.assert_array_equal(obs["image"], u.camera_image())
     np.testing.assert_allclose(obs["states"][2], u.robot.wheel_states()[0][1], atol=1e-5)
+    x, y, _ = u.robot.pose()[0]
+    put(u, u.ball, (x + 0.1, y + 0.45))
+    obs, r, *_, info = env.step(np.array([0.5, 0.5], np.float32))
+    assert info["is_success"] and r == 1.0
+    assert obs["states"][2] == 0.0 and obs["states"][5] == 0.0  # stopped
+    assert env.observation_space.contains(obs)
     env.close()
 
 

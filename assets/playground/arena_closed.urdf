@@ -2,8 +2,10 @@
 <!-- PlayGround arena, the closed variant: the original walls plus side walls at (2, +-5.7) and a low (0.5 m) east wall at (5.7, 0).
      The floor is a 30 x 30 x 0.1 m box with its top face at z = 0 (load this body with its
      base at (0, 0, -0.05) and useFixedBase). Friction: floor 1.0 (high, like the original's
-     mu 100; the combined friction is the product of both surfaces' values); restitution 1.0 so
-     that the ball's own 0.6 is the effective bounce. Merge the fixed links at load time. -->
+     mu 100; the combined friction is the product of both surfaces' values); walls frictionless
+     (the robot slides along them);
+     restitution 1.0 so that the ball's own 0.6 is the effective bounce. Walls are fixed links of
+     the floor body (do not merge them: the floor link gets its own collision filter). -->
 <robot name="arena_closed">
   <material name="floor"><color rgba="0.78 0.80 0.74 1"/></material>
   <material name="wall"><color rgba="0.62 0.66 0.72 1"/></material>
@@ -17,7 +19,7 @@
     <inertial><mass value="0"/><inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/></inertial>
     <visual><geometry><box size="7.5 0.2 2.8"/></geometry><material name="wall"/></visual>
     <collision><geometry><box size="7.5 0.2 2.8"/></geometry></collision>
-    <contact><lateral_friction value="0.5"/><restitution value="1.0"/></contact>
+    <contact><lateral_friction value="0.0"/><restitution value="1.0"/></contact>
   </link>
   <joint name="wall_north_west_joint" type="fixed">
     <parent link="floor"/><child link="wall_north_west"/><origin xyz="-2 5.7 1.45"/>
@@ -26,7 +28,7 @@
     <inertial><mass value="0"/><inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/></inertial>
     <visual><geometry><box size="7.5 0.2 2.8"/></geometry><material name="wall"/></visual>
     <collision><geometry><box size="7.5 0.2 2.8"/></geometry></collision>
-    <contact><lateral_friction value="0.5"/><restitution value="1.0"/></contact>
+    <contact><lateral_friction value="0.0"/><restitution value="1.0"/></contact>
   </link>
   <joint name="wall_south_west_joint" type="fixed">
     <parent link="floor"/><child link="wall_south_west"/><origin xyz="-2 -5.7 1.45"/>
@@ -35,7 +37,7 @@
     <inertial><mass value="0"/><inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/></inertial>
     <visual><geometry><box size="0.2 7.5 2.8"/></geometry><material name="wall"/></visual>
     <collision><geometry><box size="0.2 7.5 2.8"/></geometry></collision>
-    <contact><lateral_friction value="0.5"/><restitution value="1.0"/></contact>
+    <contact><lateral_friction value="0.0"/><restitution value="1.0"/></contact>
   </link>
   <joint name="wall_west_north_joint" type="fixed">
     <parent link="floor"/><child link="wall_west_north"/><origin xyz="-5.7 2 1.45"/>
@@ -44,7 +46,7 @@
     <inertial><mass value="0"/><inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/></inertial>
     <visual><geometry><box size="0.2 7.5 2.8"/></geometry><material name="wall"/></visual>
     <collision><geometry><box size="0.2 7.5 2.8"/></geometry></collision>
-    <contact><lateral_friction value="0.5"/><restitution value="1.0"/></contact>
+    <contact><lateral_friction value="0.0"/><restitution value="1.0"/></contact>
   </link>
   <joint name="wall_west_south_joint" type="fixed">
     <parent link="floor"/><child link="wall_west_south"/><origin xyz="-5.7 -2 1.45"/>
@@ -53,7 +55,7 @@
     <inertial><mass value="0"/><inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/></inertial>
     <visual><geometry><box size="7.5 0.2 2.8"/></geometry><material name="wall"/></visual>
     <collision><geometry><box size="7.5 0.2 2.8"/></geometry></collision>
-    <contact><lateral_friction value="0.5"/><restitution value="1.0"/></contact>
+    <contact><lateral_friction value="0.0"/><restitution value="1.0"/></contact>
   </link>
   <joint name="wall_north_east_joint" type="fixed">
     <parent link="floor"/><child link="wall_north_east"/><origin xyz="2 5.7 1.45"/>
@@ -62,7 +64,7 @@
     <inertial><mass value="0"/><inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/></inertial>
     <visual><geometry><box size="7.5 0.2 2.8"/></geometry><material name="wall"/></visual>
     <collision><geometry><box size="7.5 0.2 2.8"/></geometry></collision>
-    <contact><lateral_friction value="0.5"/><restitution value="1.0"/></contact>
+    <contact><lateral_friction value="0.0"/><restitution value="1.0"/></contact>
   </link>
   <joint name="wall_south_east_joint" type="fixed">
     <parent link="floor"/><child link="wall_south_east"/><origin xyz="2 -5.7 1.45"/>
@@ -71,7 +73,7 @@
     <inertial><mass value="0"/><inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/></inertial>
     <visual><geometry><box size="0.2 11.6 0.5"/></geometry><material name="wall"/></visual>
     <collision><geometry><box size="0.2 11.6 0.5"/></geometry></collision>
-    <contact><lateral_friction value="0.5"/><restitution value="1.0"/></contact>
+    <contact><lateral_friction value="0.0"/><restitution value="1.0"/></contact>
   </link>
   <joint name="wall_east_low_joint" type="fixed">
     <parent link="floor"/><child link="wall_east_low"/><origin xyz="5.7 0 0.3"/>

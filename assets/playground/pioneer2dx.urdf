@@ -37,6 +37,19 @@
       <origin xyz="-0.2 0 -0.12"/>
       <geometry><sphere radius="0.04"/></geometry>
     </collision>
+    <!-- wheel guards: frictionless boxes around the tyres (0.22 x 0.05 x 0.18 m, 2 cm above
+         the ground). The wheels' own sphere colliders touch only the floor (the env sets
+         collision filters), so walls, balls and objects meet the robot's real outline and
+         never a wheel sphere's side, which would stick out 8.5 cm beyond the tyre and let
+         the robot climb walls or lean on them. -->
+    <collision>
+      <origin xyz="0.1 0.17 -0.05"/>
+      <geometry><box size="0.22 0.05 0.18"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0.1 -0.17 -0.05"/>
+      <geometry><box size="0.22 0.05 0.18"/></geometry>
+    </collision>
     <!-- camera housing (visual only, so the overview video shows where the camera is) -->
     <visual>
       <origin xyz="0.235 0 0.20"/>
@@ -65,9 +78,10 @@
       <geometry><cylinder radius="0.11" length="0.05"/></geometry>
       <material name="tyre_black"/>
     </visual>
-    <!-- collision: a sphere of the wheel radius. On flat ground it touches at the same single
-         point as the tyre, but sphere contacts are analytic and smooth, whereas Bullet's
-         cylinder-box contacts jitter and make the robot veer (measured). -->
+    <!-- collision: a sphere of the wheel radius, colliding with the floor only. On flat
+         ground it touches at the same single point as the tyre, but sphere contacts are
+         analytic and smooth, whereas Bullet's cylinder-box contacts jitter and make the
+         robot veer (measured). -->
     <collision>
       <geometry><sphere radius="0.11"/></geometry>
     </collision>
@@ -88,9 +102,10 @@
       <geometry><cylinder radius="0.11" length="0.05"/></geometry>
       <material name="tyre_black"/>
     </visual>
-    <!-- collision: a sphere of the wheel radius. On flat ground it touches at the same single
-         point as the tyre, but sphere contacts are analytic and smooth, whereas Bullet's
-         cylinder-box contacts jitter and make the robot veer (measured). -->
+    <!-- collision: a sphere of the wheel radius, colliding with the floor only. On flat
+         ground it touches at the same single point as the tyre, but sphere contacts are
+         analytic and smooth, whereas Bullet's cylinder-box contacts jitter and make the
+         robot veer (measured). -->
     <collision>
       <geometry><sphere radius="0.11"/></geometry>
     </collision>

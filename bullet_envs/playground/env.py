@@ -202,8 +202,8 @@ class PlayGroundEnv(gym.Env):
         return obs, self._info(dist, False, False)
 
     def step(self, action):
-        a = self._check_action(action)
-        self.robot.apply_action(a)
+        left, right = self._check_action(action)
+        self.robot.apply_action(left, right)
         self.robot.step_physics(self.substeps)
         self._steps += 1
         obs, dist = self._observe()
@@ -228,6 +228,7 @@ class PlayGroundEnv(gym.Env):
                 self._initial_distance = dist
             else:  # "continue": stop the robot where it is, leave the ball in place
                 self.robot.stop()
+                obs, dist = self._observe(image=obs["image"] if self.obs_key else None)
             self._prev_distance = dist
         elif failure:
             reward = self.failure_reward
@@ -284,19 +285,30 @@ class PlayGroundEnv(gym.Env):
             flags=pybullet.ER_NO_SEGMENTATION_MASK, physicsClientId=self._cid)
         return np.asarray(rgba, dtype=np.uint8).reshape(side, side, 4)[:, :, :3].copy()
 
-    def _check_action(self, action) -> np.ndarray:
+    def _check_action(self, action) -> Tuple[float, float]:
+        """(left, right) as floats clipped to [-1, 1]; ValueError for a wrong shape or
+        non-finite values. Plain float arithmetic: numpy calls would cost more here."""
+        if type(action) is not np.ndarray or action.shape != (2,):
+            try:
+                action = np.asarray(action, dtype=np.float64)
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"action must be a numeric array of shape (2,): {exc}") \
+                    from None
+            if action.shape != (2,):
+                raise ValueError(f"action must have shape (2,) [left, right], got shape "
+                                 f"{action.shape}")
         try:
-            a = np.asarray(action, dtype=np.float64)
+            left, right = float(action[0]), float(action[1])
         except (TypeError, ValueError) as exc:
-            raise ValueError(f"action must be a numeric array of shape (2,): {exc}") from None
-        if a.shape != (2,):
-            raise ValueError(f"action must have shape (2,) [left, right], got shape {a.shape}")
-        if not np.isfinite(a).all():
-            raise ValueError(f"action must be finite, got {a.tolist()}")
-        return np.clip(a, -1.0, 1.0)
+            raise ValueError(f"action must be numeric: {exc}") from None
+        if not (math.isfinite(left) and math.isfinite(right)):
+            raise ValueError(f"action must be finite, got {[left, right]}")
+        return (-1.0 if left < -1.0 else 1.0 if left > 1.0 else left,
+                -1.0 if right < -1.0 else 1.0 if right > 1.0 else right)
 
-    def _observe(self):
-        """Observation and the planar robot-ball distance; caches poses for the task."""
+    def _observe(self, image: Optional[np.ndarray] = None):
+        """Observation and the planar robot-ball distance; caches poses for the task.
+        ``image``: reuse this camera image instead of rendering (image observations)."""
         cid = self._cid
         ball = pybullet.getBasePositionAndOrientation(self.ball, physicsClientId=cid)[0]
         pos, orn = self._robot_pose = self.robot.pose()
@@ -306,7 +318,7 @@ class PlayGroundEnv(gym.Env):
         dist = math.hypot(pos[0] - ball[0], pos[1] - ball[1])
         if self.observation_type == "image":
             self._robot_rpy = pybullet.getEulerFromQuaternion(orn, physicsClientId=cid)
-            obs = {"image": self._camera(pos, orn),
+            obs = {"image": self._camera(pos, orn) if image is None else image,
                    "states": np.array(wheels, dtype=np.float32)}
             return obs, dist
         rpy = self._robot_rpy = pybullet.getEulerFromQuaternion(orn, physicsClientId=cid)

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import functools
 import math
+import struct
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from typing import Tuple
@@ -23,6 +24,7 @@ import pybullet
 
 from bullet_envs.assets import asset_path
 from bullet_envs.playground.quiet import quiet_stdout
+from bullet_envs.playground.scene import FLOOR_GROUP, WHEEL_GROUP
 
 
 @dataclass(frozen=True)
@@ -45,6 +47,7 @@ class RobotConstants:
 ROBOT = RobotConstants()
 CONTROLS = ("velocity", "torque")
 _SATURATE = 1e9  # target velocity that drives the PD formula into its torque clip
+_F32 = struct.Struct("2f")  # rounds two floats to float32 (the plugin's argument type)
 
 
 @functools.lru_cache(maxsize=None)
@@ -97,6 +100,9 @@ class Pioneer:
                  for j in range(pybullet.getNumJoints(self.body, physicsClientId=cid))}
         self.wheels = [names["left_wheel_joint"], names["right_wheel_joint"]]
         self.camera_mount = _camera_mount(urdf)
+        for j in self.wheels:  # wheel spheres touch the floor only (see scene.py)
+            pybullet.setCollisionFilterGroupMask(self.body, j, WHEEL_GROUP, FLOOR_GROUP,
+                                                 physicsClientId=cid)
         for link in [-1] + self.wheels:  # no artificial damping: the controller does it all
             pybullet.changeDynamics(self.body, link, linearDamping=0.0, angularDamping=0.0,
                                     physicsClientId=cid)
@@ -112,13 +118,12 @@ class Pioneer:
         self._target = [0.0, 0.0]
         self._force = [0.0, 0.0]
         self._py_torque = [0.0, 0.0]
-        self.apply_action(np.zeros(2))
+        self.apply_action(0.0, 0.0)
 
     # --------------------------------------------------------------- control
-    def apply_action(self, action: np.ndarray) -> None:
-        """Set the wheel command for the next env step. ``action``: (2,) in [-1, 1],
-        [left, right], already validated and clipped."""
-        left, right = float(action[0]), float(action[1])
+    def apply_action(self, left: float, right: float) -> None:
+        """Set the wheel command for the next env step: ``left``, ``right`` in [-1, 1]
+        (already validated and clipped)."""
         lim = ROBOT.torque_limit
         if self.control == "velocity":
             s = ROBOT.max_wheel_speed
@@ -129,9 +134,8 @@ class Pioneer:
             self._target[1] = math.copysign(_SATURATE, right)
             self._force[0], self._force[1] = abs(left) * lim, abs(right) * lim
         # The plugin takes float32 arguments: round the command the same way on both paths.
-        for i in range(2):
-            self._target[i] = float(np.float32(self._target[i]))
-            self._force[i] = float(np.float32(self._force[i]))
+        self._target[:] = _F32.unpack(_F32.pack(*self._target))
+        self._force[:] = _F32.unpack(_F32.pack(*self._force))
         if self.use_plugin:
             gain = ROBOT.p_gain if self.control == "velocity" else 1.0
             for i in range(2):  # floats: desired q, desired qdot, kd, kp, max force
@@ -170,7 +174,7 @@ class Pioneer:
         pybullet.resetBaseVelocity(self.body, [0, 0, 0], [0, 0, 0], physicsClientId=cid)
         for j in self.wheels:
             pybullet.resetJointState(self.body, j, 0.0, 0.0, physicsClientId=cid)
-        self.apply_action(np.zeros(2))
+        self.apply_action(0.0, 0.0)
 
     def stop(self) -> None:
         """Zero the chassis and wheel velocities (pose and wheel angles unchanged)."""

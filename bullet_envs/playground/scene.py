@@ -12,7 +12,6 @@ import numpy as np
 import pybullet
 
 from bullet_envs.assets import asset_path
-from bullet_envs.playground.quiet import quiet_stdout
 
 ARENAS: Dict[str, str] = {
     "open": "playground/arena_open.urdf",      # the original U: open on the +x side
@@ -75,14 +74,22 @@ DISTRACTIONS: Dict[str, Shape] = {
 }
 
 
+# Collision filter bits. Bullet lets a pair collide when (group_a & mask_b) and
+# (group_b & mask_a). PyBullet's defaults: dynamic bodies group 1 mask -1, fixed bodies
+# group 2 (static) mask -3. The floor link adds FLOOR_GROUP; the robot's wheel spheres use
+# group WHEEL_GROUP with mask FLOOR_GROUP, so they touch the floor and nothing else.
+STATIC_GROUP, FLOOR_GROUP, WHEEL_GROUP = 2, 4, 8
+
+
 def load_arena(client: int, arena: str) -> int:
-    """Load the static arena (floor and walls) and return its body id."""
+    """Load the static arena (floor = base link, walls = fixed links) and return its id."""
     if arena not in ARENAS:
         raise ValueError(f"unknown arena {arena!r}; choose one of {tuple(ARENAS)}")
-    with quiet_stdout():
-        return pybullet.loadURDF(asset_path(ARENAS[arena]), [0, 0, FLOOR_BASE_Z], [0, 0, 0, 1],
-                                 useFixedBase=True, flags=pybullet.URDF_MERGE_FIXED_LINKS,
-                                 physicsClientId=client)
+    body = pybullet.loadURDF(asset_path(ARENAS[arena]), [0, 0, FLOOR_BASE_Z], [0, 0, 0, 1],
+                             useFixedBase=True, physicsClientId=client)
+    pybullet.setCollisionFilterGroupMask(body, -1, STATIC_GROUP | FLOOR_GROUP, ~STATIC_GROUP,
+                                         physicsClientId=client)
+    return body
 
 
 def load_ball(client: int, rgba: Sequence[float]) -> int:
