@@ -11,9 +11,9 @@ Two files share one set of gripper numbers so that they stay consistent:
     soft weld lets the real-size arm tilt its gripper to reach about 0.9 m in front of the
     shoulder, while here the gripper stays pointing down, so the arm needs the extra
     length to cover the same workspace (and the elbow folds to +-2.6 rad instead of
-    +-2.251 so that the longer arm still reaches close to the body). Shapes are simple boxes and cylinders in Fetch
-    grey/white. The envs use it to show the
-    arm (its joints are set by IK so that its ``grip`` link sits on the physical gripper).
+    +-2.251 so that the longer arm still reaches close to the body). Shapes are simple
+    boxes and cylinders in Fetch grey/white. The envs use it to show the arm (its joints
+    are set by IK so that its ``grip`` link sits on the simulated gripper).
 
 ``fetch_gripper.urdf``
     The physical gripper the envs simulate: a floating palm whose link frame *is* the grip
@@ -42,7 +42,8 @@ FINGER_Y0 = 0.0075                      # finger box centre offset from the axis
 FINGER_TRAVEL = 0.05                    # joint range 0 .. 0.05 m per finger
 TIP_TO_SITE = 0.0135                    # grip site height above the fingertips
 PALM_HALF = (0.035, 0.07, 0.03)         # (approach, slide, width) half extents of the palm
-FINGER_MASS = 1.0
+FINGER_MASS = 1.0                       # heavy enough that 20 solver iterations hold a
+                                        # 2 kg cube (finger/cube mass ratio)
 PALM_MASS = 1.2
 ARM_SCALE = 1.3                        # upper arm and forearm length / the real Fetch's
 ELBOW_LIMIT = 2.6                       # elbow flex range +-, rad (real Fetch: 2.251)
@@ -182,7 +183,7 @@ def gripper_urdf() -> str:
                f'</link>\n')
     for side, sign in (("r", 1), ("l", -1)):
         out.append(f'  <link name="{side}_gripper_finger_link">'
-                   f'{_inertial(FINGER_MASS, i=2e-5)}{speck}'
+                   f'{_inertial(FINGER_MASS, i=5e-4)}{speck}'
                    f'<collision>{_box((2 * fz, 2 * fy, 2 * fx), f"0 0 {finger_cz}")}'
                    f'</collision></link>\n')
         out.append(f'  <joint name="{side}_gripper_finger_joint" type="prismatic">'

@@ -2,10 +2,11 @@
 
 Physics: the gripper (``assets/fetch/fetch_gripper.urdf``: a palm whose base frame is the
 grip site, and two prismatic fingers) is a free body held pointing down by a fixed
-constraint to the world. Each env step moves the constraint's target to
-``grip_pos + 0.05 * a[:3]`` (clipped to the arm's reach) with a constraint ERP below one,
-so the grip follows like MuJoCo's soft mocap weld: about 0.03 m per step in free space,
-stopped by contacts (table, object). The fingers are position motors (0..0.05 m each).
+constraint (the "weld") to the world. Fetch's target is ``grip_pos + 0.05 * a[:3]``
+(clipped to the arm's reach); like MuJoCo's soft mocap weld, the grip covers about two
+thirds of the way in one step (0.032 m for a full action in free space): the weld's pivot
+slides along that path over the physics sub-steps, and its force is capped, so contacts
+(table, object) stop the gripper. The fingers are position motors (0..0.05 m each).
 
 Visuals: when an env renders, the full Fetch (``assets/fetch/fetch.urdf``: base, torso
 lift, 7-DOF arm, gripper, fingers) is loaded without collisions and its joints are set
@@ -67,8 +68,8 @@ class FetchRobot:
     FINGER_GAIN = 0.5
 
     def __init__(self, sim: BulletSim, base_pos: Sequence[float], grip_pos: Sequence[float],
-                 block_gripper: bool, move_scale: float = 0.05, follow: float = 0.64,
-                 weld_force: float = 300.0, finger_force: float = 60.0,
+                 block_gripper: bool, move_scale: float = 0.05, follow: float = 0.68,
+                 weld_force: float = 300.0, finger_force: float = 200.0,
                  finger_open_speed: float = 1.0, finger_close_speed: float = 0.5,
                  finger_friction: float = 1.0, finger_spinning_friction: float = 0.0):
         self.sim = sim
@@ -89,8 +90,9 @@ class FetchRobot:
         self.fingers = (0, 1)  # right, left
         for link in (-1, 0, 1):
             p.changeDynamics(self.body, link, lateralFriction=finger_friction,
-                             spinningFriction=finger_spinning_friction if link >= 0 else 0.0, rollingFriction=0.0, restitution=0.0,
-                             linearDamping=0.0, angularDamping=0.0)
+                             spinningFriction=finger_spinning_friction if link >= 0 else 0.0,
+                             rollingFriction=0.0, restitution=0.0, linearDamping=0.0,
+                             angularDamping=0.0)
         for j in self.fingers:
             p.changeDynamics(self.body, j, jointLowerLimit=0.0, jointUpperLimit=self.FINGER_MAX)
         self.weld = p.createConstraint(self.body, -1, -1, -1, pybullet.JOINT_FIXED, (0, 0, 0),
@@ -111,6 +113,7 @@ class FetchRobot:
         self._base_vel = pybullet.getBaseVelocity
         self._joint_states = pybullet.getJointStates
         self._finger_target = None
+        self._last_fingers = (0.0, 0.0)
         self.arm: Optional[int] = None
         self.table: Optional[Tuple[float, float, float, float, float]] = None
         self.reset()
@@ -148,10 +151,10 @@ class FetchRobot:
     def clip_to_reach(self, x: float, y: float, z: float) -> Tuple[float, float, float]:
         """Clip a grip-site target (metres) to what the Fetch arm can reach with the gripper
         pointing down: the wrist (``WRIST_TO_GRIP`` above the grip) between ``INNER_REACH``
-        and ``REACH`` from the shoulder-lift joint (``SHOULDER_RADIUS`` from the pan axis towards the wrist,
-        raised by the torso by up to ``TORSO_TRAVEL``), the grip at least ``MIN_FORWARD``
-        in front of the base and at most ``MAX_HEIGHT`` above the floor (and not below
-        the table top where :meth:`set_table` says there is one)."""
+        and ``REACH`` from the shoulder-lift joint (``SHOULDER_RADIUS`` from the pan axis
+        towards the wrist, raised by the torso by up to ``TORSO_TRAVEL``), the grip at
+        least ``MIN_FORWARD`` in front of the base and at most ``MAX_HEIGHT`` above the
+        floor (and not below the table top where :meth:`set_table` says there is one)."""
         if x < self._min_x:
             x = self._min_x
         if z > self._max_z:
@@ -242,9 +245,10 @@ class FetchRobot:
             p.setCollisionFilterGroupMask(self.arm, j, 0, 0)
         rest = list(_REST_ARM) + [0.0, 0.0]
         self._ik_limits = (lower, upper, ranges, rest)
-        # Hold every arm joint where it is put (no sagging between renders).
+        # Hold every arm joint where it is put (no swinging between renders).
         p.setJointMotorControlArray(self.arm, self._arm_movable, pybullet.VELOCITY_CONTROL,
-                                    forces=[0.0] * len(self._arm_movable))
+                                    targetVelocities=[0.0] * len(self._arm_movable),
+                                    forces=[1000.0] * len(self._arm_movable))
         for j, q in zip(self._arm_movable, rest):
             p.resetJointState(self.arm, j, q)
 

@@ -1,0 +1,204 @@
+"""Env throughput: steps/s and resets/s per env id, single process, random actions.
+
+Measures every id in ``bullet_envs.ALL_IDS`` that can be made (ids whose module does not
+exist yet are listed as skipped), and, when importable, the peers Gymnasium-Robotics
+``Fetch{Reach,Push,PickAndPlace,Slide}-v4`` (MuJoCo) and panda-gym
+``Panda{Reach,Push,PickAndPlace,Slide}-v3`` (PyBullet), and prints the ratios of our
+Fetch ids to them. Steps are timed without the resets they need (an env is reset when its
+TimeLimit ends an episode, outside the timer); resets are timed separately. Each figure is
+the best of ``--repeats`` timed windows (the machine is shared, so the best window is the
+least disturbed one); the median is reported too.
+
+Prints a table and writes it to ``docs/results/env_throughput.md``.
+
+    OMP_NUM_THREADS=1 python benchmarks/env_throughput.py
+    OMP_NUM_THREADS=1 python benchmarks/env_throughput.py --ids Fetch --steps 3000
+"""
+from __future__ import annotations
+
+import argparse
+import datetime
+import os
+import platform
+import shlex
+import statistics
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+import bullet_envs
+
+TASKS = ("Reach", "Push", "PickAndPlace", "Slide")
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _timed_steps(env, actions) -> float:
+    """Seconds spent inside ``env.step`` for every action (resets excluded)."""
+    step = env.step
+    spent = 0.0
+    for a in actions:
+        t0 = time.perf_counter()
+        _, _, terminated, truncated, _ = step(a)
+        spent += time.perf_counter() - t0
+        if terminated or truncated:
+            env.reset()
+    return spent
+
+
+def measure(make, steps: int, resets: int, repeats: int, seed: int = 0):
+    """(steps/s best, steps/s median, resets/s best, resets/s median) of one env."""
+    env = make()
+    rng = np.random.default_rng(seed)
+    space = env.action_space
+    actions = rng.uniform(space.low, space.high, size=(steps,) + space.shape).astype(
+        space.dtype)
+    env.reset(seed=seed)
+    _timed_steps(env, actions[: min(200, steps)])  # warm-up
+    step_rates, reset_rates = [], []
+    for r in range(repeats):
+        env.reset(seed=seed + r)
+        step_rates.append(steps / _timed_steps(env, actions))
+        t0 = time.perf_counter()
+        for k in range(resets):
+            env.reset(seed=seed + k)
+        reset_rates.append(resets / (time.perf_counter() - t0))
+    env.close()
+    return (max(step_rates), statistics.median(step_rates), max(reset_rates),
+            statistics.median(reset_rates))
+
+
+def our_ids(patterns):
+    for env_id in bullet_envs.ALL_IDS:
+        if patterns and not any(p in env_id for p in patterns):
+            continue
+        yield env_id
+
+
+def peer_ids(patterns):
+    """(group, id, make) for the importable peers."""
+    out = []
+    try:
+        import gymnasium_robotics  # noqa: F401
+
+        gym.register_envs(gymnasium_robotics)
+        out += [("Fetch-v4", f"Fetch{t}-v4") for t in TASKS]
+    except ImportError:
+        print("gymnasium-robotics not importable: Fetch-v4 skipped")
+    try:
+        import panda_gym  # noqa: F401
+
+        out += [("Panda-v3", f"Panda{t}-v3") for t in TASKS]
+    except ImportError:
+        print("panda-gym not importable: Panda-v3 skipped")
+    return [(g, i) for g, i in out if not patterns or any(p in i for p in patterns)]
+
+
+def _task_of(env_id):
+    for t in sorted(TASKS, key=len, reverse=True):
+        if t in env_id:
+            return t
+    return None
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--ids", nargs="*", default=[],
+                    help="only ids containing one of these substrings (ours and peers)")
+    ap.add_argument("--steps", type=int, default=5000, help="timed steps per window")
+    ap.add_argument("--resets", type=int, default=200, help="timed resets per window")
+    ap.add_argument("--repeats", type=int, default=3, help="timed windows per id (best kept)")
+    ap.add_argument("--no-peers", action="store_true", help="skip Fetch-v4 and Panda-v3")
+    ap.add_argument("--output", default=str(ROOT / "docs/results/env_throughput.md"),
+                    help="markdown file to write")
+    args = ap.parse_args(argv)
+    if args.steps <= 0 or args.resets <= 0 or args.repeats <= 0:
+        ap.error("--steps, --resets and --repeats must be positive")
+
+    rows, skipped = [], []
+    for env_id in our_ids(args.ids):
+        try:
+            make = (lambda i=env_id: gym.make(i))
+            make().close()
+        except (ImportError, AttributeError, gym.error.Error) as exc:
+            skipped.append((env_id, f"{type(exc).__name__}: {exc}".splitlines()[0][:100]))
+            print(f"skip {env_id}: {skipped[-1][1]}")
+            continue
+        res = measure(make, args.steps, args.resets, args.repeats)
+        rows.append(("bullet_envs", env_id) + res)
+        print(f"{env_id:40s} {res[0]:9.0f} steps/s (median {res[1]:.0f})  "
+              f"{res[2]:8.0f} resets/s", flush=True)
+    if not args.no_peers:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            for group, env_id in peer_ids(args.ids):
+                try:
+                    gym.make(env_id).close()
+                except Exception as exc:  # e.g. gymnasium-robotics vs a newer mujoco
+                    why = f"{type(exc).__name__}: {exc}".splitlines()[0][:100]
+                    skipped.append((env_id, why or type(exc).__name__))
+                    print(f"skip {env_id}: {skipped[-1][1]}")
+                    continue
+                res = measure(lambda i=env_id: gym.make(i), args.steps, args.resets,
+                              args.repeats)
+                rows.append((group, env_id) + res)
+                print(f"{env_id:40s} {res[0]:9.0f} steps/s (median {res[1]:.0f})  "
+                      f"{res[2]:8.0f} resets/s", flush=True)
+
+    # Ratios of our sparse Fetch ids to each peer's same task.
+    best = {(g, _task_of(i)): r[0] for g, i, *r in rows if g != "bullet_envs"}
+    ratios = []
+    for g, i, *r in rows:
+        if g == "bullet_envs" and "Fetch" in i and "Dense" not in i:
+            t = _task_of(i)
+            ratios.append((i, best.get(("Fetch-v4", t)), best.get(("Panda-v3", t)), r[0]))
+
+    env_vars = " ".join(f"{k}={shlex.quote(os.environ[k])}"
+                        for k in ("OMP_NUM_THREADS", "PYTHONPATH") if k in os.environ)
+    command = " ".join(shlex.quote(a) for a in ["python"] + sys.argv)
+    versions = []
+    for mod in ("pybullet", "mujoco", "gymnasium_robotics", "panda_gym"):
+        try:
+            m = __import__(mod)
+            versions.append(f"{mod} {getattr(m, '__version__', '?')}")
+        except ImportError:
+            pass
+    lines = ["# Env throughput", "",
+             f"Command: `{(env_vars + ' ' if env_vars else '') + command}`",
+             "",
+             "Versions: " + ", ".join(versions) + ".",
+             "",
+             f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
+             f"Python {platform.python_version()}, {datetime.date.today().isoformat()}. "
+             "Single process, random actions, best of "
+             f"{args.repeats} windows of {args.steps} steps / {args.resets} resets "
+             "(median in brackets). Numbers are noisy when the machine is shared.", "",
+             "| id | steps/s | resets/s |", "|---|---:|---:|"]
+    for g, i, sb, sm, rb, rm in rows:
+        lines.append(f"| {i} | {sb:,.0f} ({sm:,.0f}) | {rb:,.0f} ({rm:,.0f}) |")
+    if ratios:
+        lines += ["", "Ratios (steps/s, best windows):", "",
+                  "| id | / Fetch-v4 (MuJoCo) | / Panda-v3 (PyBullet) |", "|---|---:|---:|"]
+        for i, fv, pv, ours in ratios:
+            f = f"{ours / fv:.2f}x" if fv else "-"
+            pz = f"{ours / pv:.2f}x" if pv else "-"
+            lines.append(f"| {i} | {f} | {pz} |")
+    if skipped:
+        lines += ["", "Skipped (could not be made):", ""]
+        lines += [f"- {i}: {why}" for i, why in skipped]
+    text = "\n".join(lines) + "\n"
+    print()
+    print(text)
+    out = Path(args.output)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text)
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
