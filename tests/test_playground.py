@@ -185,8 +185,12 @@ def test_plugin_controller_equals_python_loop(control):
     np.testing.assert_array_equal(traj[0], traj[1])
 
 
-def test_straight_line_drive():
-    env = make()
+SUBSTEPS = pytest.mark.parametrize("substeps", [20, 40])  # default 5 ms, the spec's 2.5 ms
+
+
+@SUBSTEPS
+def test_straight_line_drive(substeps):
+    env = make(substeps=substeps)
     obs = run(env, [1, 1], 20)  # 2 s: reaches ~3.5 m
     L = env.obs_layout
     x, y, _ = L.get(obs, "robot_pos")
@@ -195,33 +199,35 @@ def test_straight_line_drive():
     env.close()
 
 
-def test_acceleration_limited_by_torque():
+@SUBSTEPS
+def test_acceleration_limited_by_torque(substeps):
     """1 N m per wheel: a = 2 tau / (r m_eff), m_eff = 8.67 + 2 I_wheel / r^2 (~1.79 m/s^2),
     so both control modes accelerate alike at full command and velocity control tops
     out at 30 rad/s * 0.11 m = 3.3 m/s."""
     m_eff = 8.67 + 2 * 0.009075 / 0.11 ** 2
     accel = 2 * 1.0 / (0.11 * m_eff)
     for control in ("velocity", "torque"):
-        env = make(control=control)
+        env = make(control=control, substeps=substeps)
         obs = run(env, [1, 1], 5)
         speed = np.linalg.norm(env.obs_layout.get(obs, "robot_vel")[:2])
         assert speed == pytest.approx(accel * 0.5, rel=0.02)
         env.close()
-    env = make(control="velocity")
+    env = make(control="velocity", substeps=substeps)
     obs = run(env, [0.3, 0.3], 25)
     assert env.obs_layout.get(obs, "left_wheel")[2] == pytest.approx(9.0, abs=0.1)
     assert np.linalg.norm(env.obs_layout.get(obs, "robot_vel")[:2]) == pytest.approx(
         0.99, abs=0.02)
     env.close()
-    env = make(control="torque")  # half torque, half acceleration
+    env = make(control="torque", substeps=substeps)  # half torque, half acceleration
     obs = run(env, [0.5, 0.5], 5)
     assert np.linalg.norm(env.obs_layout.get(obs, "robot_vel")[:2]) == pytest.approx(
         accel * 0.25, rel=0.02)
     env.close()
 
 
-def test_turn_in_place_and_yaw_rate():
-    env = make()
+@SUBSTEPS
+def test_turn_in_place_and_yaw_rate(substeps):
+    env = make(substeps=substeps)
     L = env.obs_layout
     yaws = [L.get(run(env, [-0.25, 0.25], 1), "robot_rpy")[2] for _ in range(15)]
     obs = run(env, [-0.25, 0.25], 1)
@@ -231,7 +237,7 @@ def test_turn_in_place_and_yaw_rate():
     env.close()
     # yaw rate = (v_right - v_left) / 0.34 with v = omega * 0.11
     for action in ([0.2, 0.6], [0.5, 0.1], [-0.3, 0.3], [0.4, 0.45]):
-        env = make()
+        env = make(substeps=substeps)
         for _ in range(12):
             obs, *_ = env.step(np.array(action, dtype=np.float32))
             v_l = L.get(obs, "left_wheel")[2] * ROBOT.wheel_radius
