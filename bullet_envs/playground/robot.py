@@ -7,8 +7,13 @@ applied *every physics sub-step* without a Python loop: PyBullet's built-in
 each ``stepSimulation``. With ``kp = 0, kd = 1, F = 1 N m`` that is exactly the original's
 P controller ``clip(1.0 (target - omega), +-1)``; raw torque control ``a * 1 N m`` uses the
 same formula driven into saturation (``qdot* = +-1e9, F = |a|``), which yields exactly
-``a`` N m. Both match a per-sub-step Python loop bit for bit (tested); the Python loop is
-kept as a fallback when the plugin does not load.
+``a`` N m. The plugin takes float32 arguments, so commands are rounded to float32 (a
+relative 6e-8) on both paths. Both match a per-sub-step Python loop bit for bit (tested);
+the Python loop is kept as a fallback when the plugin does not load. Measured on the shared
+2-core machine, the plugin is only ~5% faster than the Python loop: physics dominates.
+
+Collision model: chassis box, caster sphere and two frictionless "wheel guard" boxes on
+the chassis link meet walls and objects; the wheels' sphere colliders touch the floor only.
 """
 from __future__ import annotations
 
