@@ -525,7 +525,7 @@ def test_bad_options_raise_clear_errors():
                           (dict(substeps=0), "substeps"),
                           (dict(failure_distance=-1.0), "failure_distance"),
                           (dict(render_mode="human"), "render_mode"),
-                          (dict(render_size=(480,)), "render_size")):
+                          (dict(width=4), "width"), (dict(height=1.5), "height")):
         with pytest.raises(ValueError, match=match):
             PlayGroundEnv(**kwargs)
     env = make()
@@ -540,7 +540,7 @@ def test_render_and_camera_images():
     env.reset(seed=0)
     frame = env.render()
     assert frame.shape == (480, 480, 3) and frame.dtype == np.uint8 and frame.std() > 5
-    assert PlayGroundEnv(render_mode="rgb_array", render_size=(160, 120)).render_overview() \
+    assert PlayGroundEnv(render_mode="rgb_array", width=160, height=120).render_overview() \
         .shape == (120, 160, 3)
     assert PlayGroundEnv().render() is None
     # a red ball straight ahead fills the middle of the robot camera image with red

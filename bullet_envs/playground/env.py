@@ -83,7 +83,7 @@ class PlayGroundEnv(gym.Env):
         substeps: physics steps per 0.1 s env step (default 20 = 5 ms; the spec's 40 gives
             2.5 ms at half the speed).
         render_mode: None or "rgb_array" (an overview camera of the arena, for videos).
-        render_size: (width, height) of ``render()`` frames, or one int for a square.
+        width, height: size in pixels of ``render()`` frames (as for the Fetch envs).
         timeout_steps: the episode length that ``timeout_reward`` refers to.
         use_pd_plugin: evaluate the wheel controller in PyBullet's pdControlPlugin (fast);
             False runs the same controller in a Python loop over sub-steps (reference).
@@ -99,7 +99,7 @@ class PlayGroundEnv(gym.Env):
                  failure_reward: float = -1.0, timeout_reward: Optional[float] = None,
                  success_reward: float = 1.0, image_size: int = 64,
                  substeps: int = DEFAULT_SUBSTEPS, render_mode: Optional[str] = None,
-                 render_size: Union[int, Tuple[int, int]] = (480, 480),
+                 width: int = 480, height: int = 480,
                  timeout_steps: Optional[int] = None, use_pd_plugin: bool = True):
         _choice("observation", observation, OBSERVATIONS)
         _choice("control", control, CONTROLS)
@@ -126,11 +126,9 @@ class PlayGroundEnv(gym.Env):
                                               and timeout_steps > 0):
             raise ValueError(f"timeout_steps must be None or a positive int, got "
                              f"{timeout_steps!r}")
-        if isinstance(render_size, (int, np.integer)):
-            render_size = (int(render_size), int(render_size))
-        if len(render_size) != 2 or min(render_size) < 8:
-            raise ValueError(f"render_size must be an int or (width, height) >= 8, got "
-                             f"{render_size!r}")
+        for name, v in (("width", width), ("height", height)):
+            if not (isinstance(v, (int, np.integer)) and 8 <= v <= 4096):
+                raise ValueError(f"{name} must be an int in [8, 4096], got {v!r}")
 
         self.observation_type = observation
         self.blue_ball = bool(blue_ball)
@@ -148,7 +146,7 @@ class PlayGroundEnv(gym.Env):
         self.image_size = int(image_size)
         self.substeps = int(substeps)
         self.render_mode = render_mode
-        self.render_size = (int(render_size[0]), int(render_size[1]))
+        self.render_size = (int(width), int(height))
         self._timeout_steps = timeout_steps
 
         # ------------------------------------------------------------ spaces
