@@ -80,7 +80,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "--config FILE (YAML with TrainConfig fields), then the flags given "
                     "here, later ones overriding earlier ones. With no arguments (other "
                     "than --no-progress / --no-report) this runs the MISC demo on "
-                    "FetchPush (preset 'demo', about a minute on 2 cores) in "
+                    "FetchPush (preset 'demo') in "
                     "runs/demo-fetchpush-misc and writes plot.png and video.mp4 there. "
                     "A run directory that already holds a checkpoint is resumed.",
         formatter_class=_Formatter)

@@ -1,8 +1,8 @@
 """The short MISC demo that ``misc train`` runs when given no arguments.
 
 It trains MISC (intrinsic MI reward only, goals hidden from the policy) with DDPG on
-``bullet_envs/FetchPush-v0`` under the ``demo`` preset of :mod:`misc.config` -- a budget
-that finishes in a few minutes on a laptop CPU -- and then writes into the run directory
+``bullet_envs/FetchPush-v0`` under the ``demo`` preset of :mod:`misc.config` (its budget
+is set there) and then writes into the run directory
 
 * ``plot.png``: success rate and MI estimate over training (from eval.csv);
 * ``video.mp4``: rollouts of the trained deterministic policy with the per-step MI reward
@@ -11,7 +11,10 @@ that finishes in a few minutes on a laptop CPU -- and then writes into the run d
 A demo run directory that already holds a finished run is resumed, i.e. only the plot and
 the video are made again.
 
-Measured once: about 55 s wall on a busy 2-core VM (41 s training, 7 s for the video).
+Measured on a shared 2-core VM (load 4-6): with the first demo preset (20k steps, 10
+gradient steps per 2 episodes) 55 s wall; with the current one (25k steps, 20 gradient
+steps of batch 256) 20 min 45 s wall, 12 min 31 s user CPU. Filming the 2 episodes takes
+about 6 s of that; re-running a finished demo (resume: re-evaluate, plot, video) 13 s.
 """
 from __future__ import annotations
 
