@@ -3,6 +3,7 @@ Fetch-v4 data and the spec's sampling procedure, compute_reward, bad input."""
 import json
 import math
 import os
+import warnings
 
 import gymnasium as gym
 import numpy as np
@@ -210,12 +211,16 @@ def test_euler_xyz_matches_scipy():
     quats /= np.linalg.norm(quats, axis=1, keepdims=True)
     quats = np.vstack([quats, [[0, 0, 0, 1], [0, math.sqrt(0.5), 0, math.sqrt(0.5)]]])
     ours = np.array([quat_to_euler_xyz(*q) for q in quats])
-    ref = Rotation.from_quat(quats).as_euler("XYZ")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # scipy warns about the gimbal-lock case
+        ref = Rotation.from_quat(quats).as_euler("XYZ")
     # Compare as rotations (angle triples are not unique at gimbal lock).
     back = Rotation.from_euler("XYZ", ours)
     np.testing.assert_allclose((back.inv() * Rotation.from_quat(quats)).magnitude(), 0,
                                atol=1e-7)
     np.testing.assert_allclose(ours[:500], ref[:500], atol=1e-7)
+    # At gimbal lock the first angle is 0, as Gymnasium-Robotics' mat2euler does.
+    assert ours[-1][0] == 0.0 and ours[-1][1] == pytest.approx(math.pi / 2)
 
 
 def test_object_rot_and_velocities_in_observation():

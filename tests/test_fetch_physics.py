@@ -135,3 +135,22 @@ def test_fingers_do_not_pass_through_the_cube():
         o = obs["observation"]
         assert o[9] + o[10] > 0.045   # the 5 cm cube stays between the fingers
     env.close()
+
+
+def test_dropped_cube_lands_without_bouncing_or_sinking():
+    env = FetchPickAndPlaceEnv()
+    obs = _grasp(env, 0)
+    for _ in range(10):
+        obs = env.step(np.array([0.0, 0.0, 1.0, -1.0]))[0]
+    rest = env.task.height_offset
+    assert obs["observation"][5] > rest + 0.25
+    heights = []
+    for _ in range(30):  # open: the cube falls about 0.3 m onto the table
+        heights.append(env.step(np.array([0.0, 0.0, 0.0, 1.0]))[0]["observation"][5])
+    heights = np.array(heights)
+    landed = int(np.argmax(heights < rest + 0.005))
+    assert landed > 0
+    assert heights.min() > rest - 0.01            # no tunnelling into the table
+    assert heights[landed:].max() < rest + 0.01   # no bounce (penetration recovery)
+    assert abs(heights[-1] - rest) < 1e-3         # at rest on the table again
+    env.close()

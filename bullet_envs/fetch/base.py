@@ -44,23 +44,29 @@ class FetchPhysics:
     """Simulation settings shared by the four tasks (SI units).
 
     ``timestep * substeps`` is the control period ``dt`` (0.04 s as in Fetch-v4).
-    The gripper weld (ERP ``weld_erp``) is led ``weld_follow`` of the way to Fetch's
-    target ``grip + 0.05 a`` in each step, so a full action moves the grip about 0.032 m
-    per step in free space, as MuJoCo's soft mocap weld does.
-    ``weld_force`` (N) caps the weld; above about 400 N the start of a lift jerks a held
-    2 kg cube out of the fingers. ``contact_erp`` is high because at 10 ms steps a sliding
-    object sinks into the table with PyBullet's default (about 1 cm for the puck).
-    Fingers of 1 kg (``assets/fetch``) keep the finger/cube mass ratio small enough for
-    20 solver iterations to hold the cube; ``finger_spinning_friction`` stops it
-    pivoting about the finger normal.
+    Why these numbers (each was measured):
+
+    * 5 ms sub-steps with ``contact_erp`` 0.2: PyBullet corrects penetration with a
+      Baumgarte term only, so a sliding object sinks by about ``g dt^2 / erp`` (4 mm for
+      the puck at 10 ms, 1.5 mm at 5 ms), and a higher ERP makes dropped objects bounce
+      (penetration recovery acts like restitution ~ ERP: a 0.4 m drop rebounds 0.4 m at
+      ERP 0.6, 2-3 cm at 0.2).
+    * The gripper weld (ERP ``weld_erp``) is led ``weld_follow`` of the way to Fetch's
+      target ``grip + 0.05 a`` in each step, so a full action moves the grip about
+      0.032 m per step in free space, as MuJoCo's soft mocap weld does.
+    * ``weld_force`` (N) caps the weld; above about 400 N the start of a lift jerks a
+      held 2 kg cube out of the fingers.
+    * Fingers of 1 kg (``assets/fetch``) keep the finger/cube mass ratio small enough for
+      20 solver iterations to hold the cube; ``finger_spinning_friction`` stops it
+      pivoting about the finger normal.
     """
 
-    timestep: float = 0.01
-    substeps: int = 4
+    timestep: float = 0.005
+    substeps: int = 8
     solver_iterations: int = 20
-    contact_erp: float = 0.6
+    contact_erp: float = 0.2
     weld_erp: float = 0.8
-    weld_follow: float = 0.68
+    weld_follow: float = 0.65
     weld_force: float = 300.0
     finger_force: float = 200.0
     finger_open_speed: float = 1.0
@@ -72,7 +78,8 @@ class FetchPhysics:
 def quat_to_euler_xyz(x: float, y: float, z: float, w: float):
     """Euler angles (rad) of a unit quaternion in the intrinsic "XYZ" convention
     (``R = Rx(a) Ry(b) Rz(c)``; scipy ``as_euler("XYZ")`` and Gymnasium-Robotics'
-    ``mat2euler``), as a tuple ``(a, b, c)``."""
+    ``mat2euler``), as a tuple ``(a, b, c)``. At gimbal lock (``|b| = pi/2``) ``a`` is 0,
+    as in ``mat2euler`` (scipy puts the angle in ``a`` there instead)."""
     r00 = 1.0 - 2.0 * (y * y + z * z)
     r01 = 2.0 * (x * y - w * z)
     r02 = 2.0 * (x * z + w * y)

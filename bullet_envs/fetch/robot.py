@@ -35,6 +35,8 @@ INNER_REACH = 0.30                               # distances from the shoulder l
 WRIST_TO_GRIP = 0.1385 + 0.16645 + 0.0635        # wrist flex -> grip site (pointing down)
 MIN_FORWARD = 0.45                               # grip at least this far in front of the base
 MAX_HEIGHT = 0.90                                # grip at most this high above the floor
+MIN_HEIGHT = 0.06                                # and at least this high (a fallen object
+                                                 # fits under the fingers)
 
 # Gripper pointing down: the arm's gripper_link x axis (approach) along world -z, its y
 # axis (finger slide) along world y. The simulated gripper's frame is world-aligned.
@@ -68,7 +70,7 @@ class FetchRobot:
     FINGER_GAIN = 0.5
 
     def __init__(self, sim: BulletSim, base_pos: Sequence[float], grip_pos: Sequence[float],
-                 block_gripper: bool, move_scale: float = 0.05, follow: float = 0.68,
+                 block_gripper: bool, move_scale: float = 0.05, follow: float = 0.65,
                  weld_force: float = 300.0, finger_force: float = 200.0,
                  finger_open_speed: float = 1.0, finger_close_speed: float = 0.5,
                  finger_friction: float = 1.0, finger_spinning_friction: float = 0.0):
@@ -104,6 +106,7 @@ class FetchRobot:
         self._shoulder = (bx + PAN_AXIS[0], by + PAN_AXIS[1], bz + SHOULDER_HEIGHT)
         self._min_x = bx + MIN_FORWARD
         self._max_z = bz + MAX_HEIGHT
+        self._min_z = bz + MIN_HEIGHT
 
         # Bound calls (the step is the hot path).
         self._change_constraint = pybullet.changeConstraint
@@ -153,12 +156,15 @@ class FetchRobot:
         pointing down: the wrist (``WRIST_TO_GRIP`` above the grip) between ``INNER_REACH``
         and ``REACH`` from the shoulder-lift joint (``SHOULDER_RADIUS`` from the pan axis
         towards the wrist, raised by the torso by up to ``TORSO_TRAVEL``), the grip at
-        least ``MIN_FORWARD`` in front of the base and at most ``MAX_HEIGHT`` above the
-        floor (and not below the table top where :meth:`set_table` says there is one)."""
+        least ``MIN_FORWARD`` in front of the base, between ``MIN_HEIGHT`` and
+        ``MAX_HEIGHT`` above the floor, and not below the table top where
+        :meth:`set_table` says there is one."""
         if x < self._min_x:
             x = self._min_x
         if z > self._max_z:
             z = self._max_z
+        elif z < self._min_z:
+            z = self._min_z
         tb = self.table
         if tb is not None and abs(x - tb[0]) < tb[2] and abs(y - tb[1]) < tb[3] and z < tb[4]:
             z = tb[4]  # over the table: lead the fingertips onto its top, not into it

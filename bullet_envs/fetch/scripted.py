@@ -121,7 +121,7 @@ SLIDE_MU_G = 0.981   # puck deceleration on the Slide table (friction 0.1 times 
 
 SLIDE_SPEED_PER_ACTION = 0.8   # grip speed (m/s) per unit action in free space (0.032 m/step)
 SLIDE_RAMP = 0.15              # speed-up per step while pushing the puck, m/s
-SLIDE_KICK = 1.1               # puck speed / grip speed while pushed (contact springs back)
+SLIDE_KICK = 1.05               # puck speed / grip speed while pushed (contact springs back)
 
 
 PAD_HALF = (0.0135, 0.0145)   # closed fingers seen from above: half extents x, y (m)
