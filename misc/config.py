@@ -69,14 +69,11 @@ PRESETS: Dict[str, Dict[str, Any]] = {
     },
     "demo": {
         "doc": "a short MISC run (FetchPush by default) that finishes in a few minutes on "
-               "2 cores: 25k steps, 64-unit nets, 20 gradient steps per 2 episodes",
-        "fields": {"n_envs": 2, "total_steps": 25_000, "eval_every": 5_000,
-                   "eval_episodes": 5, "checkpoint_every": 5_000,
-                   "mi": {"hidden": [64]}},
+               "2 cores: the paper's DDPG set-up for 12k steps (2 envs), evaluated every 4k",
+        "fields": {"n_envs": 2, "total_steps": 12_000, "eval_every": 4_000,
+                   "eval_episodes": 10, "checkpoint_every": 4_000},
         "by_algo": {
-            algo: {"algo_kwargs": ("paper", {"net_arch": [64, 64], "batch_size": 256,
-                                             "buffer_size": 50_000, "learning_starts": 1_000,
-                                             "gradient_steps": 20, "mi_batch_episodes": 64})}
+            algo: {"algo_kwargs": ("paper", {"buffer_size": 100_000})}
             for algo in OFFPOLICY_ALGOS
         } | {"ppo": {"algo_kwargs": {"net_arch": [64, 64], "n_steps": 500, "batch_size": 250,
                                      "n_epochs": 5}}},

@@ -11,10 +11,8 @@ is set there) and then writes into the run directory
 A demo run directory that already holds a finished run is resumed, i.e. only the plot and
 the video are made again.
 
-Measured on a shared 2-core VM (load 4-6): with the first demo preset (20k steps, 10
-gradient steps per 2 episodes) 55 s wall; with the current one (25k steps, 20 gradient
-steps of batch 256) 20 min 45 s wall, 12 min 31 s user CPU. Filming the 2 episodes takes
-about 6 s of that; re-running a finished demo (resume: re-evaluate, plot, video) 13 s.
+The budget is the paper's DDPG set-up for 12k steps (see the ``demo`` preset); its
+measured wall time is in docs/results/experiments.md.
 """
 from __future__ import annotations
 
