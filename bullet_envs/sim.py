@@ -35,6 +35,12 @@ RENDERERS = ("auto", "tiny", "egl")
 class BulletSim:
     """One PyBullet DIRECT client with a fixed physics timestep.
 
+    PyBullet's EGL plugin crashes (segfault) when a second client of the same process loads
+    it while the first is still alive, so ``renderer="auto"`` takes EGL only while no other
+    live sim of this process holds it (else TinyRenderer), and ``"egl"`` refuses with an error
+    in that case. On a CPU-only machine (Mesa llvmpipe) EGL is no faster than TinyRenderer
+    for small images anyway.
+
     Args:
         timestep: physics step in seconds.
         substeps: physics steps per env step (``step()`` runs this many).
@@ -42,6 +48,8 @@ class BulletSim:
         renderer: "tiny" (CPU TinyRenderer), "egl" (EGL plugin, error if it fails to load)
             or "auto" (EGL when it loads, else tiny).
     """
+
+    _egl_holders = 0  # live sims of this process that hold the EGL plugin
 
     def __init__(self, timestep: float, substeps: int, gravity: float = -9.81,
                  renderer: str = "tiny"):
@@ -56,9 +64,15 @@ class BulletSim:
         self.p.setGravity(0.0, 0.0, gravity)
         self._egl_plugin = None
         self.renderer = renderer
-        if renderer in ("auto", "egl"):
-            self._egl_plugin = self._load_egl(required=renderer == "egl")
         self._closed = False
+        if renderer == "egl" and BulletSim._egl_holders > 0:
+            self.close()
+            raise RuntimeError("another live BulletSim of this process holds the EGL plugin; "
+                               "PyBullet crashes when two clients load it (use renderer='auto')")
+        if renderer == "egl" or (renderer == "auto" and BulletSim._egl_holders == 0):
+            self._egl_plugin = self._load_egl(required=renderer == "egl")
+            if self._egl_plugin is not None:
+                BulletSim._egl_holders += 1
 
     # ------------------------------------------------------------------ assets
     def load_urdf(self, relative: str, base_pos: Sequence[float] = (0, 0, 0),
@@ -120,13 +134,15 @@ class BulletSim:
     def close(self) -> None:
         if self._closed:
             return
+        self._closed = True
         try:
             if self._egl_plugin is not None:
+                BulletSim._egl_holders -= 1
                 self.p.unloadPlugin(self._egl_plugin)
+                self._egl_plugin = None
             self.p.disconnect()
         except pybullet.error:
             pass
-        self._closed = True
 
     @property
     def closed(self) -> bool:

@@ -32,3 +32,21 @@ def test_bad_renderer_and_missing_asset():
         BulletSim(0.002, 1, renderer="opengl")
     with pytest.raises(FileNotFoundError, match="nope.urdf"):
         asset_path("nope.urdf")
+
+
+def test_auto_renderer_gives_egl_to_one_live_sim_only():
+    first = BulletSim(0.002, 1, renderer="auto")
+    if not first.uses_egl:
+        first.close()
+        pytest.skip("EGL plugin does not load on this machine")
+    second = BulletSim(0.002, 1, renderer="auto")
+    assert not second.uses_egl  # a second EGL client would crash PyBullet
+    with pytest.raises(RuntimeError, match="EGL"):
+        BulletSim(0.002, 1, renderer="egl")
+    view, proj = second.orbit_camera((0, 0, 0), 2.0, 0, -30, 60, 1.0)
+    assert second.render(16, 16, view, proj).shape == (16, 16, 3)
+    first.close()
+    third = BulletSim(0.002, 1, renderer="auto")
+    assert third.uses_egl  # released by close()
+    second.close()
+    third.close()

@@ -107,7 +107,6 @@ class FetchEnv(gym.Env):
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 25}
-    _egl_users = 0  # live envs of this process that hold PyBullet's EGL plugin
 
     def __init__(self, task: FetchTask, reward_type: str = "sparse",
                  render_mode: Optional[str] = None, width: int = 480, height: int = 480,
@@ -131,9 +130,6 @@ class FetchEnv(gym.Env):
 
         ph = self.physics
         self.sim = BulletSim(ph.timestep, ph.substeps, renderer=self._pick_renderer(renderer))
-        if self.sim.uses_egl:
-            FetchEnv._egl_users += 1
-        self._holds_egl = self.sim.uses_egl
         self.dt = self.sim.dt
         self._cid = self.sim.client._client
         self._build_scene()
@@ -154,13 +150,9 @@ class FetchEnv(gym.Env):
         self._get_obs()  # defines the grip position the first action is relative to
 
     def _pick_renderer(self, renderer: str) -> str:
-        """The renderer passed to BulletSim. Without rendering no plugin is loaded. "auto"
-        uses EGL only while no other env of this process holds it: PyBullet's EGL plugin
-        crashes (segfault) when a second client loads it while the first is alive, and on
-        a CPU-only machine (Mesa llvmpipe) it is no faster than TinyRenderer."""
+        """The renderer passed to BulletSim. Without rendering no plugin is loaded; with it,
+        BulletSim's "auto" takes EGL only while no other sim of this process holds it."""
         if self.render_mode != "rgb_array":
-            return "tiny"
-        if renderer == "auto" and FetchEnv._egl_users > 0:
             return "tiny"
         return renderer
 
@@ -394,7 +386,4 @@ class FetchEnv(gym.Env):
 
     def close(self):
         """Free the PyBullet client (idempotent)."""
-        if self._holds_egl:
-            FetchEnv._egl_users -= 1
-            self._holds_egl = False
         self.sim.close()
