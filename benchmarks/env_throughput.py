@@ -161,12 +161,16 @@ def main(argv=None) -> int:
                         for k in ("OMP_NUM_THREADS", "PYTHONPATH") if k in os.environ)
     command = " ".join(shlex.quote(a) for a in ["python"] + sys.argv)
     versions = []
-    for mod in ("pybullet", "mujoco", "gymnasium_robotics", "panda_gym"):
+    from importlib import metadata
+
+    for dist in ("pybullet", "mujoco", "gymnasium", "gymnasium-robotics", "panda-gym"):
         try:
-            m = __import__(mod)
-            versions.append(f"{mod} {getattr(m, '__version__', '?')}")
-        except ImportError:
-            pass
+            versions.append(f"{dist} {metadata.version(dist)}")
+        except metadata.PackageNotFoundError:  # pybullet's wheel may lack metadata
+            try:
+                versions.append(f"{dist} {__import__(dist.replace('-', '_')).__version__}")
+            except (ImportError, AttributeError):
+                pass
     lines = ["# Env throughput", "",
              f"Command: `{(env_vars + ' ' if env_vars else '') + command}`",
              "",
