@@ -174,7 +174,7 @@ def build_parser() -> argparse.ArgumentParser:
         "plot", help="learning curves of several runs and seeds",
         description="Plot the evaluation curves (eval.csv) of runs. Runs are grouped by "
                     "label (default: reward mode/algorithm from their config.yaml) and the "
-                    "seeds of a group pooled: mean over seeds with a 95%% Student-t "
+                    "seeds of a group pooled: mean over seeds with a 95% Student-t "
                     "confidence band (mean +- t_0.975,n-1 * s/sqrt(n)).",
         formatter_class=_Formatter)
     p.add_argument("runs", nargs="+", metavar="RUN_DIR_OR_GLOB",
