@@ -1,4 +1,8 @@
-"""URDF assets shipped with bullet_envs (installed as the package ``bullet_envs.assets``)."""
+"""URDF assets shipped with bullet_envs (installed as the package ``bullet_envs.assets``).
+
+Code should look assets up through ``bullet_envs.sim.asset_path``, which also works when a
+source checkout shadows a non-editable install (then ``bullet_envs.assets`` does not exist
+in the checkout's ``bullet_envs/`` and this folder is found beside it)."""
 from pathlib import Path
 
 ASSET_DIR = Path(__file__).resolve().parent

@@ -11,7 +11,7 @@ import pybullet
 import pytest
 
 import bullet_envs  # noqa: F401  (registers the ids)
-from bullet_envs.assets import asset_path
+from bullet_envs.sim import asset_path
 from bullet_envs.playground import BALL, DISTRACTIONS, ROBOT, TASK, PlayGroundEnv
 from bullet_envs.playground.scripted import ScriptedReacher, success_rate
 

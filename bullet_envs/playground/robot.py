@@ -27,7 +27,7 @@ from typing import Tuple
 import numpy as np
 import pybullet
 
-from bullet_envs.assets import asset_path
+from bullet_envs.sim import asset_path
 from bullet_envs.playground.quiet import quiet_stdout
 from bullet_envs.playground.scene import FLOOR_GROUP, WHEEL_GROUP
 

@@ -11,7 +11,7 @@ from typing import Dict, List, Sequence, Tuple
 import numpy as np
 import pybullet
 
-from bullet_envs.assets import asset_path
+from bullet_envs.sim import asset_path
 
 ARENAS: Dict[str, str] = {
     "open": "playground/arena_open.urdf",      # the original U: open on the +x side
