@@ -65,13 +65,8 @@ def main(argv=None) -> int:
         else:
             env.action_space.seed(args.seed)
             policy = lambda obs: env.action_space.sample()  # noqa: E731
-        successes = []
-
-        def tracked(obs):
-            return policy(obs)
-
         out = args.out or args.env_id.split("/")[-1] + ".mp4"
-        record_rollout(env, tracked, out, episodes=args.episodes, seed=args.seed)
+        record_rollout(env, policy, out, episodes=args.episodes, seed=args.seed)
     finally:
         env.close()
     print(out)
