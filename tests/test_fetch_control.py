@@ -10,7 +10,7 @@ import pytest
 from bullet_envs.fetch import (FetchPickAndPlaceEnv, FetchPushEnv, FetchReachEnv,
                                FetchSlideEnv)
 
-REFERENCE = "/work/shared/data/fetch_v4_reference.json"
+REFERENCE = os.path.join(os.path.dirname(__file__), "data", "fetch_v4_reference.json")
 ENVS = {"Reach": FetchReachEnv, "Push": FetchPushEnv, "PickAndPlace": FetchPickAndPlaceEnv,
         "Slide": FetchSlideEnv}
 DIRECTIONS = {"+x": (0, 1.0), "-y": (1, -1.0), "+z": (2, 1.0)}
@@ -18,8 +18,6 @@ DIRECTIONS = {"+x": (0, 1.0), "-y": (1, -1.0), "+z": (2, 1.0)}
 
 @pytest.fixture(scope="module")
 def reference():
-    if not os.path.exists(REFERENCE):
-        pytest.skip(f"reference data {REFERENCE} not available")
     with open(REFERENCE) as fh:
         return json.load(fh)["control_profiles"]
 

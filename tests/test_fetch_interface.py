@@ -14,7 +14,7 @@ import bullet_envs
 from bullet_envs.fetch import TASKS, FetchPushEnv, FetchReachEnv
 from bullet_envs.fetch.base import quat_to_euler_xyz
 
-REFERENCE = "/work/shared/data/fetch_v4_reference.json"
+REFERENCE = os.path.join(os.path.dirname(__file__), "data", "fetch_v4_reference.json")
 SPARSE_IDS = [i for i in bullet_envs.FETCH_IDS if "Dense" not in i]
 
 
@@ -24,8 +24,6 @@ def _task(env_id):
 
 @pytest.fixture(scope="module")
 def reference():
-    if not os.path.exists(REFERENCE):
-        pytest.skip(f"reference data {REFERENCE} not available")
     with open(REFERENCE) as fh:
         return json.load(fh)
 

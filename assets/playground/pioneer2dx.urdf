@@ -1,6 +1,6 @@
 <?xml version="1.0"?>
 <!-- Pioneer 2DX-like differential-drive robot for the PlayGround env.
-     Numbers from /work/shared/spec/playground.md (SocialBot's pioneer2dx model):
+     Numbers from shared/spec/playground.md (SocialBot's pioneer2dx model):
      chassis box 0.445 x 0.277 x 0.17 m, 5.67 kg, centre 0.16 m above the ground;
      two driven wheels r 0.11 m, width 0.05 m, 1.5 kg, at x = +0.1, y = +-0.17, axle 0.11 m
      above the ground; a frictionless caster sphere r 0.04 at x = -0.2 (part of the chassis

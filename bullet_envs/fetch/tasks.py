@@ -1,5 +1,5 @@
 """The four Fetch tasks as tables of constants (numbers from Gymnasium-Robotics Fetch-v4;
-see /work/shared/spec/fetch.md). Each env class only passes its table to the shared
+see shared/spec/fetch.md). Each env class only passes its table to the shared
 :class:`bullet_envs.fetch.base.FetchEnv`."""
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
 """The Pioneer 2DX-like differential-drive robot of the PlayGround.
 
 The robot is ``assets/playground/pioneer2dx.urdf``: a chassis box, two driven wheels and a
-frictionless caster (numbers in ``/work/shared/spec/playground.md``). Wheel control is
+frictionless caster (numbers in ``shared/spec/playground.md``). Wheel control is
 applied *every physics sub-step* without a Python loop: PyBullet's built-in
 ``pdControlPlugin`` evaluates ``torque = clip(kp (q* - q) + kd (qdot* - qdot), +-F)`` inside
 each ``stepSimulation``. With ``kp = 0, kd = 1, F = 1 N m`` that is exactly the original's

@@ -1,6 +1,6 @@
 """Replay buffers that add a learned intrinsic reward *when a batch is sampled*.
 
-Why at sampling time (see /work/shared/spec/misc.md, "known traps"): a reward written into
+Why at sampling time (see shared/spec/misc.md, "known traps"): a reward written into
 the buffer at collection time goes stale as the estimator learns, HER relabels most sampled
 goals through ``env.compute_reward`` (which never sees an intrinsic term) and VecNormalize
 stores the original reward, so edits made in a callback are lost. Every buffer here
