@@ -62,7 +62,7 @@ __all__ = ["MISCTD3", "MISCDDPG", "MISCSAC", "make_offpolicy_model", "PAPER_DDPG
 # with probability 0.3 else deterministic + N(0, 0.2), 2 episodes then 40 gradient steps.
 # learning_starts = 2 Fetch episodes: SB3 needs data before the first update (the
 # original had no warm-up; SB3's warm-up actions are uniform random, close to the 0.3 mix).
-PAPER_DDPG: Dict[str, Any] = dict(
+_PAPER_COMMON: Dict[str, Any] = dict(
     learning_rate=1e-3,
     buffer_size=1_000_000,
     learning_starts=100,
@@ -72,12 +72,11 @@ PAPER_DDPG: Dict[str, Any] = dict(
     train_freq=(2, "episode"),
     gradient_steps=40,
     net_arch=[256, 256, 256],
-    action_l2=1.0,
-    random_eps=0.3,
-    noise=0.2,
     mi_updates_per_step=1.0,
     mi_batch_episodes=256,
 )
+PAPER_DDPG: Dict[str, Any] = dict(_PAPER_COMMON, action_l2=1.0, random_eps=0.3, noise=0.2)
+PAPER_SAC: Dict[str, Any] = dict(_PAPER_COMMON, ent_coef="auto")
 
 PAPER_SAC: Dict[str, Any] = dict(
     learning_rate=1e-3,
