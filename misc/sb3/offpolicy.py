@@ -78,21 +78,6 @@ _PAPER_COMMON: Dict[str, Any] = dict(
 PAPER_DDPG: Dict[str, Any] = dict(_PAPER_COMMON, action_l2=1.0, random_eps=0.3, noise=0.2)
 PAPER_SAC: Dict[str, Any] = dict(_PAPER_COMMON, ent_coef="auto")
 
-PAPER_SAC: Dict[str, Any] = dict(
-    learning_rate=1e-3,
-    buffer_size=1_000_000,
-    learning_starts=100,
-    batch_size=256,
-    tau=0.05,
-    gamma=0.98,
-    train_freq=(2, "episode"),
-    gradient_steps=40,
-    net_arch=[256, 256, 256],
-    ent_coef="auto",
-    mi_updates_per_step=1.0,
-    mi_batch_episodes=256,
-)
-
 
 class _MISCMixin:
     """Estimator training, intrinsic-reward plumbing and logging shared by the algorithms."""
