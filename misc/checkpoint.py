@@ -79,12 +79,14 @@ def save_intrinsic(intrinsic, path: Path) -> None:
 def save_checkpoint(run_dir: Union[str, Path], step: int, model, *, intrinsic=None,
                     normalizer=None, save_replay_buffer: bool = False,
                     extra: Optional[Dict[str, Any]] = None, keep: int = 0,
-                    replay_max_bytes: Optional[int] = None) -> Path:
+                    replay_max_bytes: Optional[int] = None, model_file: str = MODEL_FILE,
+                    replay_file: str = REPLAY_FILE) -> Path:
     """Write checkpoint ``step`` of ``model`` atomically; prune to the ``keep`` newest
     (0 keeps all). ``extra`` goes into state.json. The replay buffer is saved when asked
     and its arrays take at most ``replay_max_bytes`` (SB3 pickles the whole allocated
     buffer, not just the filled part); otherwise state.json records the skipped size.
-    Returns the checkpoint directory."""
+    Returns the checkpoint directory. ``model_file`` / ``replay_file`` name the files that
+    ``model.save`` / ``model.save_replay_buffer`` write (the lean engine's differ)."""
     ck_root = Path(run_dir) / CKPT_DIR
     ck_root.mkdir(parents=True, exist_ok=True)
     name = checkpoint_name(step)
@@ -92,8 +94,8 @@ def save_checkpoint(run_dir: Union[str, Path], step: int, model, *, intrinsic=No
     if tmp.exists():
         shutil.rmtree(tmp)
     tmp.mkdir()
-    files = {"model": MODEL_FILE}
-    model.save(tmp / MODEL_FILE)
+    files = {"model": model_file}
+    model.save(tmp / model_file)
     if intrinsic is not None:
         save_intrinsic(intrinsic, tmp / ESTIMATOR_FILE)
         files["estimator"] = ESTIMATOR_FILE
@@ -105,8 +107,8 @@ def save_checkpoint(run_dir: Union[str, Path], step: int, model, *, intrinsic=No
     if save_replay_buffer and rb is not None:
         size = buffer_nbytes(rb)
         if replay_max_bytes is None or size <= replay_max_bytes:
-            model.save_replay_buffer(tmp / REPLAY_FILE)
-            files["replay_buffer"] = REPLAY_FILE
+            model.save_replay_buffer(tmp / replay_file)
+            files["replay_buffer"] = replay_file
         else:
             skipped = size
     state = {"format": FORMAT, "step": int(step), "model_class": class_path(model),
@@ -363,6 +365,8 @@ def load_run(run_dir: Union[str, Path], which: Union[str, int] = "latest",
     state = read_state(ckpt)
     intrinsic = None
     epath = _file(ckpt, state, "estimator")
+    if state.get("engine") == "lean":
+        return _load_lean_run(run_dir, ckpt, state, cfg, epath, device)
     if epath is not None:
         from misc.train import probe_env
 
@@ -390,6 +394,22 @@ def load_run(run_dir: Union[str, Path], which: Union[str, int] = "latest",
         normalizer = load_normalizer(npath)
     return LoadedRun(run_dir=run_dir, checkpoint=ckpt, state=state, config=cfg, model=model,
                      intrinsic=intrinsic, normalizer=normalizer)
+
+
+def _load_lean_run(run_dir: Path, ckpt: Path, state: Dict[str, Any], cfg, epath,
+                   device: str) -> LoadedRun:
+    """A lean-engine run: the policy object normalises its own inputs."""
+    from misc.lean.trainer import EnvSpec, load_policy
+
+    intrinsic = None
+    if epath is not None:
+        spec = EnvSpec(cfg.env_id)
+        intrinsic = load_intrinsic(epath, state.get("intrinsic_class"), spec.layout, spec.act_dim,
+                                   template=_template_for(cfg, spec.layout, spec.act_dim))
+        intrinsic.freeze()
+    policy = load_policy(cfg, _file(ckpt, state, "model"), device=device)
+    return LoadedRun(run_dir=run_dir, checkpoint=ckpt, state=state, config=cfg, model=policy,
+                     intrinsic=intrinsic, normalizer=None)
 
 
 def _template_for(cfg, layout, action_dim):

@@ -38,6 +38,9 @@ REWARDS = ("task", "misc", "misc-r", "misc-p", "misc-f", "misc-t")
 #: rewards that need a frozen estimator from ``estimator_from``
 FROZEN_ESTIMATOR_REWARDS = ("misc-r", "misc-p", "misc-t")
 VEC_ENVS = ("dummy", "subproc")
+#: training engines: ``lean`` (misc.lean: the original's DDPG schedule in one process, fast)
+#: and ``sb3`` (misc.sb3 on stable-baselines3: every algorithm, HER, PPO)
+ENGINES = ("lean", "sb3")
 
 #: default objective per env family (first match on the env id wins)
 DEFAULT_OBJECTIVES = (
@@ -54,10 +57,12 @@ DEFAULT_OBJECTIVES = (
 #: ``("paper", {...})`` is that dict updated with the overrides.
 PRESETS: Dict[str, Dict[str, Any]] = {
     "paper": {
-        "doc": "the paper's set-up: DDPG/SAC manipulation (4 M steps; 2 envs here instead "
-               "of 16 workers x 2) or PPO navigation (3 envs, 500 iterations of 1024 steps)",
-        "fields": {"n_envs": 2, "eval_every": 10_000, "eval_episodes": 20,
-                   "checkpoint_every": 50_000, "total_steps": 4_000_000},
+        "doc": "the paper's set-up: DDPG/SAC manipulation, the original schedule (32 envs = "
+               "16 workers x 2, one episode each then 40 gradient steps and one target "
+               "update; 50 epochs of 80,000 steps = 4 M steps, evaluated every epoch on 100 "
+               "episodes), or PPO navigation (3 envs, 500 iterations of 1024 steps)",
+        "fields": {"n_envs": 32, "eval_every": 80_000, "eval_episodes": 100,
+                   "checkpoint_every": 400_000, "total_steps": 4_000_000},
         "by_algo": {
             "ddpg": {"algo_kwargs": "paper"},
             "td3": {"algo_kwargs": "paper"},
@@ -97,7 +102,11 @@ def _default_objective(env_id: str) -> Optional[str]:
     return None
 
 
-def _paper_algo_kwargs(algo: str) -> Dict[str, Any]:
+def _paper_algo_kwargs(algo: str, engine: str = "sb3") -> Dict[str, Any]:
+    if engine == "lean":
+        from misc.lean.settings import PAPER_LEAN_DDPG
+
+        return _to_plain(copy.deepcopy(PAPER_LEAN_DDPG))
     if algo == "ppo":
         from misc.sb3.onpolicy import PAPER_PPO
 
@@ -169,6 +178,8 @@ class TrainConfig:
     clip_obs: float = 5.0                   # clip of the normalised observations
     run_dir: Optional[str] = None           # None: runs/<env>-<algo>-<reward>-s<seed>
     device: str = "auto"
+    engine: Optional[str] = None            # lean | sb3; None: lean for DDPG without HER
+    torch_threads: int = 1                  # torch intra-op threads of the run (0: torch's default)
     mi: Dict[str, Any] = field(default_factory=dict)          # MISCReward kwargs (+ "cls")
     algo_kwargs: Dict[str, Any] = field(default_factory=dict)  # algorithm overrides
 
@@ -235,6 +246,14 @@ class TrainConfig:
         if self.preset is not None and self.preset not in PRESETS:
             raise ValueError(f"unknown preset {self.preset!r}; choose one of "
                              f"{', '.join(PRESETS)} (or none)")
+        if self.engine is not None and self.engine not in ENGINES:
+            raise ValueError(f"unknown engine {self.engine!r}; choose one of {', '.join(ENGINES)}")
+        if self.engine == "lean" and (self.algo != "ddpg" or self.her):
+            raise ValueError(f"engine 'lean' trains DDPG without HER only (got algo {self.algo!r}"
+                             f"{', her' if self.her else ''}); use engine 'sb3'")
+        if (not isinstance(self.torch_threads, int) or isinstance(self.torch_threads, bool)
+                or self.torch_threads < 0):
+            raise ValueError(f"torch_threads must be a non-negative integer, got {self.torch_threads!r}")
         if self.vec_env not in VEC_ENVS:
             raise ValueError(f"unknown vec_env {self.vec_env!r}; choose one of {', '.join(VEC_ENVS)}")
         import gymnasium as gym
@@ -265,6 +284,8 @@ class TrainConfig:
         Does not make the env; :meth:`validate` does (objective names)."""
         self._check_choices()
         cfg = copy.deepcopy(self)
+        if cfg.engine is None:
+            cfg.engine = "lean" if cfg.algo == "ddpg" and not cfg.her else "sb3"
         preset = PRESETS.get(cfg.preset, {}) if cfg.preset else {}
         layers = [dict(preset.get("fields", {})),
                   dict(preset.get("by_algo", {}).get(cfg.algo, {}))]
@@ -272,9 +293,9 @@ class TrainConfig:
         for layer in layers:
             for k, v in layer.items():
                 if k == "algo_kwargs" and isinstance(v, tuple) and v[0] == "paper":
-                    v = _merge(_paper_algo_kwargs(cfg.algo), v[1])
+                    v = _merge(_paper_algo_kwargs(cfg.algo, cfg.engine), v[1])
                 elif k == "algo_kwargs" and v == "paper":
-                    v = _paper_algo_kwargs(cfg.algo)
+                    v = _paper_algo_kwargs(cfg.algo, cfg.engine)
                 if k in ("algo_kwargs", "mi"):
                     preset_fields[k] = _merge(preset_fields.get(k, {}), v)
                 else:
@@ -299,6 +320,12 @@ class TrainConfig:
             short = cfg.env_id.split("/")[-1]
             cfg.run_dir = str(Path("runs") / f"{short}-{cfg.algo}-{cfg.reward}-s{cfg.seed}")
         cfg.w_task, cfg.w_mi = float(cfg.w_task), float(cfg.w_mi)
+        if cfg.engine == "lean":
+            # every setting of the engine is recorded (defaults are the paper's)
+            from misc.lean.settings import LeanDDPGSettings
+
+            cfg.algo_kwargs = _merge(_paper_algo_kwargs(cfg.algo, "lean"), cfg.algo_kwargs)
+            LeanDDPGSettings.from_kwargs(cfg.algo_kwargs)
         cfg.algo_kwargs = _to_plain(cfg.algo_kwargs)
         cfg.mi = _to_plain(cfg.mi)
         cfg._check_choices()

@@ -152,3 +152,75 @@ def pair_mi(net: StatisticsNetwork, c0: torch.Tensor, g0: torch.Tensor,
     # not change (a == c and b == d bit for bit => r = -log cosh(...) <= 0, never a
     # rounding-error positive that alpha = 5000 would blow up). |c - d| < 2, so cosh is safe.
     return 0.5 * ((a - c) + (b - d)) - torch.log(torch.cosh(0.5 * (c - d)))
+
+
+def fused_supported(net: StatisticsNetwork) -> bool:
+    """Whether :func:`dv_backward` handles ``net``: one hidden ReLU layer (the paper's)."""
+    return len(net.hidden) == 1 and net.activation == "relu"
+
+
+@torch.no_grad()
+def dv_backward(net: StatisticsNetwork, c: torch.Tensor, g: torch.Tensor, perm: torch.Tensor,
+                batch_scale: Optional[int] = None, chunk: int = 64) -> Tuple[float, float]:
+    """Gradient of ``-mean_b DV_b`` (the estimator's loss) written into ``net``'s ``.grad``
+    (accumulated), without autograd. For a one-hidden-layer ReLU network (see
+    :func:`fused_supported`); the same value as autograd on :func:`dv_terms` up to float
+    rounding (tested).
+
+    Why: autograd over ``(B, T, 128)`` activations makes about a dozen passes over
+    arrays far larger than the cache (gathers, concatenations, masks). Here the joint and
+    shuffled inputs (``6`` numbers per state) are built once, trajectories are processed
+    in chunks whose activations stay in cache, the loss's gradient with respect to the
+    network outputs is written in closed form (``-1 / (B T)`` for joint terms, the softmax
+    over time divided by ``B`` for shuffled terms), and the ReLU's backward pass is folded
+    into one matrix product: with ``M = [H > 0]``,
+    ``dW1 = w2 * (M^T (ds * X))`` and ``db1 = w2 * (M^T ds)``.
+
+    Returns ``(estimate, log_den_mean)``: the batch-mean bound (nats, before the step)
+    and the batch-mean log denominator. ``batch_scale``: divide the gradient by this many
+    trajectories instead of ``B`` (for a batch split across calls).
+    """
+    if not fused_supported(net):
+        raise ValueError("dv_backward needs a one-hidden-layer ReLU StatisticsNetwork")
+    if c.dim() != 3 or g.dim() != 3 or c.shape[:2] != g.shape[:2] or perm.shape != c.shape[:2]:
+        raise ValueError(f"dv_backward: expected c (B,T,dc), g (B,T,dg), perm (B,T); got "
+                         f"{tuple(c.shape)}, {tuple(g.shape)}, {tuple(perm.shape)}")
+    B, T = int(c.shape[0]), int(c.shape[1])
+    scale = int(batch_scale or B)
+    W1, b1 = net.first.weight, net.first.bias
+    lin2 = net.rest[-1]
+    w2, b2 = lin2.weight[0], lin2.bias
+    d = W1.shape[1]
+    g_perm = torch.gather(g, 1, perm.unsqueeze(-1).expand_as(g))
+    X = torch.stack([torch.cat([c, g], -1), torch.cat([c, g_perm], -1)], 1)  # (B, 2, T, d)
+    acc = torch.zeros(W1.shape[0], d + 1, dtype=W1.dtype, device=W1.device)
+    gw2 = torch.zeros_like(w2)
+    gb2 = torch.zeros((), dtype=W1.dtype, device=W1.device)
+    bound = torch.zeros((), dtype=W1.dtype, device=W1.device)
+    log_den_sum = torch.zeros((), dtype=W1.dtype, device=W1.device)
+    W1t = W1.t()
+    log_t = math.log(T)
+    for b0 in range(0, B, int(chunk)):
+        Xc = X[b0:b0 + chunk]
+        m = Xc.shape[0]
+        Xf = Xc.reshape(-1, d)
+        H = torch.addmm(b1, Xf, W1t).relu_()
+        t = torch.tanh(torch.addmv(b2, H, w2)).view(m, 2, T)
+        log_den = torch.logsumexp(t[:, 1], 1) - log_t
+        bound += (t[:, 0].mean(1) - log_den).sum()
+        log_den_sum += log_den.sum()
+        dt = torch.empty_like(t)
+        dt[:, 0] = -1.0 / (scale * T)
+        dt[:, 1] = torch.softmax(t[:, 1], 1).div_(scale)
+        ds = dt.mul_(1.0 - t * t).view(-1)            # dLoss / d(pre-tanh output)
+        gw2.add_(H.t().mv(ds))
+        gb2 += ds.sum()
+        y = torch.cat([Xf * ds[:, None], ds[:, None]], 1)
+        acc.add_(torch.sign(H).t().mm(y))             # H >= 0 after the ReLU: sign = mask
+    grads = (acc[:, :d] * w2[:, None], acc[:, d] * w2, gw2.view(1, -1), gb2.view(1))
+    for p, gr in zip((W1, b1, lin2.weight, lin2.bias), grads):
+        if p.grad is None:
+            p.grad = gr.clone()
+        else:
+            p.grad.add_(gr)
+    return float(bound) / B, float(log_den_sum) / B

@@ -124,18 +124,23 @@ TINY_OFFPOLICY = {"net_arch": [16, 16], "learning_starts": 40, "batch_size": 32,
                   "gradient_steps": 2, "train_freq": [1, "episode"], "mi_batch_episodes": 8,
                   "buffer_size": 2000}
 TINY_PPO = {"net_arch": [16, 16], "n_steps": 20, "batch_size": 40, "n_epochs": 2}
+TINY_LEAN = {"net_arch": [16, 16], "batch_size": 32, "gradient_steps": 4, "mi_batch_episodes": 8,
+             "buffer_size": 2000}
 
 
 def tiny_config(run_dir, **kw):
-    """A TrainConfig of a run of a few hundred steps on TinyGoal-v0 (DDPG, MISC)."""
+    """A TrainConfig of a run of a few hundred steps on TinyGoal-v0 (DDPG, MISC). The
+    engine is SB3's unless ``engine="lean"`` is given (then with TINY_LEAN settings)."""
     from misc.config import TrainConfig
 
     algo = kw.get("algo", "ddpg")
-    base = dict(env_id="TinyGoal-v0", algo=algo, reward="misc",
+    engine = kw.pop("engine", "sb3")
+    base = dict(env_id="TinyGoal-v0", algo=algo, reward="misc", engine=engine,
                 objective="grip_pos:object_pos", total_steps=200, n_envs=2, eval_every=100,
                 eval_episodes=2, checkpoint_every=100, run_dir=str(run_dir),
                 mi={"hidden": [16]},
-                algo_kwargs=dict(TINY_PPO if algo == "ppo" else TINY_OFFPOLICY))
+                algo_kwargs=dict(TINY_PPO if algo == "ppo" else
+                                 TINY_LEAN if engine == "lean" else TINY_OFFPOLICY))
     if algo == "sac":
         base["algo_kwargs"]["ent_coef"] = 0.1
     base.update(kw)

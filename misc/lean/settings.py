@@ -1,0 +1,84 @@
+"""Settings of the lean DDPG engine (``TrainConfig.algo_kwargs`` when ``engine: lean``).
+
+Defaults are the paper's manipulation set-up (the original baselines-HER DDPG without
+relabelling). Key names follow the SB3 engine where the knob is the same.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, Dict, List, Optional, Union
+
+
+@dataclass
+class LeanDDPGSettings:
+    learning_rate: float = 1e-3        # Adam, actor and critic
+    buffer_size: int = 1_000_000       # transitions (stored as whole episodes)
+    batch_size: int = 256              # transitions per gradient step (original: 16 x 256 averaged)
+    tau: float = 0.05                  # target update rate (polyak = 1 - tau = 0.95)
+    gamma: float = 0.98
+    gradient_steps: int = 40           # per cycle (one episode per env), then ONE target update
+    net_arch: List[int] = field(default_factory=lambda: [256, 256, 256])
+    action_l2: float = 1.0             # actor loss += action_l2 * mean(pi^2)
+    random_eps: float = 0.3            # probability of a uniform random action
+    noise: float = 0.2                 # std of the Gaussian action noise
+    mi_updates_per_step: float = 1.0   # estimator steps per gradient step (misc)
+    mi_batch_episodes: int = 256       # whole episodes per estimator step
+    target_clip: Union[str, None, List[float]] = "auto"   # "auto" (misc.returns), None, [lo, hi]
+    obs_clip: float = 200.0            # raw observations clipped to [-obs_clip, obs_clip]
+    norm_eps: float = 0.01             # std floor of the normaliser
+    learning_starts: int = 0           # env steps before the first gradient step
+
+    @classmethod
+    def keys(cls):
+        return tuple(f.name for f in dataclasses.fields(cls))
+
+    @classmethod
+    def from_kwargs(cls, kwargs: Optional[Dict[str, Any]]) -> "LeanDDPGSettings":
+        kw = dict(kwargs or {})
+        unknown = sorted(set(kw) - set(cls.keys()))
+        if unknown:
+            raise ValueError(f"algo_kwargs {unknown} are not settings of the lean DDPG engine; "
+                             f"valid: {', '.join(cls.keys())} (or use engine: sb3)")
+        s = cls(**kw)
+        s.check()
+        return s
+
+    def check(self) -> None:
+        def pos(name, integer=False, zero=False):
+            v = getattr(self, name)
+            ok = isinstance(v, (int, float)) and not isinstance(v, bool)
+            if integer:
+                ok = ok and float(v).is_integer()
+            if not ok or not (v >= 0 if zero else v > 0):
+                raise ValueError(f"algo_kwargs {name} must be a {'non-negative' if zero else 'positive'} "
+                                 f"{'integer' if integer else 'number'}, got {v!r}")
+        for name in ("learning_rate", "obs_clip", "norm_eps"):
+            pos(name)
+        for name in ("buffer_size", "batch_size", "gradient_steps", "mi_batch_episodes"):
+            pos(name, integer=True)
+        pos("learning_starts", integer=True, zero=True)
+        for name in ("action_l2", "noise", "mi_updates_per_step"):
+            pos(name, zero=True)
+        for name in ("tau", "random_eps"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not 0.0 <= v <= 1.0:
+                raise ValueError(f"algo_kwargs {name} must be in [0, 1], got {v!r}")
+        if not isinstance(self.gamma, (int, float)) or not 0.0 <= self.gamma < 1.0:
+            raise ValueError(f"algo_kwargs gamma must be in [0, 1), got {self.gamma!r}")
+        if (not isinstance(self.net_arch, (list, tuple)) or not self.net_arch
+                or any(not isinstance(h, int) or isinstance(h, bool) or h <= 0 for h in self.net_arch)):
+            raise ValueError(f"algo_kwargs net_arch must be a list of positive widths, got {self.net_arch!r}")
+        tc = self.target_clip
+        if not (tc is None or tc == "auto" or (isinstance(tc, (list, tuple)) and len(tc) == 2
+                                                and float(tc[0]) <= float(tc[1]))):
+            raise ValueError(f"algo_kwargs target_clip must be 'auto', null or [lo, hi], got {tc!r}")
+
+    def to_dict(self) -> Dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+#: The paper's settings (the defaults), as a plain dict for presets.
+PAPER_LEAN_DDPG: Dict[str, Any] = LeanDDPGSettings().to_dict()
+
+__all__ = ["LeanDDPGSettings", "PAPER_LEAN_DDPG"]

@@ -1,0 +1,709 @@
+"""The lean DDPG trainer: the original's schedule in one process, one run directory out.
+
+One **cycle** (the original's, with all of its 16 workers x 2 envs in one process):
+
+1. every one of the ``n_envs`` envs plays one whole episode (``T`` steps); the policy's
+   forward pass is batched over the envs; exploration is the original's (Gaussian noise,
+   then a uniform random action with probability ``random_eps``);
+2. the episodes go into the episode buffer and their states and goals into the running
+   normalisers (std floor 0.01);
+3. ``gradient_steps`` times: one estimator step on ``mi_batch_episodes`` whole episodes
+   (reward ``misc`` only: the estimator is trained online), then one actor/critic step on
+   ``batch_size`` transitions whose reward is computed now
+   (``w_task * task + w_mi * intrinsic(current estimator)``);
+4. ONE polyak update of the target networks.
+
+With the paper's ``n_envs = 32`` a cycle is 1,600 env steps and 40 gradient steps; 50
+cycles are one epoch (80,000 steps) and 50 epochs the paper's 4 M steps.
+
+Evaluation (every ``eval_every`` env steps and at the end): ``eval_episodes`` episodes of
+the deterministic policy, run in parallel envs, seeded ``1_000_000 + 1000 * seed + i``;
+success is ``info["is_success"]`` at the last step. A row of ``eval.csv`` also holds the
+MI estimate and MI reward of the latest training episodes, the object's path length per
+episode (envs whose layout names ``object_pos``), and the same two figures for uniformly
+random episodes (recorded once per run, scored with the current estimator) as a baseline.
+
+Checkpoints (every ``checkpoint_every`` steps, at the end, on Ctrl-C and SIGTERM) hold
+``agent.pt`` (networks, optimisers, normalisers, random generators; tensors and plain
+values only, loaded with ``weights_only=True``), ``estimator.pt`` and the episode buffer
+as ``replay_buffer.npz`` (no pickle). A run directory with a checkpoint is resumed.
+"""
+from __future__ import annotations
+
+import math
+import os
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Any, Dict, List, Optional, Tuple
+
+import gymnasium as gym
+import numpy as np
+import torch
+from gymnasium import spaces
+
+from misc import checkpoint as ck
+from misc.config import TrainConfig
+from misc.lean.buffer import EpisodeBuffer
+from misc.lean.ddpg import DDPG, explore
+from misc.lean.normalizer import Normalizer
+from misc.lean.settings import LeanDDPGSettings
+from misc.returns import target_clip as auto_target_clip
+
+AGENT_FILE = "agent.pt"
+REPLAY_FILE = "replay_buffer.npz"
+AGENT_FORMAT = "misc-lean-ddpg-v1"
+EVAL_SEED_BASE = 1_000_000
+RANDOM_SEED_BASE = 2_000_000
+RANDOM_EPISODES = 32
+
+
+class LeanUnsupported(ValueError):
+    """The config asks for something the lean engine does not do (use engine: sb3)."""
+
+
+# ------------------------------------------------------------------------------ envs
+class EnvSpec:
+    """What the engine needs to know about an env id (made once, closed)."""
+
+    def __init__(self, env_id: str):
+        env = gym.make(env_id)
+        try:
+            space = env.observation_space
+            self.horizon = getattr(env.spec, "max_episode_steps", None)
+            self.layout = getattr(env.unwrapped, "obs_layout", None)
+            if isinstance(space, spaces.Dict):
+                self.obs_key = getattr(env.unwrapped, "obs_key", None) or "observation"
+                if self.obs_key not in space.spaces:
+                    raise LeanUnsupported(f"{env_id}: Dict observation without key {self.obs_key!r}")
+                self.goal_key = "desired_goal" if "desired_goal" in space.spaces else None
+                bad = [k for k in space.spaces if k not in (self.obs_key, self.goal_key, "achieved_goal")]
+                if bad:
+                    raise LeanUnsupported(f"{env_id}: the lean engine feeds the policy "
+                                          f"{self.obs_key!r} and 'desired_goal' only; other keys {bad}")
+                self.obs_dim = int(np.prod(space[self.obs_key].shape))
+                self.goal_dim = int(np.prod(space[self.goal_key].shape)) if self.goal_key else 0
+            elif isinstance(space, spaces.Box) and len(space.shape) == 1:
+                self.obs_key, self.goal_key = None, None
+                self.obs_dim, self.goal_dim = int(space.shape[0]), 0
+            else:
+                raise LeanUnsupported(f"{env_id}: the lean engine needs a flat Box or a goal Dict "
+                                      f"observation, not {space}")
+            act = env.action_space
+            if not isinstance(act, spaces.Box) or len(act.shape) != 1:
+                raise LeanUnsupported(f"{env_id}: DDPG needs a flat Box action space, got {act}")
+            if not (np.allclose(act.low, -1) and np.allclose(act.high, 1)):
+                raise LeanUnsupported(f"{env_id}: the lean engine expects actions in [-1, 1]")
+            self.act_dim = int(act.shape[0])
+            if not self.horizon:
+                raise LeanUnsupported(f"{env_id}: the lean engine needs fixed-length episodes "
+                                      "(a registered max_episode_steps)")
+            self.horizon = int(self.horizon)
+        finally:
+            env.close()
+
+
+class BatchEnv:
+    """``n`` envs of one id stepped in turn in this process (the unwrapped envs: the time
+    limit is the batch's own, goals are zeroed here when asked, raw states clipped)."""
+
+    def __init__(self, env_id: str, n: int, spec: EnvSpec, zero_goals: bool, obs_clip: float,
+                 **env_kwargs):
+        self.spec, self.n = spec, int(n)
+        self.zero_goals, self.obs_clip = bool(zero_goals), float(obs_clip)
+        self._wrapped = [gym.make(env_id, **env_kwargs) for _ in range(self.n)]
+        self.envs = [e.unwrapped for e in self._wrapped]
+
+    def _split(self, obs_list) -> Tuple[np.ndarray, np.ndarray]:
+        sp = self.spec
+        if sp.obs_key is None:
+            o = np.asarray(obs_list, dtype=np.float32)
+            g = np.zeros((len(obs_list), 0), np.float32)
+        else:
+            o = np.asarray([ob[sp.obs_key] for ob in obs_list], dtype=np.float32)
+            if sp.goal_key is None or self.zero_goals:
+                g = np.zeros((len(obs_list), sp.goal_dim), np.float32)
+            else:
+                g = np.asarray([ob[sp.goal_key] for ob in obs_list], dtype=np.float32)
+        np.clip(o, -self.obs_clip, self.obs_clip, out=o)
+        np.clip(g, -self.obs_clip, self.obs_clip, out=g)
+        return o.reshape(len(obs_list), -1), g.reshape(len(obs_list), -1)
+
+    def reset(self, seeds: Optional[List[Optional[int]]] = None, count: Optional[int] = None):
+        count = self.n if count is None else int(count)
+        seeds = seeds if seeds is not None else [None] * count
+        return self._split([self.envs[i].reset(seed=seeds[i])[0] for i in range(count)])
+
+    def step(self, actions: np.ndarray, count: Optional[int] = None):
+        count = self.n if count is None else int(count)
+        obs_list, rew, succ = [], np.empty(count, np.float32), np.empty(count, np.float32)
+        for i in range(count):
+            ob, r, terminated, truncated, info = self.envs[i].step(actions[i])
+            if terminated:
+                raise LeanUnsupported("an episode terminated before its time limit: the lean "
+                                      "engine needs fixed-length episodes (use engine: sb3)")
+            obs_list.append(ob)
+            rew[i] = r
+            succ[i] = float(info.get("is_success", 0.0))
+        o, g = self._split(obs_list)
+        return o, g, rew, succ
+
+    def close(self) -> None:
+        for e in self._wrapped:
+            e.close()
+
+
+# ------------------------------------------------------------------------ the agent
+class LeanAgent:
+    """DDPG, its normalisers and the run's random generators: what ``agent.pt`` holds."""
+
+    def __init__(self, spec: EnvSpec, s: LeanDDPGSettings, clip: Optional[Tuple[float, float]],
+                 device: str, seed: int):
+        self.spec, self.settings = spec, s
+        self.device = torch.device(device)
+        self.o_norm = Normalizer(spec.obs_dim, eps=s.norm_eps, device=self.device)
+        self.g_norm = Normalizer(spec.goal_dim, eps=s.norm_eps, device=self.device)
+        self.ddpg = DDPG(spec.obs_dim + spec.goal_dim, spec.act_dim, hidden=s.net_arch,
+                         lr_actor=s.learning_rate, lr_critic=s.learning_rate, gamma=s.gamma,
+                         polyak=1.0 - s.tau, action_l2=s.action_l2, target_clip=clip,
+                         device=self.device, seed=seed)
+        self.rng = np.random.default_rng(seed)
+
+    def inputs_t(self, o: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
+        x = self.o_norm.normalize_t(o)
+        if self.spec.goal_dim:
+            x = torch.cat([x, self.g_norm.normalize_t(g)], dim=-1)
+        return x
+
+    def act(self, o: np.ndarray, g: np.ndarray) -> np.ndarray:
+        """Deterministic actions for raw (clipped) states and goals (N, .)."""
+        x = self.inputs_t(torch.as_tensor(o, device=self.device),
+                          torch.as_tensor(g, device=self.device))
+        return self.ddpg.act(x).cpu().numpy()
+
+    def state_dict(self) -> Dict[str, Any]:
+        return {"format": AGENT_FORMAT, "ddpg": self.ddpg.state_dict(),
+                "o_norm": self.o_norm.state_dict(), "g_norm": self.g_norm.state_dict(),
+                "rng": _plain(self.rng.bit_generator.state),
+                "torch_rng": torch.get_rng_state(),
+                "dims": [self.spec.obs_dim, self.spec.goal_dim, self.spec.act_dim]}
+
+    def load_state_dict(self, state: Dict[str, Any], optimizers: bool = True, rng: bool = True) -> None:
+        if state.get("format") != AGENT_FORMAT:
+            raise ValueError(f"not a lean DDPG agent (format {state.get('format')!r})")
+        dims = [int(v) for v in state["dims"]]
+        mine = [self.spec.obs_dim, self.spec.goal_dim, self.spec.act_dim]
+        if dims != mine:
+            raise ValueError(f"saved agent has (obs, goal, action) sizes {dims}, this env {mine}")
+        self.ddpg.load_state_dict(state["ddpg"], optimizers=optimizers)
+        self.o_norm.load_state_dict(state["o_norm"])
+        self.g_norm.load_state_dict(state["g_norm"])
+        if rng:
+            self.rng.bit_generator.state = state["rng"]
+            torch.set_rng_state(state["torch_rng"])
+
+    def save(self, path) -> None:
+        with open(path, "wb") as f:
+            torch.save(self.state_dict(), f)
+            f.flush()
+            os.fsync(f.fileno())
+
+
+def _plain(d):
+    if isinstance(d, dict):
+        return {str(k): _plain(v) for k, v in d.items()}
+    return d
+
+
+def load_agent_state(path) -> Dict[str, Any]:
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"agent file not found: {path}")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:
+        raise ValueError(f"corrupt agent file {path} ({type(e).__name__}: {e})") from None
+    if not isinstance(state, dict) or state.get("format") != AGENT_FORMAT:
+        raise ValueError(f"{path} is not a lean DDPG agent file")
+    return state
+
+
+class LeanPolicy:
+    """The deterministic policy of a lean run for one raw observation of the run's env
+    (``misc.train.make_env``: goals already zeroed when the run hid them)."""
+
+    def __init__(self, spec: EnvSpec, s: LeanDDPGSettings, state: Dict[str, Any], zero_goals: bool,
+                 device: str = "cpu"):
+        self.agent = LeanAgent(spec, s, None, device, 0)
+        self.agent.load_state_dict(state, optimizers=False, rng=False)
+        self.spec, self.zero_goals, self.obs_clip = spec, zero_goals, s.obs_clip
+
+    def __call__(self, obs) -> np.ndarray:
+        sp = self.spec
+        if sp.obs_key is None:
+            o = np.asarray(obs, np.float32).reshape(1, -1)
+            g = np.zeros((1, 0), np.float32)
+        else:
+            o = np.asarray(obs[sp.obs_key], np.float32).reshape(1, -1)
+            if sp.goal_key is None or self.zero_goals:
+                g = np.zeros((1, sp.goal_dim), np.float32)
+            else:
+                g = np.asarray(obs[sp.goal_key], np.float32).reshape(1, -1)
+        o, g = np.clip(o, -self.obs_clip, self.obs_clip), np.clip(g, -self.obs_clip, self.obs_clip)
+        return self.agent.act(o, g)[0]
+
+    def predict(self, obs, deterministic: bool = True):
+        """SB3-style ``(action, None)``."""
+        return self(obs), None
+
+
+def load_policy(cfg: TrainConfig, agent_path, device: str = "cpu") -> LeanPolicy:
+    spec = EnvSpec(cfg.env_id)
+    return LeanPolicy(spec, LeanDDPGSettings.from_kwargs(cfg.algo_kwargs),
+                      load_agent_state(agent_path), bool(cfg.zero_goals), device)
+
+
+# --------------------------------------------------------------------------- metrics
+def object_path_length(traj: np.ndarray, layout) -> float:
+    """Mean over episodes of the summed |object_pos_{t+1} - object_pos_t| (m); NaN when the
+    layout has no ``object_pos``."""
+    if layout is None or "object_pos" not in getattr(layout, "names", ()):
+        return float("nan")
+    obj = layout.get(traj, "object_pos")
+    return float(np.linalg.norm(np.diff(obj, axis=1), axis=-1).sum(axis=1).mean())
+
+
+def reward_stats(intrinsic, traj: np.ndarray, acts: np.ndarray) -> Dict[str, float]:
+    from misc.train import mi_stats
+
+    return mi_stats(intrinsic, (traj, acts))
+
+
+# ------------------------------------------------------------------------------ the run
+class _Stop(Exception):
+    """Raised by the SIGTERM handler: checkpoint and stop."""
+
+
+class LeanRun:
+    """State and steps of one lean run (see the module docstring)."""
+
+    def __init__(self, cfg: TrainConfig, progress: bool = True):
+        from misc.train import make_intrinsic  # the shared variant logic
+        from misc.sb3.build import model_intrinsics
+
+        self.cfg = cfg
+        self.s = LeanDDPGSettings.from_kwargs(cfg.algo_kwargs)
+        self.spec = spec = EnvSpec(cfg.env_id)
+        self.device = _device(cfg)
+        self.intrinsic = make_intrinsic(cfg, spec.layout, spec.act_dim)
+        self.reward_intr, self.priority = model_intrinsics(cfg, self.intrinsic)
+        self.train_estimator = (cfg.reward == "misc" and self.intrinsic is not None
+                                and not getattr(self.intrinsic, "frozen", False))
+        n_terms = int(getattr(self.reward_intr, "n_goals", 1)) if self.reward_intr is not None else 0
+        clip = None
+        if self.s.target_clip == "auto":
+            clip = auto_target_clip(self.s.gamma, cfg.w_task, cfg.w_mi if self.reward_intr else 0.0, n_terms)
+        elif self.s.target_clip is not None:
+            clip = (float(self.s.target_clip[0]), float(self.s.target_clip[1]))
+        self.target_clip = clip
+        self.agent = LeanAgent(spec, self.s, clip, self.device, cfg.seed)
+        self.buffer = EpisodeBuffer(self.s.buffer_size, spec.horizon, spec.obs_dim, spec.goal_dim,
+                                    spec.act_dim, prioritised=self.priority is not None)
+        self.envs = BatchEnv(cfg.env_id, cfg.n_envs, spec, cfg.zero_goals, self.s.obs_clip)
+        self._eval_envs: Optional[BatchEnv] = None
+        self.step = 0
+        self.episodes = 0
+        self.cycles = 0
+        self.last_eval = 0
+        self.last_ckpt = 0
+        self.elapsed0 = 0.0
+        self.t0 = time.time()
+        self._mi_debt = 0.0
+        self._seed_next_reset: Optional[int] = cfg.seed * 100_003
+        self.timers: Dict[str, float] = {"collect": 0.0, "estimator": 0.0, "reward": 0.0,
+                                         "update": 0.0, "eval": 0.0, "checkpoint": 0.0}
+        self.last_train: Dict[str, float] = {}
+        self.random_episodes: Optional[Tuple[np.ndarray, np.ndarray]] = None
+        self.progress = progress
+        self._tb = None
+
+    # ------------------------------------------------------------------ pieces
+    def wall_time(self) -> float:
+        return self.elapsed0 + (time.time() - self.t0)
+
+    def collect(self, policy: str = "explore") -> Tuple[np.ndarray, ...]:
+        """One episode in every env: states (N, T+1, D), goals (N, T, G), actions (N, T, A),
+        task rewards (N, T), final success (N,). ``policy``: explore | random."""
+        n, T, sp = self.envs.n, self.spec.horizon, self.spec
+        O = np.empty((n, T + 1, sp.obs_dim), np.float32)
+        G = np.empty((n, T, sp.goal_dim), np.float32)
+        A = np.empty((n, T, sp.act_dim), np.float32)
+        R = np.empty((n, T), np.float32)
+        seeds = None
+        if self._seed_next_reset is not None:
+            seeds = [self._seed_next_reset + i for i in range(n)]
+            self._seed_next_reset = None
+        o, g = self.envs.reset(seeds)
+        rng, s = self.agent.rng, self.s
+        succ = np.zeros(n, np.float32)
+        for t in range(T):
+            O[:, t], G[:, t] = o, g
+            if policy == "random" or self.step < s.learning_starts:
+                u = rng.uniform(-1.0, 1.0, size=(n, sp.act_dim)).astype(np.float32)
+            else:
+                u = explore(self.agent.act(o, g), s.noise, s.random_eps, rng)
+            A[:, t] = u
+            o, g, R[:, t], succ = self.envs.step(u)
+        O[:, T] = o
+        return O, G, A, R, succ
+
+    def store(self, O, G, A, R) -> None:
+        prio = None
+        if self.priority is not None:
+            prio = self.priority.episode_priorities(O, A)
+        self.buffer.store(O, G, A, R, prio)
+        self.agent.o_norm.update(O[:, :-1])
+        if self.spec.goal_dim:
+            self.agent.g_norm.update(G)
+
+    def train_cycle(self) -> None:
+        s, ag, dev = self.s, self.agent, self.device
+        rng = ag.rng
+        n_mi = 0
+        if self.train_estimator and s.mi_updates_per_step:
+            self._mi_debt += s.gradient_steps * s.mi_updates_per_step
+            n_mi = int(self._mi_debt + 1e-9)
+            self._mi_debt -= n_mi
+        sums = {"critic_loss": 0.0, "actor_loss": 0.0, "q": 0.0}
+        mi_sums: Dict[str, float] = {}
+        closs = aloss = qmean = None
+        steps = s.gradient_steps
+        mi_per = [n_mi // steps + (1 if k < n_mi % steps else 0) for k in range(steps)]
+        intr_r = []
+        for k in range(steps):
+            if mi_per[k]:
+                t0 = time.perf_counter()
+                for _ in range(mi_per[k]):
+                    traj, acts = self.buffer.sample_episodes(s.mi_batch_episodes, rng)
+                    for key, v in (self.intrinsic.update(traj, acts) or {}).items():
+                        mi_sums[key] = mi_sums.get(key, 0.0) + float(v)
+                self.timers["estimator"] += time.perf_counter() - t0
+            t0 = time.perf_counter()
+            ep, t = self.buffer.sample_indices(s.batch_size, rng)
+            tr = self.buffer.transitions(ep, t)
+            r = tr["rew"] * self.cfg.w_task if self.cfg.w_task != 1.0 else tr["rew"]
+            if self.reward_intr is not None and self.cfg.w_mi:
+                ri = np.asarray(self.reward_intr.reward(tr["obs"], tr["next_obs"], tr["acts"]),
+                                np.float32)
+                intr_r.append(ri)
+                r = r + self.cfg.w_mi * ri
+            t1 = time.perf_counter()
+            self.timers["reward"] += t1 - t0
+            x = ag.inputs_t(torch.as_tensor(tr["obs"], device=dev), torch.as_tensor(tr["goal"], device=dev))
+            x2 = ag.inputs_t(torch.as_tensor(tr["next_obs"], device=dev),
+                             torch.as_tensor(tr["next_goal"], device=dev))
+            a = torch.as_tensor(tr["acts"], device=dev)
+            rt = torch.as_tensor(np.asarray(r, np.float32).reshape(-1, 1), device=dev)
+            c, a_l, q = ag.ddpg.update(x, a, rt, x2)
+            closs = c if closs is None else closs + c
+            aloss = a_l if aloss is None else aloss + a_l
+            qmean = q if qmean is None else qmean + q
+            self.timers["update"] += time.perf_counter() - t1
+        t1 = time.perf_counter()
+        ag.ddpg.update_targets()
+        self.timers["update"] += time.perf_counter() - t1
+        sums = {"critic_loss": float(closs) / steps, "actor_loss": float(aloss) / steps,
+                "q_mean": float(qmean) / steps}
+        if n_mi:
+            sums.update({f"mi_{k}" if not k.startswith("mi_") else k: v / n_mi for k, v in mi_sums.items()})
+        if intr_r:
+            allr = np.concatenate(intr_r)
+            sums.update(mi_reward_batch_mean=float(allr.mean()), mi_reward_batch_max=float(allr.max()))
+        self.last_train = sums
+
+    def cycle(self) -> None:
+        t0 = time.perf_counter()
+        O, G, A, R, _ = self.collect()
+        self.store(O, G, A, R)
+        self.timers["collect"] += time.perf_counter() - t0
+        self.step += self.envs.n * self.spec.horizon
+        self.episodes += self.envs.n
+        self.cycles += 1
+        if self.step > self.s.learning_starts:
+            self.train_cycle()
+
+    # ------------------------------------------------------------------ evaluation
+    def eval_envs(self) -> BatchEnv:
+        if self._eval_envs is None:
+            n = max(1, min(self.cfg.eval_episodes, self.cfg.n_envs))
+            self._eval_envs = BatchEnv(self.cfg.env_id, n, self.spec, self.cfg.zero_goals, self.s.obs_clip)
+        return self._eval_envs
+
+    def run_policy(self, seeds: List[int], random_actions: bool = False):
+        """Episodes from ``seeds`` with the deterministic policy (or uniform actions):
+        success (E,), summed task reward (E,), states (E, T+1, D), actions (E, T, A)."""
+        env, T, sp = self.eval_envs(), self.spec.horizon, self.spec
+        succ, ret, trajs, actss = [], [], [], []
+        rng = np.random.default_rng(seeds[0] if seeds else 0)
+        for start in range(0, len(seeds), env.n):
+            chunk = seeds[start:start + env.n]
+            m = len(chunk)
+            o, g = env.reset(list(chunk), count=m)
+            O = np.empty((m, T + 1, sp.obs_dim), np.float32)
+            A = np.empty((m, T, sp.act_dim), np.float32)
+            total = np.zeros(m, np.float64)
+            for t in range(T):
+                O[:, t] = o
+                u = (rng.uniform(-1, 1, size=(m, sp.act_dim)).astype(np.float32) if random_actions
+                     else self.agent.act(o, g))
+                A[:, t] = u
+                o, g, r, s = env.step(u, count=m)
+                total += r
+            O[:, T] = o
+            succ.append(s)
+            ret.append(total)
+            trajs.append(O)
+            actss.append(A)
+        return (np.concatenate(succ), np.concatenate(ret), np.concatenate(trajs), np.concatenate(actss))
+
+    def record_random_baseline(self) -> None:
+        seeds = [RANDOM_SEED_BASE + 1000 * self.cfg.seed + i for i in range(RANDOM_EPISODES)]
+        _, _, traj, acts = self.run_policy(seeds, random_actions=True)
+        self.random_episodes = (traj, acts)
+
+    def evaluate(self) -> Dict[str, Any]:
+        t0 = time.perf_counter()
+        seeds = [EVAL_SEED_BASE + 1000 * self.cfg.seed + i for i in range(self.cfg.eval_episodes)]
+        succ, ret, _, _ = self.run_policy(seeds)
+        traj, acts = self.buffer.recent(min(self.envs.n, 64))
+        row: Dict[str, Any] = {"step": self.step, "episodes": self.episodes,
+                               "success_rate": float(succ.mean()), "mean_task_reward": float(ret.mean())}
+        row.update(reward_stats(self.intrinsic, traj, acts))
+        row["object_motion"] = object_path_length(traj, self.spec.layout)
+        if self.random_episodes is None:
+            self.record_random_baseline()
+        rtraj, racts = self.random_episodes
+        row["random_object_motion"] = object_path_length(rtraj, self.spec.layout)
+        row["random_mi_reward_mean"] = reward_stats(self.intrinsic, rtraj, racts)["mi_reward_mean"]
+        row["wall_time"] = round(self.wall_time(), 3)
+        self.last_eval = self.step
+        self.timers["eval"] += time.perf_counter() - t0
+        return row
+
+    # ------------------------------------------------------------------ saving
+    def checkpoint(self) -> Path:
+        t0 = time.perf_counter()
+        extra = {"engine": "lean", "episodes": self.episodes, "cycles": self.cycles,
+                 "last_eval_step": self.last_eval, "wall_time": self.wall_time(),
+                 "env_id": self.cfg.env_id, "algo": self.cfg.algo, "reward": self.cfg.reward,
+                 "mi_debt": self._mi_debt, "timers": dict(self.timers)}
+        path = ck.save_checkpoint(
+            self.cfg.run_dir, self.step, _Saver(self), intrinsic=self.intrinsic,
+            save_replay_buffer=self.cfg.save_replay_buffer, extra=extra,
+            keep=self.cfg.keep_checkpoints,
+            replay_max_bytes=int(self.cfg.replay_buffer_max_mb * 2 ** 20),
+            model_file=AGENT_FILE, replay_file=REPLAY_FILE)
+        self.last_ckpt = self.step
+        self.timers["checkpoint"] += time.perf_counter() - t0
+        return path
+
+    def restore(self, ckpt: Path, state: Dict[str, Any]) -> None:
+        self.agent.load_state_dict(load_agent_state(ck._file(ckpt, state, "model")))
+        epath = ck._file(ckpt, state, "estimator")
+        if self.intrinsic is not None and epath is not None:
+            frozen = getattr(self.intrinsic, "frozen", False)
+            ck.load_intrinsic(epath, state.get("intrinsic_class"), None, None, template=self.intrinsic)
+            self.intrinsic.frozen = frozen
+        rpath = ck._file(ckpt, state, "replay_buffer")
+        if rpath is not None:
+            self.buffer.load(rpath)
+        self.step = int(state["step"])
+        self.episodes = int(state.get("episodes", 0))
+        self.cycles = int(state.get("cycles", 0))
+        self.last_eval = int(state.get("last_eval_step", 0))
+        self.last_ckpt = self.step
+        self.elapsed0 = float(state.get("wall_time", 0.0))
+        self._mi_debt = float(state.get("mi_debt", 0.0))
+        for k, v in (state.get("timers") or {}).items():
+            self.timers[k] = float(v)
+        self._seed_next_reset = self.cfg.seed * 100_003 + self.step
+
+    def copy_policy_from(self, run_dir) -> None:
+        """MISC-f: networks and normalisers of a lean run (fresh optimisers)."""
+        src_cfg = ck.load_config(run_dir)
+        if src_cfg.engine != "lean" or src_cfg.algo != self.cfg.algo:
+            raise ValueError(f"policy_from {run_dir} is a {src_cfg.engine} {src_cfg.algo} run; "
+                             f"this run is a lean {self.cfg.algo} run")
+        c = ck.find_checkpoint(run_dir, "latest")
+        st = ck.read_state(c)
+        state = load_agent_state(ck._file(c, st, "model"))
+        try:
+            self.agent.load_state_dict(state, optimizers=False, rng=False)
+        except ValueError as e:
+            raise ValueError(f"policy of {run_dir} does not fit this run: {e}") from None
+        if src_cfg.zero_goals and not self.cfg.zero_goals and self.spec.goal_dim:
+            self.agent.g_norm = Normalizer(self.spec.goal_dim, eps=self.s.norm_eps, device=self.device)
+
+    def tb(self):
+        if self._tb is None:
+            try:
+                from torch.utils.tensorboard import SummaryWriter
+                self._tb = SummaryWriter(str(Path(self.cfg.run_dir) / "tb" / "lean"))
+            except Exception:  # tensorboard missing or broken: logs are optional
+                self._tb = False
+        return self._tb or None
+
+    def log(self, row: Optional[Dict[str, Any]] = None) -> None:
+        w = self.tb()
+        if w is None:
+            return
+        for k, v in self.last_train.items():
+            w.add_scalar(f"train/{k}", v, self.step)
+        for k, v in (row or {}).items():
+            if k not in ("step", "episodes") and isinstance(v, float) and math.isfinite(v):
+                w.add_scalar(f"eval/{k}", v, self.step)
+
+    def rate_fields(self) -> Dict[str, float]:
+        return dict(self.timers)
+
+    def close(self) -> None:
+        self.envs.close()
+        if self._eval_envs is not None:
+            self._eval_envs.close()
+        if self._tb:
+            self._tb.close()
+
+
+class _Saver:
+    """What misc.checkpoint.save_checkpoint needs of a model."""
+
+    def __init__(self, run: LeanRun):
+        self.run = run
+        self.replay_buffer = run.buffer
+
+    def save(self, path) -> None:
+        self.run.agent.save(path)
+
+    def save_replay_buffer(self, path) -> None:
+        self.run.buffer.save(path)
+
+    def replay_nbytes(self) -> int:
+        return self.run.buffer.nbytes
+
+
+def _device(cfg: TrainConfig) -> str:
+    if cfg.device != "auto":
+        return cfg.device
+    return "cuda" if torch.cuda.is_available() else "cpu"
+
+
+def check_supported(cfg: TrainConfig) -> None:
+    """LeanUnsupported (a ValueError) when the lean engine cannot run ``cfg``."""
+    if cfg.algo != "ddpg":
+        raise LeanUnsupported(f"the lean engine trains DDPG only, not {cfg.algo!r} (use engine: sb3)")
+    if cfg.her:
+        raise LeanUnsupported("the lean engine has no HER (the paper uses none); use engine: sb3")
+    if not cfg.norm_obs:
+        raise LeanUnsupported("the lean engine always normalises observations (norm_obs: true)")
+    LeanDDPGSettings.from_kwargs(cfg.algo_kwargs)
+    EnvSpec(cfg.env_id)
+
+
+# ------------------------------------------------------------------------------ train
+def train(cfg: TrainConfig, resume: bool = True, progress: bool = True) -> Path:
+    """Train ``cfg`` (resolved, ``engine: lean``) into its run directory; see the module
+    docstring. Returns the run directory."""
+    from misc.train import EvalCSV, _check_resumable
+
+    run_dir = Path(cfg.run_dir)
+    ckpt = ck.latest_checkpoint(run_dir) if run_dir.is_dir() else None
+    state: Dict[str, Any] = {}
+    if ckpt is not None:
+        if not resume:
+            raise FileExistsError(f"run directory {run_dir} already holds checkpoint "
+                                  f"{ckpt.name}; resume it or choose another run_dir")
+        _check_resumable(ck.load_config(run_dir), cfg, run_dir)
+        state = ck.read_state(ckpt)
+        if state.get("engine") != "lean":
+            raise ValueError(f"run directory {run_dir} holds a checkpoint of another engine "
+                             f"({state.get('engine', 'sb3')})")
+    check_supported(cfg)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    cfg.to_yaml(run_dir / ck.CONFIG_FILE)
+    torch.manual_seed(cfg.seed + int(state.get("step", 0)))
+    np.random.seed((cfg.seed + int(state.get("step", 0))) % 2 ** 32)
+
+    run = LeanRun(cfg, progress)
+    if ckpt is not None:
+        run.restore(ckpt, state)
+    elif cfg.reward == "misc-f":
+        run.copy_policy_from(cfg.policy_from)
+    eval_csv = EvalCSV(run_dir / ck.EVAL_FILE, keep_upto=run.step if state else None)
+    bar = _progress(cfg.total_steps, run.step, progress, f"{cfg.reward} {cfg.env_id}")
+
+    def on_term(signum, frame):
+        raise _Stop(signum)
+
+    old = None
+    try:
+        old = signal.signal(signal.SIGTERM, on_term)
+    except ValueError:  # not the main thread
+        pass
+    try:
+        while run.step < cfg.total_steps:
+            run.cycle()
+            if cfg.eval_every and run.step - run.last_eval >= cfg.eval_every:
+                _eval_row(run, eval_csv, bar)
+            if cfg.checkpoint_every and run.step - run.last_ckpt >= cfg.checkpoint_every:
+                run.checkpoint()
+            if bar is not None:
+                bar.update(run.step)
+        if run.last_eval != run.step or eval_csv.rows == 0:
+            _eval_row(run, eval_csv, bar)
+        run.checkpoint()
+    except (KeyboardInterrupt, _Stop) as e:
+        path = run.checkpoint()
+        print(f"interrupted at step {run.step}: checkpoint {path}", file=sys.stderr)
+        if isinstance(e, _Stop):
+            raise SystemExit(128 + signal.SIGTERM) from None
+        raise
+    finally:
+        if old is not None:
+            signal.signal(signal.SIGTERM, old)
+        if bar is not None:
+            bar.close()
+        run.close()
+    return run_dir
+
+
+def _eval_row(run: LeanRun, eval_csv, bar) -> Dict[str, Any]:
+    row = run.evaluate()
+    eval_csv.append(row)
+    run.log(row)
+    text = (f"eval step {row['step']:,}: success {row['success_rate']:.3f}, "
+            f"task reward {row['mean_task_reward']:.2f}")
+    if isinstance(row.get("mi_reward_mean"), float) and math.isfinite(row["mi_reward_mean"]):
+        text += (f", MI reward {row['mi_reward_mean']:.3f} (random policy "
+                 f"{row['random_mi_reward_mean']:.3f})")
+    if math.isfinite(row.get("object_motion", float("nan"))):
+        text += (f", object path {row['object_motion']:.3f} m (random "
+                 f"{row['random_object_motion']:.3f} m)")
+    if bar is not None:
+        bar.note(text)
+        bar.update(run.step, success=row["success_rate"])
+    return row
+
+
+def _progress(total: int, initial: int, enabled: bool, label: str):
+    if not enabled:
+        return None
+    try:
+        from misc.progress import Progress
+    except ImportError:  # pragma: no cover - until misc.progress lands
+        return None
+    return Progress(total=total, initial=initial, label=label)
+
+
+__all__ = ["train", "LeanRun", "LeanAgent", "LeanPolicy", "load_policy", "check_supported",
+           "EnvSpec", "BatchEnv", "LeanUnsupported"]

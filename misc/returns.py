@@ -1,0 +1,48 @@
+"""Bounds of the Bellman target, shared by every off-policy engine.
+
+The original implementation clips the critic target ``y = r + gamma * Q'(s', pi'(s'))`` to
+``[-clip_return, 0]`` with ``clip_return = n_terms / (1 - gamma)``: each of its ``n_terms``
+reward terms lies in ``[-1, 0]`` (the task reward is -1/0 and the MI term enters as
+``clip(alpha * mi, 0, 1) - 1``), so a return can never be positive.
+
+Here the MI term lies in ``[0, 1]`` (the paper's statement), i.e. it is the original term
+plus one. A reward that is shifted by a constant ``c`` per step shifts every return by
+``c / (1 - gamma)``, so the equivalent clip range is the original one shifted by the
+offset of the intrinsic terms::
+
+    hi = w_intrinsic * n_intrinsic_terms / (1 - gamma)      (0 for the task reward alone)
+    lo = hi - clip_return
+    clip_return = n_terms / (1 - gamma),  n_terms = [w_task != 0] + n_intrinsic_terms * [w_intrinsic != 0]
+
+We chose this *shifted* form (not "clip to the range the rewards can reach"): for the task
+reward alone it is exactly the original ``[-1 / (1 - gamma), 0]``, and for MISC it keeps the
+original's upper bound (an episode of maximal MI reward) while the lower bound is as loose
+as the original's. With ``gamma = 0.98``: task ``[-50, 0]``, MISC (one goal state)
+``[0, 50]``, MISC-r ``[-50, 50]``.
+"""
+from __future__ import annotations
+
+from typing import Optional, Tuple
+
+
+def target_clip(gamma: float, w_task: float, w_intrinsic: float, n_intrinsic_terms: int,
+                clip_return: Optional[float] = None) -> Tuple[float, float]:
+    """``(lo, hi)`` of the Bellman target (module docstring). ``clip_return`` overrides the
+    width ``n_terms / (1 - gamma)``."""
+    gamma = float(gamma)
+    if not 0.0 <= gamma < 1.0:
+        raise ValueError(f"gamma must be in [0, 1), got {gamma}")
+    n_intr = int(n_intrinsic_terms) if w_intrinsic else 0
+    if n_intr < 0:
+        raise ValueError(f"n_intrinsic_terms must be >= 0, got {n_intrinsic_terms}")
+    horizon = 1.0 / (1.0 - gamma)
+    hi = float(w_intrinsic) * n_intr * horizon if n_intr else 0.0
+    if clip_return is None:
+        n_terms = (1 if w_task else 0) + n_intr
+        clip_return = max(n_terms, 1) * horizon
+    if not float(clip_return) > 0:
+        raise ValueError(f"clip_return must be positive, got {clip_return}")
+    return hi - float(clip_return), hi
+
+
+__all__ = ["target_clip"]
