@@ -133,14 +133,17 @@ def test_constant_intrinsic_shifts_critic_target_exactly():
 @pytest.mark.parametrize("algo", ["ddpg", "sac"])
 def test_constant_intrinsic_raises_learned_q_by_one_over_one_minus_gamma(algo):
     """Train the critic on identical data with w_mi = 1 and w_mi = 0: with gamma = 0.5 and
-    time-limit bootstrapping, Q must be larger by 1 / (1 - gamma) = 2."""
+    time-limit bootstrapping, Q must be larger by 1 / (1 - gamma) = 2. The targets move
+    once per train() call (the original's schedule), so the 200 gradient steps are spread
+    over 50 calls: 50 target updates let the bootstrapped values converge."""
     q = {}
     for w_mi in (0.0, 1.0):
         model = make_offpolicy_model(algo, venv("TestTinyFlat-v0"), intrinsic=ConstantReward(1.0), w_mi=w_mi,
                                      gamma=0.5, tau=0.2, learning_rate=3e-3,
                                      **{**SMALL, "batch_size": 64}, seed=3)
         collect(model, 200)
-        model.train(gradient_steps=200, batch_size=64)
+        for _ in range(50):
+            model.train(gradient_steps=4, batch_size=64)
         obs = th.as_tensor(model.replay_buffer.observations[:200, 0])
         act = th.as_tensor(model.replay_buffer.actions[:200, 0])
         with th.no_grad():

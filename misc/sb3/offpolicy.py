@@ -15,6 +15,23 @@ Classes (subclasses of SB3's algorithms, extended at their documented seams):
   squashed-Gaussian policy explores through its entropy bonus, and an L2 penalty on the
   mean action would fight the entropy term; the paper's SAC runs add neither.
 
+Target networks (all three classes): the original (baselines HER) schedule is one cycle =
+a batch of episodes, then ``n_batches`` (40) gradient steps, then ONE polyak update of the
+targets. So ``train(gradient_steps)`` here updates the target networks once, *after* all
+its gradient steps (SB3 updates them after every step): with ``gradient_steps=40`` and
+``tau=0.05`` the targets move by 5% towards the online networks per cycle, not by
+``1 - 0.95**40 = 87%``. For TD3 (``policy_delay > 1``) the update is skipped in a call
+that made no actor step. :class:`MISCSAC` therefore replaces SB3's ``SAC.train`` (same
+losses and logging) and refuses ``target_update_interval != 1``.
+
+Bellman target clip: ``target_clip=(lo, hi)`` clamps the critic target ``y`` (TD3/DDPG:
+:meth:`MISCTD3.compute_critic_target`; SAC: :meth:`MISCSAC.compute_critic_target`, entropy
+term included) to ``[lo, hi]`` as the original does (``[-1 / (1 - gamma), 0]`` for the
+task reward). :func:`make_offpolicy_model` also takes ``target_clip="auto"``: the bounds of
+:func:`misc.returns.target_clip` for its ``gamma``, ``w_task``, ``w_mi`` and the number of
+goal states of ``intrinsic`` (the paper presets use "auto"; it assumes task rewards in
+[-1, 0], as Fetch's, and intrinsic terms in [0, 1]).
+
 Every class takes ``intrinsic`` (an IntrinsicReward or None), ``mi_updates_per_step``
 (estimator steps per gradient step, may be fractional; default 1) and
 ``mi_batch_episodes`` (episodes per estimator batch; default 256, the original). Before the
@@ -32,6 +49,8 @@ to the task reward.
 """
 from __future__ import annotations
 
+import inspect
+import math
 from typing import Any, Dict, Optional, Tuple
 
 import gymnasium as gym
@@ -55,7 +74,8 @@ from misc.sb3.buffers import (
     NoCompleteEpisodeError,
 )
 
-__all__ = ["MISCTD3", "MISCDDPG", "MISCSAC", "make_offpolicy_model", "PAPER_DDPG", "PAPER_SAC", "ALGOS"]
+__all__ = ["MISCTD3", "MISCDDPG", "MISCSAC", "make_offpolicy_model", "auto_target_clip", "PAPER_DDPG",
+           "PAPER_SAC", "ALGOS"]
 
 # The paper's manipulation set-up (spec/misc.md): 3x256 ReLU nets, Adam 1e-3, polyak 0.95
 # (SB3 tau = 1 - 0.95), gamma 0.98, batch 256, buffer 1e6, action L2 1.0, random actions
@@ -74,6 +94,7 @@ _PAPER_COMMON: Dict[str, Any] = dict(
     net_arch=[256, 256, 256],
     mi_updates_per_step=1.0,
     mi_batch_episodes=256,
+    target_clip="auto",  # the original's Bellman target clip (misc.returns)
 )
 PAPER_DDPG: Dict[str, Any] = dict(_PAPER_COMMON, action_l2=1.0, random_eps=0.3, noise=0.2)
 PAPER_SAC: Dict[str, Any] = dict(_PAPER_COMMON, ent_coef="auto")
@@ -108,6 +129,9 @@ class _MISCMixin:
     def _setup_model(self) -> None:
         saved = self.replay_buffer_kwargs
         extra: Dict[str, Any] = {"intrinsic": self.intrinsic}
+        if self.replay_buffer_class is None:  # built directly, not by make_offpolicy_model
+            self.replay_buffer_class = (IntrinsicDictReplayBuffer if isinstance(self.observation_space, spaces.Dict)
+                                        else IntrinsicReplayBuffer)
         cls = self.replay_buffer_class
         if cls is not None and issubclass(cls, (EpisodePriorityReplayBuffer, EpisodePriorityFlatReplayBuffer)):
             if self.priority_reward is None:
@@ -180,6 +204,16 @@ class _MISCMixin:
         for k, v in stats.items():
             self.logger.record(f"misc/mi_reward_{k}", v)
 
+    # -- Bellman target clip ----------------------------------------------------------------
+    def _init_target_clip(self, target_clip) -> None:
+        self.target_clip = _check_target_clip(target_clip)
+
+    def _clip_target(self, target: th.Tensor) -> th.Tensor:
+        clip = getattr(self, "target_clip", None)  # models saved before the option: None
+        if clip is None:
+            return target
+        return target.clamp(clip[0], clip[1])
+
 
 class MISCTD3(_MISCMixin, TD3):
     """TD3 with the MISC reward plumbing, ``action_l2`` and ``random_eps`` (module doc)."""
@@ -187,13 +221,15 @@ class MISCTD3(_MISCMixin, TD3):
     def __init__(self, policy, env, *, intrinsic: Optional[IntrinsicReward] = None, priority_reward=None,
                  action_l2: float = 0.0, random_eps: float = 0.0, mi_updates_per_step: float = 1.0,
                  mi_batch_episodes: int = 256, replay_buffer_kwargs: Optional[Dict[str, Any]] = None,
-                 _init_setup_model: bool = True, **kwargs):
+                 target_clip: Optional[Tuple[float, float]] = None, _init_setup_model: bool = True,
+                 **kwargs):
         if action_l2 < 0:
             raise ValueError(f"action_l2 must be >= 0, got {action_l2}")
         if not 0.0 <= random_eps <= 1.0:
             raise ValueError(f"random_eps must be in [0, 1], got {random_eps}")
         self.action_l2 = float(action_l2)
         self.random_eps = float(random_eps)
+        self._init_target_clip(target_clip)
         rb_kwargs = self._init_misc(intrinsic, priority_reward, replay_buffer_kwargs,
                                     mi_updates_per_step, mi_batch_episodes)
         super().__init__(policy, env, replay_buffer_kwargs=rb_kwargs, _init_setup_model=False, **kwargs)
@@ -217,7 +253,8 @@ class MISCTD3(_MISCMixin, TD3):
 
     # -- the pieces of one gradient step (separate so that tests can check them) ------------
     def compute_critic_target(self, replay_data) -> th.Tensor:
-        """Bellman target (B, 1): r + (1 - done) * gamma * min_i Q_i'(s', pi'(s') + noise)."""
+        """Bellman target (B, 1): r + (1 - done) * gamma * min_i Q_i'(s', pi'(s') + noise),
+        clamped to ``target_clip`` when set."""
         discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
         with th.no_grad():
             next_actions = self.actor_target(replay_data.next_observations)
@@ -227,7 +264,7 @@ class MISCTD3(_MISCMixin, TD3):
             next_actions = next_actions.clamp(-1, 1)
             next_q = th.cat(self.critic_target(replay_data.next_observations, next_actions), dim=1)
             next_q, _ = th.min(next_q, dim=1, keepdim=True)
-            return replay_data.rewards + (1 - replay_data.dones) * discounts * next_q
+            return self._clip_target(replay_data.rewards + (1 - replay_data.dones) * discounts * next_q)
 
     def compute_actor_loss(self, observations) -> Tuple[th.Tensor, th.Tensor]:
         """``(-mean Q1(s, pi(s)) + action_l2 * mean(pi(s)^2), mean(pi(s)^2))``; pi in [-1, 1]."""
@@ -245,6 +282,7 @@ class MISCTD3(_MISCMixin, TD3):
         self.policy.set_training_mode(True)
         self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
         actor_losses, critic_losses, penalties = [], [], []
+        actor_updated = False
         for _ in range(gradient_steps):
             self._n_updates += 1
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
@@ -263,10 +301,9 @@ class MISCTD3(_MISCMixin, TD3):
                 self.actor.optimizer.zero_grad()
                 actor_loss.backward()
                 self.actor.optimizer.step()
-                polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
-                polyak_update(self.actor.parameters(), self.actor_target.parameters(), self.tau)
-                polyak_update(self.critic_batch_norm_stats, self.critic_batch_norm_stats_target, 1.0)
-                polyak_update(self.actor_batch_norm_stats, self.actor_batch_norm_stats_target, 1.0)
+                actor_updated = True
+        if actor_updated:
+            self.update_targets()
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         if actor_losses:
@@ -274,6 +311,13 @@ class MISCTD3(_MISCMixin, TD3):
             self.logger.record("train/action_l2", np.mean(penalties))
         self.logger.record("train/critic_loss", np.mean(critic_losses))
         self._log_intrinsic_stats()
+
+    def update_targets(self) -> None:
+        """One polyak update of the actor and critic targets (once per ``train`` call)."""
+        polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+        polyak_update(self.actor.parameters(), self.actor_target.parameters(), self.tau)
+        polyak_update(self.critic_batch_norm_stats, self.critic_batch_norm_stats_target, 1.0)
+        polyak_update(self.actor_batch_norm_stats, self.actor_batch_norm_stats_target, 1.0)
 
 
 class MISCDDPG(MISCTD3):
@@ -296,23 +340,148 @@ class MISCDDPG(MISCTD3):
 
 
 class MISCSAC(_MISCMixin, SAC):
-    """SAC with the MISC reward plumbing and estimator training (no L2 / random mix)."""
+    """SAC with the MISC reward plumbing and estimator training (no L2 / random mix), one
+    target update per ``train`` call and ``target_clip`` (module doc)."""
 
     def __init__(self, policy, env, *, intrinsic: Optional[IntrinsicReward] = None, priority_reward=None,
                  mi_updates_per_step: float = 1.0, mi_batch_episodes: int = 256,
-                 replay_buffer_kwargs: Optional[Dict[str, Any]] = None, _init_setup_model: bool = True, **kwargs):
+                 replay_buffer_kwargs: Optional[Dict[str, Any]] = None,
+                 target_clip: Optional[Tuple[float, float]] = None, _init_setup_model: bool = True, **kwargs):
+        if kwargs.get("target_update_interval", 1) != 1:
+            raise ValueError(f"target_update_interval={kwargs['target_update_interval']!r}: MISCSAC "
+                             "updates the targets once per train() call, after its gradient steps; "
+                             "only target_update_interval=1 is supported")
+        self._init_target_clip(target_clip)
         rb_kwargs = self._init_misc(intrinsic, priority_reward, replay_buffer_kwargs,
                                     mi_updates_per_step, mi_batch_episodes)
         super().__init__(policy, env, replay_buffer_kwargs=rb_kwargs, _init_setup_model=_init_setup_model, **kwargs)
 
+    def compute_critic_target(self, replay_data, ent_coef=None) -> th.Tensor:
+        """Soft Bellman target (B, 1):
+        ``r + (1 - done) * gamma * (min_i Q_i'(s', a') - ent_coef * log pi(a'|s'))``,
+        ``a' ~ pi(s')``, clamped to ``target_clip`` when set. ``ent_coef`` defaults to the
+        current coefficient."""
+        if ent_coef is None:
+            ent_coef = th.exp(self.log_ent_coef.detach()) if self.ent_coef_optimizer is not None \
+                else self.ent_coef_tensor
+        discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
+        with th.no_grad():
+            next_actions, next_log_prob = self.actor.action_log_prob(replay_data.next_observations)
+            next_q = th.cat(self.critic_target(replay_data.next_observations, next_actions), dim=1)
+            next_q, _ = th.min(next_q, dim=1, keepdim=True)
+            next_q = next_q - ent_coef * next_log_prob.reshape(-1, 1)
+            return self._clip_target(replay_data.rewards + (1 - replay_data.dones) * discounts * next_q)
+
+    def update_targets(self) -> None:
+        """One polyak update of the critic target (once per ``train`` call)."""
+        polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+        polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
+
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
+        """SB3's ``SAC.train`` (same losses and logs) with the Bellman target of
+        :meth:`compute_critic_target` and one target update after all gradient steps."""
         self._check_intrinsic()
         self._train_estimator(gradient_steps)
-        super().train(gradient_steps, batch_size)
+
+        self.policy.set_training_mode(True)
+        optimizers = [self.actor.optimizer, self.critic.optimizer]
+        if self.ent_coef_optimizer is not None:
+            optimizers += [self.ent_coef_optimizer]
+        self._update_learning_rate(optimizers)
+
+        ent_coef_losses, ent_coefs = [], []
+        actor_losses, critic_losses = [], []
+        for _ in range(gradient_steps):
+            replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
+            if self.use_sde:
+                self.actor.reset_noise()
+            actions_pi, log_prob = self.actor.action_log_prob(replay_data.observations)
+            log_prob = log_prob.reshape(-1, 1)
+
+            ent_coef_loss = None
+            if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
+                ent_coef = th.exp(self.log_ent_coef.detach())
+                ent_coef_loss = -(self.log_ent_coef * (log_prob + self.target_entropy).detach()).mean()
+                ent_coef_losses.append(ent_coef_loss.item())
+            else:
+                ent_coef = self.ent_coef_tensor
+            ent_coefs.append(ent_coef.item())
+            if ent_coef_loss is not None and self.ent_coef_optimizer is not None:
+                self.ent_coef_optimizer.zero_grad()
+                ent_coef_loss.backward()
+                self.ent_coef_optimizer.step()
+
+            target_q = self.compute_critic_target(replay_data, ent_coef)
+            current_q = self.critic(replay_data.observations, replay_data.actions)
+            critic_loss = 0.5 * sum(F.mse_loss(q, target_q) for q in current_q)
+            critic_losses.append(critic_loss.item())
+            self.critic.optimizer.zero_grad()
+            critic_loss.backward()
+            self.critic.optimizer.step()
+
+            q_pi = th.cat(self.critic(replay_data.observations, actions_pi), dim=1)
+            min_q_pi, _ = th.min(q_pi, dim=1, keepdim=True)
+            actor_loss = (ent_coef * log_prob - min_q_pi).mean()
+            actor_losses.append(actor_loss.item())
+            self.actor.optimizer.zero_grad()
+            actor_loss.backward()
+            self.actor.optimizer.step()
+        if gradient_steps > 0:
+            self.update_targets()
+
+        self._n_updates += gradient_steps
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        if ent_coefs:
+            self.logger.record("train/ent_coef", np.mean(ent_coefs))
+            self.logger.record("train/actor_loss", np.mean(actor_losses))
+            self.logger.record("train/critic_loss", np.mean(critic_losses))
+        if ent_coef_losses:
+            self.logger.record("train/ent_coef_loss", np.mean(ent_coef_losses))
         self._log_intrinsic_stats()
 
 
 ALGOS = {"ddpg": MISCDDPG, "td3": MISCTD3, "sac": MISCSAC}
+
+
+def _check_target_clip(target_clip) -> Optional[Tuple[float, float]]:
+    """``None`` or ``(lo, hi)`` floats with lo <= hi (ValueError otherwise)."""
+    if target_clip is None:
+        return None
+    if isinstance(target_clip, str):
+        raise ValueError(f"target_clip={target_clip!r}: give (lo, hi) (target_clip='auto' is "
+                         "resolved by make_offpolicy_model)")
+    try:
+        lo, hi = (float(v) for v in target_clip)
+    except (TypeError, ValueError):
+        raise ValueError(f"target_clip must be None or (lo, hi), got {target_clip!r}") from None
+    if math.isnan(lo) or math.isnan(hi) or not lo <= hi:
+        raise ValueError(f"target_clip must be (lo, hi) with lo <= hi, got {target_clip!r}")
+    return lo, hi
+
+
+def auto_target_clip(gamma: float, w_task: float, w_mi: float,
+                     intrinsic: Optional[IntrinsicReward]) -> Tuple[float, float]:
+    """``target_clip="auto"``: :func:`misc.returns.target_clip` with one intrinsic term per
+    goal state of ``intrinsic`` (``n_goals``, else 1; none without an intrinsic reward).
+    ValueError when the estimator's own clip lets a term leave [0, 1] (the bounds assume
+    it does not)."""
+    from misc.returns import target_clip
+
+    n_terms = int(getattr(intrinsic, "n_goals", 1)) if intrinsic is not None else 0
+    if intrinsic is not None and w_mi and hasattr(intrinsic, "clip"):
+        clip = intrinsic.clip
+        if clip is None or float(clip[0]) < 0.0 or float(clip[1]) > 1.0:
+            raise ValueError(f"target_clip='auto' assumes intrinsic terms in [0, 1], but the "
+                             f"estimator clips to {clip!r}; give target_clip=(lo, hi)")
+    return target_clip(gamma, w_task, w_mi, n_terms)
+
+
+def _default_gamma(cls) -> float:
+    for klass in cls.__mro__:
+        param = inspect.signature(klass.__init__).parameters.get("gamma")
+        if param is not None and param.default is not inspect.Parameter.empty:
+            return float(param.default)
+    raise ValueError(f"cannot find the default gamma of {cls.__name__}; pass gamma=")
 
 
 def _env_attr(env, name: str):
@@ -350,7 +519,9 @@ def make_offpolicy_model(algo: str, env, *, intrinsic: Optional[IntrinsicReward]
         units; DDPG/TD3), ``action_l2``, ``random_eps`` (DDPG/TD3), ``mi_updates_per_step``,
         ``mi_batch_episodes``, ``obs_key`` (default: ``env.unwrapped.obs_key``),
         ``her_kwargs`` (n_sampled_goal, goal_selection_strategy, ...), ``rank_mode`` (MISC-p),
-        ``policy`` (default MultiInputPolicy / MlpPolicy).
+        ``policy`` (default MultiInputPolicy / MlpPolicy), ``target_clip`` (``(lo, hi)``,
+        None, or ``"auto"``: :func:`auto_target_clip` of this model's gamma, weights and
+        intrinsic reward).
         ``train_freq=(k, "episode")`` with several envs (SB3 refuses episodic training
         there) becomes ``(ceil(k / n_envs) * max_episode_steps, "step")``: about k
         episodes in all between two training rounds, as in the original (2 episodes per
@@ -418,7 +589,14 @@ def make_offpolicy_model(algo: str, env, *, intrinsic: Optional[IntrinsicReward]
         per_env = -(-int(train_freq[0]) // n_envs)  # ceil: k episodes in all, spread over the envs
         kw["train_freq"] = (per_env * steps, "step")
 
+    clip = kw.pop("target_clip", None)
+    if isinstance(clip, str):
+        if clip != "auto":
+            raise ValueError(f"target_clip must be None, (lo, hi) or 'auto', got {clip!r}")
+        gamma = kw["gamma"] if "gamma" in kw else _default_gamma(cls)
+        clip = auto_target_clip(gamma, w_task, w_mi, intrinsic)
+
     policy = kw.pop("policy", None) or ("MultiInputPolicy" if is_dict else "MlpPolicy")
-    return cls(policy, env, intrinsic=intrinsic,
+    return cls(policy, env, intrinsic=intrinsic, target_clip=clip,
                priority_reward=priority_reward, replay_buffer_class=rb_class, replay_buffer_kwargs=rb_kwargs,
                policy_kwargs=policy_kwargs or None, seed=seed, tensorboard_log=tensorboard_log, **kw)

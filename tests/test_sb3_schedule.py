@@ -1,0 +1,188 @@
+"""The original (baselines HER) training schedule in the SB3 engine: one target update per
+train() call and the Bellman target clip."""
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from bullet_envs.layout import ObsLayout
+from misc.rewards import ConstantReward
+from misc.sb3.offpolicy import PAPER_DDPG, PAPER_SAC, MISCDDPG, MISCSAC, MISCTD3, make_offpolicy_model
+
+HORIZON = 5
+
+
+class FlatEnv(gym.Env):
+    """obs = [grip_x, grip_y, obj_x, obj_y], reward -0.1 |grip|^2."""
+
+    obs_layout = ObsLayout((("grip_pos", 2), ("object_pos", 2)))
+    obs_key = None
+
+    def __init__(self):
+        self.observation_space = spaces.Box(-1000, 1000, (4,), np.float32)
+        self.action_space = spaces.Box(-1, 1, (2,), np.float32)
+
+    def reset(self, seed=None, options=None):
+        super().reset(seed=seed)
+        self.s = self.np_random.uniform(-0.3, 0.3, 4).astype(np.float32)
+        self.t = 0
+        return self.s.copy(), {}
+
+    def step(self, action):
+        self.s[:2] += 0.1 * np.clip(action, -1, 1).astype(np.float32)
+        self.t += 1
+        return self.s.copy(), -0.1 * float(np.sum(self.s[:2] ** 2)), False, False, {}
+
+
+gym.register("TestScheduleFlat-v0", entry_point=FlatEnv, max_episode_steps=HORIZON)
+
+SMALL = dict(buffer_size=2000, batch_size=32, learning_starts=10_000, gradient_steps=1, train_freq=1,
+             mi_batch_episodes=4, net_arch=[16, 16], device="cpu")
+
+
+def venv(env_id="TestScheduleFlat-v0", n=1, seed=0):
+    v = DummyVecEnv([lambda: gym.make(env_id)] * n)
+    v.seed(seed)
+    return v
+
+
+def params(module):
+    return [p.detach().clone() for p in module.parameters()]
+
+
+def assert_one_polyak_step(old_target, online, target, tau):
+    """target == (1 - tau) * old_target + tau * online, parameter by parameter (the same
+    float operations as SB3's polyak_update), and the update was not a no-op."""
+    moved = 0.0
+    for o, n, t in zip(old_target, online, target):
+        expect = th.add(o * (1 - tau), n, alpha=tau)
+        assert th.allclose(t, expect, rtol=0, atol=1e-7), (t - expect).abs().max()
+        moved = max(moved, float((t - o).abs().max()))
+    assert moved > 1e-4
+
+
+# -- 1. target networks: one polyak update per train() call ---------------------------------------
+
+@pytest.mark.parametrize("algo", ["ddpg", "td3"])
+def test_targets_move_once_per_train_call(algo):
+    model = make_offpolicy_model(algo, venv(), tau=0.05, seed=1, **SMALL)
+    model.learn(100)                                       # warm-up only: no training yet
+    old_actor_t, old_critic_t = params(model.actor_target), params(model.critic_target)
+    old_actor = params(model.actor)
+    model.train(gradient_steps=40, batch_size=32)
+    # the online networks took 40 steps; the targets moved by tau towards the final ones
+    assert max(float((a - b).abs().max()) for a, b in zip(old_actor, params(model.actor))) > 1e-3
+    assert_one_polyak_step(old_actor_t, params(model.actor), params(model.actor_target), 0.05)
+    assert_one_polyak_step(old_critic_t, params(model.critic), params(model.critic_target), 0.05)
+
+
+def test_td3_skips_the_target_update_in_a_call_without_actor_step():
+    model = make_offpolicy_model("td3", venv(), tau=0.05, seed=1, **SMALL)   # policy_delay 2
+    model.learn(100)
+    old = params(model.critic_target)
+    model.train(gradient_steps=1, batch_size=32)           # update 1: critic only
+    assert all(th.equal(a, b) for a, b in zip(old, params(model.critic_target)))
+    model.train(gradient_steps=1, batch_size=32)           # update 2: actor step, then targets
+    assert_one_polyak_step(old, params(model.critic), params(model.critic_target), 0.05)
+
+
+def test_sac_critic_target_moves_once_per_train_call():
+    model = make_offpolicy_model("sac", venv(), tau=0.05, seed=1, ent_coef="auto", **SMALL)
+    model.learn(100)
+    old = params(model.critic_target)
+    ent0 = float(model.log_ent_coef.detach())
+    model.train(gradient_steps=40, batch_size=32)
+    assert_one_polyak_step(old, params(model.critic), params(model.critic_target), 0.05)
+    assert float(model.log_ent_coef.detach()) != ent0      # the entropy coefficient still learns
+    logged = model.logger.name_to_value
+    assert {"train/actor_loss", "train/critic_loss", "train/ent_coef", "train/ent_coef_loss"} <= set(logged)
+    assert model._n_updates == 40
+
+
+def test_sac_refuses_target_update_interval():
+    with pytest.raises(ValueError, match="target_update_interval"):
+        make_offpolicy_model("sac", venv(), target_update_interval=2, **SMALL)
+
+
+# -- 2. Bellman target clip --------------------------------------------------------------------------
+
+@pytest.mark.parametrize("algo", ["ddpg", "td3", "sac"])
+@pytest.mark.parametrize("value, bound", [(100.0, 0.0), (-100.0, -50.0)])
+def test_target_clip_clamps_the_bellman_target(algo, value, bound):
+    """A constant reward of +-100 puts every target beyond [-50, 0]; clipped targets are
+    the unclipped ones clamped (same batch, same next actions)."""
+    model = make_offpolicy_model(algo, venv(), intrinsic=ConstantReward(value), w_task=1.0,
+                                 target_clip=(-50.0, 0.0), seed=2, **SMALL)
+    assert model.target_clip == (-50.0, 0.0)
+    model.learn(50)
+    batch = model.replay_buffer.sample(64)
+    th.manual_seed(0)
+    clipped = model.compute_critic_target(batch)
+    model.target_clip = None
+    th.manual_seed(0)
+    raw = model.compute_critic_target(batch)
+    assert ((raw > 0.0) | (raw < -50.0)).all()             # beyond the bounds without the clip
+    assert th.equal(clipped, raw.clamp(-50.0, 0.0))
+    assert th.all(clipped == bound)
+
+
+def test_target_clip_inside_the_bounds_changes_nothing():
+    model = make_offpolicy_model("ddpg", venv(), target_clip=(-50.0, 10.0), seed=2, **SMALL)
+    model.learn(50)
+    batch = model.replay_buffer.sample(64)
+    clipped = model.compute_critic_target(batch)
+    model.target_clip = None
+    raw = model.compute_critic_target(batch)
+    assert ((raw > -50.0) & (raw < 10.0)).all() and th.equal(clipped, raw)
+
+
+class TwoGoals(ConstantReward):
+    n_goals = 2
+    clip = (0.0, 1.0)
+
+
+def test_target_clip_auto():
+    m = make_offpolicy_model("ddpg", venv(), gamma=0.98, target_clip="auto", **SMALL)
+    assert m.target_clip == pytest.approx((-50.0, 0.0))   # task reward only
+    m = make_offpolicy_model("ddpg", venv(), intrinsic=ConstantReward(1.0), w_task=0.0, gamma=0.98,
+                             target_clip="auto", **SMALL)
+    assert m.target_clip == pytest.approx((0.0, 50.0))    # MISC, one goal state
+    m = make_offpolicy_model("sac", venv(), intrinsic=TwoGoals(), gamma=0.98, target_clip="auto", **SMALL)
+    assert m.target_clip == pytest.approx((-50.0, 100.0))  # task + two goal states
+    m = make_offpolicy_model("td3", venv(), target_clip="auto", **SMALL)
+    assert m.target_clip == pytest.approx((-100.0, 0.0))  # SB3's default gamma 0.99
+    # the paper presets clip (gamma 0.98, task reward: the original's [-50, 0])
+    assert make_offpolicy_model("ddpg", venv(), **{**PAPER_DDPG, "buffer_size": 1000}).target_clip == \
+        pytest.approx((-50.0, 0.0))
+    assert make_offpolicy_model("sac", venv(), **{**PAPER_SAC, "buffer_size": 1000}).target_clip == \
+        pytest.approx((-50.0, 0.0))
+    assert make_offpolicy_model("ddpg", venv(), **SMALL).target_clip is None   # off by default
+
+
+def test_target_clip_bad_input():
+    unclipped = TwoGoals()
+    unclipped.clip = None
+    with pytest.raises(ValueError, match=r"assumes intrinsic terms in \[0, 1\]"):
+        make_offpolicy_model("ddpg", venv(), intrinsic=unclipped, target_clip="auto", **SMALL)
+    with pytest.raises(ValueError, match="'auto'"):
+        make_offpolicy_model("ddpg", venv(), target_clip="paper", **SMALL)
+    with pytest.raises(ValueError, match="lo <= hi"):
+        make_offpolicy_model("ddpg", venv(), target_clip=(0.0, -50.0), **SMALL)
+    with pytest.raises(ValueError, match=r"\(lo, hi\)"):
+        MISCDDPG("MlpPolicy", venv(), target_clip=(1.0, 2.0, 3.0), device="cpu")
+    with pytest.raises(ValueError, match="make_offpolicy_model"):
+        MISCSAC("MlpPolicy", venv(), target_clip="auto", device="cpu")
+
+
+def test_target_clip_survives_save_and_load(tmp_path):
+    m = make_offpolicy_model("ddpg", venv(), target_clip=(-50.0, 0.0), **SMALL)
+    m.save(tmp_path / "m.zip")
+    loaded = MISCDDPG.load(tmp_path / "m.zip", env=venv(), device="cpu")
+    assert tuple(loaded.target_clip) == (-50.0, 0.0)                # SB3 stores tuples as lists
+    loaded.learn(20)
+    assert loaded.compute_critic_target(loaded.replay_buffer.sample(16)).max() <= 0.0
+    t = MISCTD3("MlpPolicy", venv(), device="cpu")
+    t.save(tmp_path / "t.zip")
+    assert MISCTD3.load(tmp_path / "t.zip", env=venv(), device="cpu").target_clip is None
