@@ -176,8 +176,8 @@ def dv_backward(net: StatisticsNetwork, c: torch.Tensor, g: torch.Tensor, perm: 
     into one matrix product: with ``M = [H > 0]``,
     ``dW1 = w2 * (M^T (ds * X))`` and ``db1 = w2 * (M^T ds)``.
 
-    Returns ``(estimate, log_den_mean)``: the batch-mean bound (nats, before the step)
-    and the batch-mean log denominator. ``batch_scale``: divide the gradient by this many
+    Returns ``(estimate, den_mean)``: the batch-mean bound (nats, before the step) and
+    the batch mean of the denominators ``mean_t exp T(c_t, g_perm(t))``. ``batch_scale``: divide the gradient by this many
     trajectories instead of ``B`` (for a batch split across calls).
     """
     if not fused_supported(net):
@@ -197,7 +197,7 @@ def dv_backward(net: StatisticsNetwork, c: torch.Tensor, g: torch.Tensor, perm: 
     gw2 = torch.zeros_like(w2)
     gb2 = torch.zeros((), dtype=W1.dtype, device=W1.device)
     bound = torch.zeros((), dtype=W1.dtype, device=W1.device)
-    log_den_sum = torch.zeros((), dtype=W1.dtype, device=W1.device)
+    den_sum = torch.zeros((), dtype=W1.dtype, device=W1.device)
     W1t = W1.t()
     log_t = math.log(T)
     for b0 in range(0, B, int(chunk)):
@@ -208,7 +208,7 @@ def dv_backward(net: StatisticsNetwork, c: torch.Tensor, g: torch.Tensor, perm: 
         t = torch.tanh(torch.addmv(b2, H, w2)).view(m, 2, T)
         log_den = torch.logsumexp(t[:, 1], 1) - log_t
         bound += (t[:, 0].mean(1) - log_den).sum()
-        log_den_sum += log_den.sum()
+        den_sum += log_den.exp().sum()
         dt = torch.empty_like(t)
         dt[:, 0] = -1.0 / (scale * T)
         dt[:, 1] = torch.softmax(t[:, 1], 1).div_(scale)
@@ -223,4 +223,4 @@ def dv_backward(net: StatisticsNetwork, c: torch.Tensor, g: torch.Tensor, perm: 
             p.grad = gr.clone()
         else:
             p.grad.add_(gr)
-    return float(bound) / B, float(log_den_sum) / B
+    return float(bound) / B, float(den_sum) / B

@@ -224,7 +224,7 @@ def test_fused_dv_gradient_equals_autograd():
     net.zero_grad(set_to_none=True)
     est, ld = dv_backward(net, c, g, perm, chunk=5)
     assert est == pytest.approx(float(-loss.detach()), abs=1e-6)
-    assert ld == pytest.approx(float(log_den.mean()), abs=1e-6)
+    assert ld == pytest.approx(float(log_den.exp().mean()), abs=1e-6)
     for r, p in zip(ref, net.parameters()):
         torch.testing.assert_close(p.grad, r, rtol=1e-4, atol=1e-7)
 
@@ -283,3 +283,24 @@ def test_lean_refuses_what_it_cannot_do(tmp_path):
         tiny_config(tmp_path / "x", engine="lean", algo_kwargs={"batch_size": 0}).validate()
     with pytest.raises(ValueError, match="engine"):
         TrainConfig(engine="jax").resolve()
+
+
+def test_misc_reward_update_fused_equals_autograd(monkeypatch):
+    import misc.rewards.misc_reward as mr
+    from misc.objective import Objective
+
+    layout = tiny_goal_env.LAYOUT
+    obj = Objective.parse("grip_pos:object_pos", layout)
+    rng = np.random.default_rng(0)
+    traj = rng.normal(size=(16, 11, 6)).astype(np.float32)
+    traj[:, :, 3:] = traj[:, :, :3] * 0.5 + 0.1 * traj[:, :, 3:]     # dependent goal state
+    fused, plain = mr.MISCReward(obj, seed=3), mr.MISCReward(obj, seed=3)
+    outs_f = [fused.update(traj) for _ in range(3)]
+    monkeypatch.setattr(mr, "fused_supported", lambda net: False)
+    outs_p = [plain.update(traj) for _ in range(3)]
+    for a, b in zip(outs_f, outs_p):
+        assert a["mi_estimate"] == pytest.approx(b["mi_estimate"], abs=1e-5)
+        assert a["mi_loss"] == pytest.approx(b["mi_loss"], abs=1e-5)
+    for p, q in zip(fused.nets.parameters(), plain.nets.parameters()):
+        torch.testing.assert_close(p, q, rtol=1e-4, atol=1e-6)
+    torch.testing.assert_close(fused._last_den, plain._last_den)

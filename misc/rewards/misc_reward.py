@@ -34,7 +34,8 @@ import numpy as np
 import torch
 
 from bullet_envs.layout import ObsLayout
-from misc.mine import StatisticsNetwork, dv_terms, pair_mi, within_permutations
+from misc.mine import (StatisticsNetwork, dv_backward, dv_terms, fused_supported, pair_mi,
+                       within_permutations)
 from misc.objective import Objective
 from misc.rewards.base import IntrinsicReward
 
@@ -269,6 +270,8 @@ class MISCReward(IntrinsicReward):
         if self.frozen:
             return {"mi_estimate": self.mi_estimate(trajectories, traj_actions)}
         tr, acts = self._trajectory_inputs(trajectories, traj_actions)
+        if not self.bias_correction and all(fused_supported(net) for net in self.nets):
+            return self._fused_update(tr, acts)
         terms = self._bounds(tr, acts, self._gen, grad=True)
         loss = torch.zeros((), device=self.device)
         estimate = 0.0
@@ -289,6 +292,23 @@ class MISCReward(IntrinsicReward):
         self.optimizer.step()
         self.n_updates += 1
         return {"mi_loss": float(loss.detach()), "mi_estimate": estimate}
+
+    def _fused_update(self, tr, acts) -> Dict[str, float]:
+        """:meth:`update` without autograd (misc.mine.dv_backward): the same step, the same
+        permutations, about 4x faster on CPU for the paper's one-layer network."""
+        c, gs = self.objective.split_trajectories(tr, acts)
+        perm = within_permutations(c.shape[0], c.shape[1], self._gen, self.device)
+        self.optimizer.zero_grad(set_to_none=True)
+        estimate = 0.0
+        for i, (net, g) in enumerate(zip(self.nets, gs)):
+            est, den = dv_backward(net, c, g, perm)
+            estimate += est
+            self._last_den[i] = den
+            prev = self._ema[i]
+            self._ema[i] = den if torch.isnan(prev) else (1 - self.ema_rate) * prev + self.ema_rate * den
+        self.optimizer.step()
+        self.n_updates += 1
+        return {"mi_loss": -estimate, "mi_estimate": estimate}
 
     # ------------------------------------------------------------ persistence
     def _sizes(self) -> Dict[str, Any]:
