@@ -131,11 +131,15 @@ def _norm_keys(space) -> Optional[List[str]]:
 
 def normalize(venv, cfg: TrainConfig):
     """VecNormalize of observations only (rewards untouched: the paper's set-up and the
-    intrinsic reward is added later anyway), clipped to ``cfg.clip_obs``."""
+    intrinsic reward is added later anyway), clipped to ``cfg.clip_obs``, with the
+    original's std floor of 0.01 (:class:`~misc.sb3.wrappers.FlooredVecNormalize`)."""
     if not cfg.norm_obs:
         return venv
-    return VecNormalize(venv, norm_obs=True, norm_reward=False, clip_obs=cfg.clip_obs,
-                        norm_obs_keys=_norm_keys(venv.observation_space))
+    from misc.sb3.wrappers import STD_FLOOR, FlooredVecNormalize
+
+    return FlooredVecNormalize(venv, norm_obs=True, norm_reward=False, clip_obs=cfg.clip_obs,
+                               norm_obs_keys=_norm_keys(venv.observation_space),
+                               std_floor=STD_FLOOR)
 
 
 # ------------------------------------------------------------------- intrinsic reward

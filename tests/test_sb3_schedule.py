@@ -1,15 +1,18 @@
 """The original (baselines HER) training schedule in the SB3 engine: one target update per
-train() call and the Bellman target clip."""
+train() call, the Bellman target clip and the normaliser's std floor."""
+import pickle
+
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.vec_env import DummyVecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from bullet_envs.layout import ObsLayout
 from misc.rewards import ConstantReward
 from misc.sb3.offpolicy import PAPER_DDPG, PAPER_SAC, MISCDDPG, MISCSAC, MISCTD3, make_offpolicy_model
+from misc.sb3.wrappers import FlooredVecNormalize
 
 HORIZON = 5
 
@@ -186,3 +189,81 @@ def test_target_clip_survives_save_and_load(tmp_path):
     t = MISCTD3("MlpPolicy", venv(), device="cpu")
     t.save(tmp_path / "t.zip")
     assert MISCTD3.load(tmp_path / "t.zip", env=venv(), device="cpu").target_clip is None
+
+
+# -- 3. the normaliser's std floor --------------------------------------------------------------------
+
+def _stats_venv(var, mean=0.0, **kw):
+    v = FlooredVecNormalize(venv(), norm_reward=False, clip_obs=5.0, **kw)
+    v.obs_rms.mean = np.full(4, mean)
+    v.obs_rms.var = np.asarray(var, dtype=np.float64)
+    return v
+
+
+def test_std_floor_normalisation():
+    # features: constant, std 0.001, std 0.5 (above the floor), std 0.001 far from the mean
+    v = _stats_venv([0.0, 1e-6, 0.25, 1e-6], mean=1.0)
+    obs = np.array([[1.0, 1.002, 2.0, 1.2]])
+    out = v.normalize_obs(obs)
+    np.testing.assert_allclose(out, [[0.0, 0.2, 2.0, 5.0]], rtol=1e-6, atol=1e-12)   # float32
+    # SB3's VecNormalize divides by 0.001 (and by ~1e-4 for the constant feature)
+    plain = VecNormalize(venv(), norm_reward=False, clip_obs=5.0)
+    plain.obs_rms.mean, plain.obs_rms.var = v.obs_rms.mean, v.obs_rms.var
+    np.testing.assert_allclose(plain.normalize_obs(obs)[0, 1], 2.0, rtol=1e-2)   # sqrt(1e-6 + 1e-8)
+    np.testing.assert_allclose(plain.normalize_obs(obs + 1e-5)[0, 0], 1e-5 / 1e-4, rtol=1e-6)
+    assert v.normalize_obs(obs + 1e-5)[0, 0] == pytest.approx(1e-3)
+    # un-normalising uses the same std
+    np.testing.assert_allclose(v.unnormalize_obs(np.array([[0.0, 0.2, 2.0, 1.0]])),
+                               [[1.0, 1.002, 2.0, 1.01]], rtol=1e-6)
+    assert _stats_venv([0.0] * 4, std_floor=0.1).normalize_obs(np.full((1, 4), 0.05))[0, 0] == pytest.approx(0.5)
+
+
+def test_std_floor_on_dict_observations_and_bad_floor():
+    v = FlooredVecNormalize(DummyVecEnv([lambda: _DictEnv()]), norm_reward=False, clip_obs=5.0)
+    v.obs_rms["observation"].mean[:] = 0.0
+    v.obs_rms["observation"].var[:] = 1e-10
+    out = v.normalize_obs({"observation": np.full((1, 3), 0.02), "goal": np.zeros((1, 2))})
+    np.testing.assert_allclose(out["observation"], 2.0)
+    for bad in (0.0, -1.0, float("nan"), "x"):
+        with pytest.raises(ValueError, match="std_floor"):
+            FlooredVecNormalize(venv(), std_floor=bad)
+
+
+class _DictEnv(gym.Env):
+    def __init__(self):
+        self.observation_space = spaces.Dict(observation=spaces.Box(-10, 10, (3,)), goal=spaces.Box(-10, 10, (2,)))
+        self.action_space = spaces.Box(-1, 1, (2,))
+
+    def reset(self, seed=None, options=None):
+        return {k: np.zeros(s.shape, np.float32) for k, s in self.observation_space.spaces.items()}, {}
+
+    def step(self, action):
+        return self.reset()[0], 0.0, False, False, {}
+
+
+def test_floored_normalizer_pickles_and_loads(tmp_path):
+    from misc import checkpoint as ck
+
+    v = FlooredVecNormalize(venv(), norm_reward=False, clip_obs=5.0, std_floor=0.02)
+    v.reset()
+    for _ in range(7):
+        v.step(np.zeros((1, 2), np.float32))
+    path = tmp_path / "norm.pkl"
+    v.save(str(path))
+    obs = np.array([[0.1, -0.2, 0.3, 0.0]])
+    for loaded in (VecNormalize.load(str(path), venv()), ck.load_normalizer(path, venv()),
+                   ck.load_normalizer(path), pickle.loads(pickle.dumps(v))):
+        assert type(loaded) is FlooredVecNormalize and loaded.std_floor == 0.02
+        np.testing.assert_array_equal(loaded.normalize_obs(obs), v.normalize_obs(obs))
+
+
+def test_train_normalize_uses_the_floor():
+    from misc.config import TrainConfig
+    from misc.train import make_vec_env, normalize
+
+    cfg = TrainConfig(env_id="TestScheduleFlat-v0", algo="ddpg", reward="task", n_envs=1).resolve()
+    v = normalize(make_vec_env(cfg), cfg)
+    try:
+        assert isinstance(v, FlooredVecNormalize) and v.std_floor == 0.01 and v.clip_obs == cfg.clip_obs
+    finally:
+        v.close()

@@ -6,6 +6,11 @@
 * :class:`ClipObservation` -- the paper clips raw observations to [-200, 200] before the
   running mean/std normalisation. Put it *inside* (below) the VecNormalize, so that the
   replay buffer stores clipped raw observations and the intrinsic reward sees raw values.
+* :class:`FlooredVecNormalize` -- SB3's VecNormalize with the original normaliser's std
+  floor: ``(obs - mean) / max(std, std_floor)``, ``std_floor = 0.01`` (baselines'
+  ``norm_eps``), clipped to ``clip_obs``. SB3 divides by ``sqrt(var + 1e-8)``, which turns
+  a near-constant feature (e.g. the object's position while nothing touches it: std ~1e-4)
+  into noise of up to +-5, the clip.
 """
 from __future__ import annotations
 
@@ -14,8 +19,13 @@ from typing import Any, Dict, Optional, Tuple
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from stable_baselines3.common.running_mean_std import RunningMeanStd
+from stable_baselines3.common.vec_env import VecNormalize
 
-__all__ = ["ZeroGoalWrapper", "ClipObservation"]
+__all__ = ["ZeroGoalWrapper", "ClipObservation", "FlooredVecNormalize", "STD_FLOOR"]
+
+#: the original normaliser's std floor (baselines HER ``norm_eps``)
+STD_FLOOR = 0.01
 
 
 class ZeroGoalWrapper(gym.ObservationWrapper):
@@ -105,3 +115,38 @@ class ClipObservation(gym.ObservationWrapper):
 
     def compute_reward(self, achieved_goal, desired_goal, info):
         return self.env.get_wrapper_attr("compute_reward")(achieved_goal, desired_goal, info)
+
+
+class FlooredVecNormalize(VecNormalize):
+    """VecNormalize whose observation std is floored: ``std = max(sqrt(var), std_floor)``
+    (= baselines' ``sqrt(max(norm_eps**2, var))``), obs normalised as
+    ``clip((obs - mean) / std, -clip_obs, clip_obs)`` and un-normalised with the same std.
+    Everything else (running statistics, reward normalisation with SB3's ``epsilon``,
+    saving) is SB3's; it pickles by class reference, so ``VecNormalize.load`` and
+    ``pickle.load`` give back a FlooredVecNormalize with its ``std_floor``.
+    """
+
+    def __init__(self, venv, *args, std_floor: float = STD_FLOOR, **kwargs):
+        try:
+            floor = float(std_floor)
+        except (TypeError, ValueError):
+            raise ValueError(f"std_floor must be a positive number, got {std_floor!r}") from None
+        if not (np.isfinite(floor) and floor > 0.0):
+            raise ValueError(f"std_floor must be a positive number, got {std_floor!r}")
+        self.std_floor = floor
+        super().__init__(venv, *args, **kwargs)
+
+    def __setstate__(self, state: Dict[str, Any]) -> None:
+        state = dict(state)
+        state.setdefault("std_floor", STD_FLOOR)
+        super().__setstate__(state)
+
+    def obs_std(self, obs_rms: RunningMeanStd) -> np.ndarray:
+        """The std used for ``obs_rms``: ``max(sqrt(var), std_floor)``."""
+        return np.maximum(np.sqrt(obs_rms.var), self.std_floor)
+
+    def _normalize_obs(self, obs: np.ndarray, obs_rms: RunningMeanStd) -> np.ndarray:
+        return np.clip((obs - obs_rms.mean) / self.obs_std(obs_rms), -self.clip_obs, self.clip_obs)
+
+    def _unnormalize_obs(self, obs: np.ndarray, obs_rms: RunningMeanStd) -> np.ndarray:
+        return obs * self.obs_std(obs_rms) + obs_rms.mean
