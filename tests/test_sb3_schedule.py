@@ -1,5 +1,7 @@
 """The original (baselines HER) training schedule in the SB3 engine: one target update per
-train() call, the Bellman target clip and the normaliser's std floor."""
+train() call, the Bellman target clip, the normaliser's std floor, raw terminal
+observations in the replay buffer, frozen estimators that keep their settings, and the
+MI reward of ``action`` objectives on static goal states."""
 import pickle
 
 import gymnasium as gym
@@ -7,11 +9,13 @@ import numpy as np
 import pytest
 import torch as th
 from gymnasium import spaces
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from bullet_envs.layout import ObsLayout
 from misc.rewards import ConstantReward
 from misc.sb3.offpolicy import PAPER_DDPG, PAPER_SAC, MISCDDPG, MISCSAC, MISCTD3, make_offpolicy_model
+from misc.sb3.onpolicy import RawTerminalObservation
 from misc.sb3.wrappers import FlooredVecNormalize
 
 HORIZON = 5
@@ -39,7 +43,20 @@ class FlatEnv(gym.Env):
         return self.s.copy(), -0.1 * float(np.sum(self.s[:2] ** 2)), False, False, {}
 
 
+class JumpEnv(FlatEnv):
+    """FlatEnv whose last state of an episode jumps far away (obj = 100 + noise): the
+    normalised terminal observation is clipped, so un-normalising it cannot recover it."""
+
+    def step(self, action):
+        obs, r, term, trunc, info = super().step(action)
+        if self.t == HORIZON:
+            self.s[2:] = 100.0 + self.np_random.uniform(0, 1, 2).astype(np.float32)
+            obs = self.s.copy()
+        return obs, r, term, trunc, info
+
+
 gym.register("TestScheduleFlat-v0", entry_point=FlatEnv, max_episode_steps=HORIZON)
+gym.register("TestScheduleJump-v0", entry_point=JumpEnv, max_episode_steps=HORIZON)
 
 SMALL = dict(buffer_size=2000, batch_size=32, learning_starts=10_000, gradient_steps=1, train_freq=1,
              mi_batch_episodes=4, net_arch=[16, 16], device="cpu")
@@ -267,3 +284,84 @@ def test_train_normalize_uses_the_floor():
         assert isinstance(v, FlooredVecNormalize) and v.std_floor == 0.01 and v.clip_obs == cfg.clip_obs
     finally:
         v.close()
+
+
+# -- 4. raw terminal observations in the replay buffer ------------------------------------------------
+
+class _RecordTerminals(BaseCallback):
+    """The raw terminal observation and its buffer position, for every finished episode."""
+
+    def __init__(self):
+        super().__init__()
+        self.terminals = []                                # (buffer row, env, raw obs)
+
+    def _on_step(self):
+        rb = self.model.replay_buffer
+        for i in np.flatnonzero(self.locals["dones"]):
+            # _store_transition runs after the callback: this step goes to row rb.pos
+            self.terminals.append((rb.pos, i, self.locals["infos"][i]["raw_terminal_observation"]))
+        return True
+
+
+def _stored_next(rb, row, env, key):
+    nxt = rb.next_observations
+    return (nxt[key] if key is not None else nxt)[row, env]
+
+
+def test_terminal_observation_is_stored_raw():
+    """JumpEnv's last state (obj ~100) is clipped by VecNormalize (clip 5); the replay buffer
+    still holds it exactly (train's env stack: make_vec_env + normalize)."""
+    from misc.config import TrainConfig
+    from misc.train import make_vec_env, normalize
+
+    cfg = TrainConfig(env_id="TestScheduleJump-v0", algo="ddpg", reward="task", n_envs=2).resolve()
+    v = normalize(make_vec_env(cfg), cfg)
+    assert isinstance(v.venv, RawTerminalObservation)
+    model = make_offpolicy_model("ddpg", v, seed=0, **SMALL)
+    rec = _RecordTerminals()
+    model.learn(40, callback=rec)
+    assert len(rec.terminals) == 8
+    for row, env, raw in rec.terminals:
+        assert raw[2] >= 100.0
+        np.testing.assert_array_equal(_stored_next(model.replay_buffer, row, env, None),
+                                      raw.astype(np.float32))
+        # what SB3 would have stored: the un-normalised clipped copy, far off
+        assert abs(v.unnormalize_obs(v.normalize_obs(raw))[2] - raw[2]) > 1.0
+    v.close()
+
+
+def test_terminal_observation_stored_raw_on_fetch_pick_and_place():
+    """The case that motivated it: FetchPickAndPlace's near-constant object position, with
+    the trainer's env stack and HER."""
+    from misc.config import TrainConfig
+    from misc.train import make_vec_env, normalize
+
+    try:
+        import bullet_envs  # noqa: F401
+        gym.make("bullet_envs/FetchPickAndPlace-v0").close()
+    except Exception as exc:
+        pytest.fail(f"bullet_envs/FetchPickAndPlace-v0 cannot be made: {exc!r}")
+    cfg = TrainConfig(env_id="bullet_envs/FetchPickAndPlace-v0", algo="ddpg", reward="task",
+                      n_envs=1).resolve()
+    v = normalize(make_vec_env(cfg), cfg)
+    model = make_offpolicy_model("ddpg", v, her=True, seed=0, **{**SMALL, "buffer_size": 500})
+    rec = _RecordTerminals()
+    model.learn(100, callback=rec)
+    assert len(rec.terminals) == 2
+    for row, env, raw in rec.terminals:
+        for key in ("observation", "achieved_goal", "desired_goal"):
+            stored = _stored_next(model.replay_buffer, row, env, key)
+            np.testing.assert_array_equal(stored, raw[key].astype(stored.dtype), err_msg=key)
+        # SB3's un-normalised copy is not the raw observation
+        back = v.unnormalize_obs(v.normalize_obs(raw))
+        assert not np.array_equal(back["observation"], raw["observation"])
+    v.close()
+
+
+def test_vecnormalize_without_raw_terminals_warns_and_falls_back():
+    v = VecNormalize(venv("TestScheduleJump-v0"), norm_reward=False, clip_obs=5.0)
+    model = make_offpolicy_model("ddpg", v, seed=0, **SMALL)
+    with pytest.warns(UserWarning, match="RawTerminalObservation"):
+        model.learn(10)
+    # SB3's lossy reconstruction: the jump is clipped
+    assert model.replay_buffer.next_observations[HORIZON - 1, 0, 2] < 50.0

@@ -32,6 +32,15 @@ task reward). :func:`make_offpolicy_model` also takes ``target_clip="auto"``: th
 goal states of ``intrinsic`` (the paper presets use "auto"; it assumes task rewards in
 [-1, 0], as Fetch's, and intrinsic terms in [0, 1]).
 
+Terminal observations: with a VecNormalize, SB3 stores as the last next-state of an
+episode ``unnormalize_obs(infos[i]["terminal_observation"])``, i.e. the un-normalised copy
+of the normalised *and clipped* terminal observation (off by centimetres on Fetch where
+a feature was clipped, and never bit-exact). ``_store_transition`` here takes
+``infos[i]["raw_terminal_observation"]`` instead, which
+:class:`misc.sb3.onpolicy.RawTerminalObservation` (put *under* the VecNormalize, as
+``misc.train.make_vec_env`` does) copies there before VecNormalize normalises it; without
+that wrapper it falls back to SB3's reconstruction and warns once.
+
 Every class takes ``intrinsic`` (an IntrinsicReward or None), ``mi_updates_per_step``
 (estimator steps per gradient step, may be fractional; default 1) and
 ``mi_batch_episodes`` (episodes per estimator batch; default 256, the original). Before the
@@ -51,6 +60,8 @@ from __future__ import annotations
 
 import inspect
 import math
+import warnings
+from copy import deepcopy
 from typing import Any, Dict, Optional, Tuple
 
 import gymnasium as gym
@@ -145,7 +156,7 @@ class _MISCMixin:
             self.replay_buffer_kwargs = saved
 
     def _excluded_save_params(self):
-        return super()._excluded_save_params() + ["intrinsic", "priority_reward"]
+        return super()._excluded_save_params() + ["intrinsic", "priority_reward", "_warned_raw_terminal"]
 
     def set_intrinsic(self, intrinsic: Optional[IntrinsicReward]) -> None:
         """Attach (or replace) the intrinsic reward used by the buffer and trained here."""
@@ -213,6 +224,38 @@ class _MISCMixin:
         if clip is None:
             return target
         return target.clamp(clip[0], clip[1])
+
+    # -- collection: raw terminal observations (module docstring) ----------------------------
+    def _store_transition(self, replay_buffer, buffer_action, new_obs, reward, dones, infos) -> None:
+        vn = self._vec_normalize_env
+        if vn is None:
+            return super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
+        # SB3's method, except for the terminal observations under VecNormalize
+        new_obs_ = vn.get_original_obs()
+        reward_ = vn.get_original_reward()
+        next_obs = deepcopy(new_obs_)
+        for i, done in enumerate(dones):
+            if not done:
+                continue
+            term = infos[i].get("raw_terminal_observation")
+            if term is None:
+                term = infos[i].get("terminal_observation")
+                if term is None:
+                    continue
+                if not getattr(self, "_warned_raw_terminal", False):
+                    self._warned_raw_terminal = True
+                    warnings.warn("VecNormalize without misc.sb3.onpolicy.RawTerminalObservation "
+                                  "below it: terminal observations in the replay buffer are "
+                                  "un-normalised copies of clipped values")
+                term = vn.unnormalize_obs(term)
+            if isinstance(next_obs, dict):
+                for key in next_obs.keys():
+                    next_obs[key][i] = term[key]
+            else:
+                next_obs[i] = term
+        replay_buffer.add(self._last_original_obs, next_obs, buffer_action, reward_, dones, infos)
+        self._last_obs = new_obs
+        self._last_original_obs = new_obs_
 
 
 class MISCTD3(_MISCMixin, TD3):
