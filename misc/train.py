@@ -178,25 +178,70 @@ def make_intrinsic_from_config(cfg: TrainConfig, layout, action_dim) -> Intrinsi
 
 def load_run_estimator(run_dir, cfg: TrainConfig, layout, action_dim) -> IntrinsicReward:
     """The estimator of another run's latest checkpoint, frozen, bound to this env's
-    layout. ValueError when its objective does not fit (MISC-t across tasks)."""
+    layout. ValueError when its objective does not fit (MISC-t across tasks).
+
+    A frozen estimator keeps the settings it was trained with: every key of this run's
+    ``cfg.mi`` must equal the source estimator's value (MISCReward: ``alpha``, ``clip``,
+    ``hidden``, ``lr``, ``bias_correction``, ``ema_rate``, ``seed``, ``activation``; other
+    classes: their attribute, else the source config's ``mi``; ``cls`` the source's
+    class), else ValueError naming the key, both values and the source run. Keys left out
+    take the source's values. ``device`` and ``chunk_size`` say where and in what pieces
+    this run evaluates it, and are applied."""
     src_cfg = ck.load_config(run_dir)
     ckpt = ck.find_checkpoint(run_dir, "latest")
     state = ck.read_state(ckpt)
     path = ck._file(ckpt, state, "estimator")
     if path is None:
         raise FileNotFoundError(f"run {run_dir} has no estimator in {ckpt} (was it a MISC run?)")
+    wanted = dict(cfg.mi or {})
+    src_mi = dict(src_cfg.mi or {})
+    device = wanted.pop("device", None)
+    device = _device(cfg) if device in (None, "auto") else device
+    chunk_size = wanted.pop("chunk_size", None)
+    if wanted.get("cls", src_mi.get("cls")) != src_mi.get("cls"):
+        raise ValueError(f"mi.cls of this run is {wanted.get('cls')!r} but the estimator of "
+                         f"{run_dir} is {src_mi.get('cls', state.get('intrinsic_class'))!r}; "
+                         "a frozen estimator keeps its class: remove cls from mi or match it")
+    wanted.pop("cls", None)
     template = None
-    if "cls" in (src_cfg.mi or {}):
+    if "cls" in src_mi:
         template = make_intrinsic_from_config(src_cfg, layout, action_dim)
     try:
         est = ck.load_intrinsic(path, state.get("intrinsic_class"), layout, action_dim,
-                                template=template, device=_device(cfg))
+                                template=template, device=device)
     except ValueError as e:
         raise ValueError(f"estimator of {run_dir} does not fit {cfg.env_id}: {e}") from None
     obj = getattr(est, "objective", None)
     if obj is not None and cfg.objective is not None and obj.spec != cfg.objective:
         raise ValueError(f"objective {cfg.objective!r} of this run differs from the loaded "
                          f"estimator's {obj.spec!r} ({run_dir}); set objective to match")
+
+    if hasattr(est, "settings"):
+        have = est.settings()
+    else:
+        have = {k: getattr(est, k, src_mi.get(k)) for k in wanted
+                if hasattr(est, k) or k in src_mi}
+
+    def same(a, b) -> bool:
+        if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+            return len(a) == len(b) and all(same(x, y) for x, y in zip(a, b))
+        if isinstance(a, (int, float)) and isinstance(b, (int, float)):
+            return float(a) == float(b)
+        return a == b
+
+    for key, value in wanted.items():
+        if key not in have:
+            raise ValueError(f"mi.{key} of this run is not a setting of the estimator of "
+                             f"{run_dir} ({type(est).__name__}: {', '.join(have) or 'none'})")
+        if not same(value, have[key]):
+            raise ValueError(f"mi.{key} = {value!r} of this run differs from the estimator of "
+                             f"{run_dir} ({key} = {have[key]!r}); a frozen estimator keeps its "
+                             f"settings: remove {key} from mi or set it to {have[key]!r}")
+    if chunk_size is not None:
+        if not hasattr(est, "chunk_size") or int(chunk_size) <= 0:
+            raise ValueError(f"mi.chunk_size = {chunk_size!r}: needs a positive int and an "
+                             f"estimator with chunk_size ({type(est).__name__})")
+        est.chunk_size = int(chunk_size)
     return est.freeze()
 
 

@@ -365,3 +365,81 @@ def test_vecnormalize_without_raw_terminals_warns_and_falls_back():
         model.learn(10)
     # SB3's lossy reconstruction: the jump is clipped
     assert model.replay_buffer.next_observations[HORIZON - 1, 0, 2] < 50.0
+
+
+# -- 5. frozen estimators keep the source run's settings ---------------------------------------------
+
+class _NoModel:
+    """Stands in for the policy of a source run: load_run_estimator reads the estimator only."""
+
+    def save(self, path):
+        open(path, "wb").close()
+
+
+def _source_run(run_dir, est, mi):
+    from misc import checkpoint as ck
+    from tiny_goal_env import tiny_config
+
+    run_dir.mkdir(parents=True)
+    tiny_config(run_dir, mi=mi).validate().to_yaml(run_dir / ck.CONFIG_FILE)
+    ck.save_checkpoint(run_dir, 10, _NoModel(), intrinsic=est)
+    return run_dir
+
+
+@pytest.fixture
+def misc_source(tmp_path):
+    from misc.objective import Objective
+    from misc.rewards.misc_reward import MISCReward
+    from tiny_goal_env import LAYOUT
+
+    est = MISCReward(Objective.parse("grip_pos:object_pos", LAYOUT, action_dim=3), alpha=100.0, clip=(0.0, 2.0),
+                     hidden=(16,), seed=3)
+    return _source_run(tmp_path / "src", est, {"hidden": [16], "alpha": 100.0, "clip": [0.0, 2.0], "seed": 3})
+
+
+def _load(tmp_path, source, reward="misc-r", **mi):
+    from misc.train import make_intrinsic, probe_env
+    from tiny_goal_env import tiny_config
+
+    cfg = tiny_config(tmp_path / "new", reward=reward, estimator_from=str(source), mi=mi).validate()
+    layout, _, action_dim = probe_env(cfg)
+    return make_intrinsic(cfg, layout, action_dim)
+
+
+@pytest.mark.filterwarnings("ignore:misc-t with an estimator from the same task")
+@pytest.mark.parametrize("reward", ["misc-r", "misc-p", "misc-t"])
+def test_frozen_estimator_takes_the_source_settings(tmp_path, misc_source, reward):
+    est = _load(tmp_path, misc_source, reward=reward, hidden=[16])
+    assert est.frozen and est.alpha == 100.0 and est.clip == (0.0, 2.0) and est.hidden == (16,)
+    # the same values, spelled as YAML gives them, and runtime keys are fine
+    est = _load(tmp_path, misc_source, alpha=100, clip=[0, 2], hidden=[16], seed=3, lr=1e-3,
+                device="cpu", chunk_size=7)
+    assert est.frozen and est.chunk_size == 7
+
+
+@pytest.mark.parametrize("key, value, theirs", [("alpha", 5000.0, "100.0"), ("clip", [0.0, 1.0], "(0.0, 2.0)"),
+                                                ("hidden", [32], "(16,)"), ("lr", 3e-4, "0.001"),
+                                                ("bias_correction", True, "False"), ("seed", 0, "3")])
+def test_frozen_estimator_refuses_other_settings(tmp_path, misc_source, key, value, theirs):
+    with pytest.raises(ValueError) as e:
+        _load(tmp_path, misc_source, **{key: value})
+    msg = str(e.value)
+    assert f"mi.{key} = {value!r}" in msg and f"{key} = {theirs}" in msg and str(misc_source) in msg
+
+
+def test_frozen_estimator_refuses_unknown_keys_and_another_class(tmp_path, misc_source):
+    with pytest.raises(ValueError, match=r"mi.colour of this run is not a setting .* \(MISCReward: alpha, clip"):
+        _load(tmp_path, misc_source, colour="red")
+    with pytest.raises(ValueError, match="mi.cls of this run is 'misc.rewards.base:ConstantReward'"):
+        _load(tmp_path, misc_source, cls="misc.rewards.base:ConstantReward")
+    with pytest.raises(ValueError, match="chunk_size"):
+        _load(tmp_path, misc_source, chunk_size=0)
+
+
+def test_frozen_custom_estimator_settings(tmp_path):
+    cls = "misc.rewards.base:ConstantReward"
+    src = _source_run(tmp_path / "c", ConstantReward(0.25), {"cls": cls, "value": 0.25})
+    assert _load(tmp_path, src, cls=cls, value=0.25).value == 0.25
+    assert _load(tmp_path, src).value == 0.25
+    with pytest.raises(ValueError, match=r"mi.value = 0.5 of this run differs .*\(value = 0.25\)"):
+        _load(tmp_path, src, cls=cls, value=0.5)

@@ -123,6 +123,15 @@ class MISCReward(IntrinsicReward):
     def n_goals(self) -> int:
         return self.objective.n_goals
 
+    #: constructor arguments that define the estimator (saved with it); ``device`` and
+    #: ``chunk_size`` only say where and in what pieces it is evaluated
+    SETTINGS = ("alpha", "clip", "hidden", "lr", "bias_correction", "ema_rate", "seed",
+                "activation")
+
+    def settings(self) -> Dict[str, Any]:
+        """The :data:`SETTINGS` of this estimator, as the constructor took them."""
+        return {k: getattr(self, k) for k in self.SETTINGS}
+
     def _tensor(self, x, name: str, ndim: int, last: int) -> torch.Tensor:
         if x is None:
             raise ValueError(f"{name} is required for objective {self.objective.spec!r}")
