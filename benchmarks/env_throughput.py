@@ -9,9 +9,12 @@ TimeLimit ends an episode, outside the timer); resets are timed separately. Each
 the best of ``--repeats`` timed windows (the machine is shared, so the best window is the
 least disturbed one); the median is reported too.
 
-Prints a table and writes it to ``docs/results/env_throughput.md``.
+Prints the results (a markdown table and the command line that produced them) to stdout;
+writes them to the tracked ``docs/results/env_throughput.md`` only with ``--write`` (or to
+another file with ``--out PATH``).
 
     OMP_NUM_THREADS=1 python benchmarks/env_throughput.py
+    OMP_NUM_THREADS=1 python benchmarks/env_throughput.py --write
     OMP_NUM_THREADS=1 python benchmarks/env_throughput.py --ids Fetch --steps 3000
 """
 from __future__ import annotations
@@ -34,6 +37,7 @@ import bullet_envs
 
 TASKS = ("Reach", "Push", "PickAndPlace", "Slide")
 ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "docs/results/env_throughput.md"
 
 
 def _timed_steps(env, actions) -> float:
@@ -113,9 +117,14 @@ def main(argv=None) -> int:
     ap.add_argument("--resets", type=int, default=200, help="timed resets per window")
     ap.add_argument("--repeats", type=int, default=3, help="timed windows per id (best kept)")
     ap.add_argument("--no-peers", action="store_true", help="skip Fetch-v4 and Panda-v3")
-    ap.add_argument("--output", default=str(ROOT / "docs/results/env_throughput.md"),
-                    help="markdown file to write")
+    dest = ap.add_mutually_exclusive_group()
+    dest.add_argument("--write", action="store_true",
+                      help=f"also write the results to {RESULTS.relative_to(ROOT)} (tracked)")
+    dest.add_argument("--out", "--output", dest="out", type=Path, default=None,
+                      metavar="PATH", help="also write the results to PATH")
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = ap.parse_args(argv)
+    out = RESULTS if args.write else args.out
     if args.steps <= 0 or args.resets <= 0 or args.repeats <= 0:
         ap.error("--steps, --resets and --repeats must be positive")
 
@@ -159,7 +168,9 @@ def main(argv=None) -> int:
 
     env_vars = " ".join(f"{k}={shlex.quote(os.environ[k])}"
                         for k in ("OMP_NUM_THREADS", "PYTHONPATH") if k in os.environ)
-    command = " ".join(shlex.quote(a) for a in ["python"] + sys.argv)
+    script = Path(__file__).resolve()
+    script = script.relative_to(ROOT) if script.is_relative_to(ROOT) else script
+    command = "python " + shlex.join([str(script)] + argv)
     versions = []
     from importlib import metadata
 
@@ -196,11 +207,13 @@ def main(argv=None) -> int:
         lines += [f"- {i}: {why}" for i, why in skipped]
     text = "\n".join(lines) + "\n"
     print()
-    print(text)
-    out = Path(args.output)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(text)
-    print(f"wrote {out}")
+    print(text, end="")
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text)
+        print(f"\nwrote {out}")
+    else:
+        print(f"\n(not written; add --write to update {RESULTS.relative_to(ROOT)})")
     return 0
 
 

@@ -8,9 +8,13 @@ surrogate.
    whole-trajectory bound forward (no grad), forward + backward (what ``update`` costs),
    and the pair surrogate forward on the same number of transitions.
 
-Prints a table and writes it to ``docs/results/reward_throughput.md``.
+Prints the results (a markdown table and the command line that produced them) to stdout;
+writes them to the tracked ``docs/results/reward_throughput.md`` only with ``--write``
+(or to another file with ``--out PATH``).
 
     OMP_NUM_THREADS=1 python benchmarks/reward_throughput.py --threads 1
+    OMP_NUM_THREADS=1 python benchmarks/reward_throughput.py --threads 1 --write
+    python benchmarks/reward_throughput.py --sizes 256 --lengths 2 10 --states 1024   # quick
 """
 from __future__ import annotations
 
@@ -34,6 +38,8 @@ from misc.rewards import MISCReward
 FETCH = ObsLayout((("grip_pos", 3), ("object_pos", 3), ("object_rel_pos", 3),
                    ("gripper_state", 2), ("object_rot", 3), ("object_velp", 3),
                    ("object_velr", 3), ("grip_velp", 3), ("gripper_vel", 2)))
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "docs/results/reward_throughput.md"
 
 
 def timeit(fn, repeats: int):
@@ -116,9 +122,19 @@ def main(argv=None):
     p.add_argument("--sizes", type=int, nargs="+", default=[256, 4096, 65536, 1 << 20])
     p.add_argument("--lengths", type=int, nargs="+", default=[2, 10, 50, 200, 1000])
     p.add_argument("--states", type=int, default=1 << 16, help="states per timing in part 2")
-    p.add_argument("--out", type=Path, default=Path("docs/results/reward_throughput.md"))
+    dest = p.add_mutually_exclusive_group()
+    dest.add_argument("--write", action="store_true",
+                      help=f"also write the results to {RESULTS.relative_to(ROOT)} (tracked)")
+    dest.add_argument("--out", type=Path, default=None, metavar="PATH",
+                      help="also write the results to PATH")
     p.add_argument("--note", default="", help="free text added to the machine notes")
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = p.parse_args(argv)
+    if min(args.sizes) <= 0 or min(args.lengths) <= 0 or args.states <= 0:
+        p.error("--sizes, --lengths and --states must be positive")
+    if args.threads is not None and args.threads <= 0:
+        p.error("--threads must be positive")
+    out = RESULTS if args.write else args.out
     if args.threads:
         torch.set_num_threads(args.threads)
     threads = torch.get_num_threads()
@@ -127,7 +143,9 @@ def main(argv=None):
     chunk = reward_rows.pop()
     length_rows = bench_lengths(args.lengths, args.states)
 
-    cmd = "python " + shlex.join([sys.argv[0]] + (argv if argv is not None else sys.argv[1:]))
+    script = Path(__file__).resolve()
+    script = script.relative_to(ROOT) if script.is_relative_to(ROOT) else script
+    cmd = "python " + shlex.join([str(script)] + argv)
     env_threads = os.environ.get("OMP_NUM_THREADS", "unset")
     lines = [
         "# MISC reward throughput",
@@ -160,9 +178,15 @@ def main(argv=None):
     ]
     for T, B, f, fb, pr in length_rows:
         lines.append(f"| {T} | {B} | {f * 1e9:.1f} | {fb * 1e9:.1f} | {pr * 1e9:.1f} | {pr / f:.2f} |")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text("\n".join(lines) + "\n")
-    print(f"wrote {args.out}")
+    text = "\n".join(lines) + "\n"
+    print()
+    print(text, end="")
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text)
+        print(f"\nwrote {out}")
+    else:
+        print(f"\n(not written; add --write to update {RESULTS.relative_to(ROOT)})")
 
 
 if __name__ == "__main__":
