@@ -264,7 +264,13 @@ def test_action_objective():
     est = make("action:object_pos", action_dim=4)
     obs, nxt = transitions(x)
     a = acts.reshape(-1, 4)
-    assert np.all(est.reward(obs, nxt, a) == 0.0)          # no denominator estimate yet
+    # The value is a pair form on the transition's two goal states (no statistics of the
+    # latest update, which the old pointwise form needed and so gave 0 before the first
+    # update): an untrained network already gives values, exactly 0 where the goal state
+    # stays put and below log 2 everywhere.
+    untrained = est.transition_mi(obs, nxt, a)
+    assert np.all(untrained < math.log(2)) and np.any(untrained != 0.0)
+    assert np.all(est.transition_mi(obs, obs, a) == 0.0)
     with pytest.raises(ValueError, match="actions is required"):
         est.reward(obs, nxt)
     with pytest.raises(ValueError, match="traj_actions"):
@@ -274,13 +280,75 @@ def test_action_objective():
     assert est.mi_estimate(x, acts) > 0.05
     r = est.reward(obs, nxt, a)
     assert r.shape == (B * T,) and r.mean() > 0.5
-    # Pointwise values: on average positive for the actions that placed the object,
+    # Per-transition values: on average positive for the actions that placed the object,
     # negative for actions that did not (alpha = 5000 saturates both in the reward).
     causal = est.transition_mi(obs, nxt, a)
     other = est.transition_mi(obs, nxt, rng.permutation(a))
     assert causal.mean() > 0.05 and other.mean() < 0.0
     p = est.episode_priority(x[0], acts[0])
     assert 0.0 < p <= T * PRIORITY_CLIP
+
+
+def _pushed_episodes(rng, B=32, T=50):
+    """The action moves the object: s^g_{t+1} = s^g_t + 0.5 (home - s^g_t) + 0.05 a_t
+    (a damped push, so the object stays near home)."""
+    acts = rng.uniform(-1, 1, size=(B, T, 4)).astype(np.float32)
+    x = fetch_episodes(rng, B=B, T=T, attached=False)
+    home = np.array([1.3, 0.75, 0.42])
+    g = np.tile(home, (B, 1))
+    x[:, 0, OBJ] = g
+    for t in range(T):
+        g = g + 0.5 * (home - g) + 0.05 * acts[:, t, :3]
+        x[:, t + 1, OBJ] = g
+    return x.astype(np.float32), acts
+
+
+def _static_episodes(rng, B=32, T=50):
+    acts = rng.uniform(-1, 1, size=(B, T, 4)).astype(np.float32)
+    return fetch_episodes(rng, B=B, T=T, static_object=True), acts
+
+
+def test_action_objective_gives_static_goal_states_no_reward():
+    """Trained on episodes where the action pushes the object (and, as on Fetch, episodes
+    where the object never moves), the reward of ``action:object_pos`` is ~0 for
+    transitions whose object stays put and clearly positive for pushes. (The old pointwise
+    form ``T(a, s^g') - log Z`` gave the static transitions a mean reward of 0.44 here.)"""
+    rng = np.random.default_rng(21)
+    est = make("action:object_pos", action_dim=4)     # alpha 5000, clip (0, 1)
+    for i in range(300):
+        x, a = _pushed_episodes(rng)
+        if i % 2:
+            xs, as_ = _static_episodes(rng)
+            x, a = np.concatenate([x, xs]), np.concatenate([a, as_])
+        est.update(x, a)
+    pushed, pushed_a = _pushed_episodes(np.random.default_rng(22))
+    still, still_a = _static_episodes(np.random.default_rng(23))
+    assert est.mi_estimate(pushed, pushed_a) > 0.1
+    r_still = est.reward(*transitions(still), still_a.reshape(-1, 4))
+    r_pushed = est.reward(*transitions(pushed), pushed_a.reshape(-1, 4))
+    assert r_still.mean() < 0.02
+    assert r_pushed.mean() > 0.5
+    # the same holds goal state by goal state of a two-goal objective, and for a state
+    # objective on the same static data (the reference: 0 there too)
+    assert make().reward(*transitions(still)).mean() < 0.02
+    assert est.episode_priorities(still, still_a).max() == 0.0
+    assert est.episode_priorities(pushed, pushed_a).mean() > 0.0
+
+
+def test_action_objective_with_state_fields_and_two_goals():
+    """``action,grip_pos:object_pos+object_rot``: the controllable state holds the action
+    and s_t+1's gripper; each goal state gets 0 while it stays put."""
+    rng = np.random.default_rng(24)
+    x, acts = _pushed_episodes(rng, B=8, T=20)
+    x[:, :, ROT] = 0.3                                   # object_rot never changes
+    est = make("action,grip_pos:object_pos+object_rot", action_dim=4)
+    for _ in range(5):
+        est.update(x, acts)
+    obs, nxt = transitions(x)
+    mi = est.transition_mi(obs, nxt, acts.reshape(-1, 4))
+    assert mi.shape == (8 * 20, 2)
+    assert np.all(mi[:, 1] == 0.0) and np.any(mi[:, 0] != 0.0)
+    assert np.all(mi < math.log(2))
 
 
 def test_episode_priority_matches_definition():

@@ -7,18 +7,29 @@ a transition ``(s_t, a_t, s_t+1)`` is, per goal state, the pair surrogate (the b
 ``{s_t, s_t+1}`` with the swap permutation), times ``alpha``, clipped to ``clip``, summed
 over goal states.
 
-``action`` as controllable state (empowerment-like ablation, ``action:ball_pos``): a
-transition holds one action only, and using ``a_t`` for both states of the pair makes the
-swapped pairs equal to the joint pairs, so the pair bound would be <= 0 for every
-transition (a reward that is always 0). Instead, action ``a_t`` is paired with the goal
-state it produced, ``s^g_t+1`` (also in the whole-trajectory bound, see
-:meth:`Objective.split_trajectories`), and the per-transition value is the pointwise DV
-term ``T(a_t, s^g_t+1) - log Z``, where ``Z`` is the bound's denominator
-``mean_t exp T(a_t, s^g_pi(t)+1)`` averaged over the batch of the latest
-:meth:`MISCReward.update` (measured before that step's gradient update: one step stale,
-but a slow moving average lagged far behind the learning network in tests). Averaged
-over a trajectory this is the DV bound with that denominator. Before the first update
-there is no ``Z`` and the value is 0.
+``action`` as controllable state (empowerment-like ablation, ``action:ball_pos``): action
+``a_t`` is paired with the goal state it produced, ``s^g_t+1`` (also in the
+whole-trajectory bound, see :meth:`Objective.split_trajectories`). A transition holds one
+action only, so the state objectives' pair surrogate does not apply as is (with ``a_t``
+on both sides the swapped pairs equal the joint pairs and the value is always <= 0).
+The per-transition value is the same construction on what the transition does hold --
+one joint sample ``(c_t, s^g_t+1)``, ``c_t = a_t`` (plus any state fields, from
+``s_t+1``), and the goal state's two values ``{s^g_t, s^g_t+1}`` as the sample of its
+marginal -- i.e. the DV bound of that two-point empirical distribution
+(:func:`action_pair_mi`)::
+
+    T(c_t, s^g_t+1) - log(0.5 (exp T(c_t, s^g_t) + exp T(c_t, s^g_t+1)))
+
+It asks how much better ``a_t`` explains the goal state it led to than the one it
+started from. Like the state pair surrogate it needs no statistics of the latest update
+and is exactly 0 when the goal state does not change (a static object earns nothing,
+whatever T has learned), < log 2 always, and positive only where T scores the produced
+goal state above the previous one. (It is also the two-sample InfoNCE bound with the
+previous goal state as the negative.) The earlier pointwise form
+``T(a_t, s^g_t+1) - log Z`` with ``Z`` the batch denominator of the latest update gave
+static goal states a mean reward of ~0.45 (alpha 5000, clip [0, 1]) because ``T`` of a
+static pair need not sit at ``log Z``. ``_last_den`` (that denominator) is still
+recorded and saved, for the state format, but no reward uses it.
 
 All inputs are flat, raw (un-normalised) state vectors laid out as ``objective.layout``;
 numpy arrays or torch tensors of any float dtype are accepted and NaN/inf raise.
@@ -115,7 +126,7 @@ class MISCReward(IntrinsicReward):
         # Moving average of the batch-mean DV denominator mean_t exp T(c_t, g_pi(t)), per
         # goal state; NaN until the first update.
         self._ema = torch.full((objective.n_goals,), float("nan"), device=self.device)
-        # The same batch-mean denominator from the latest update alone ('action' objectives).
+        # The same batch-mean denominator from the latest update alone (saved; unused by rewards).
         self._last_den = torch.full((objective.n_goals,), float("nan"), device=self.device)
 
     # ------------------------------------------------------------------ helpers
@@ -176,17 +187,13 @@ class MISCReward(IntrinsicReward):
         obj = self.objective
         out = torch.empty((o.shape[0], obj.n_goals), dtype=torch.float32, device=self.device)
         with torch.inference_mode():
-            if obj.uses_action:
-                log_z = torch.log(self._last_den)
             for start in range(0, o.shape[0], self.chunk_size):
                 sl = slice(start, start + self.chunk_size)
                 if obj.uses_action:
                     c = obj.controllable_state(o1[sl], a[sl])
-                    for i, (net, g) in enumerate(zip(self.nets, obj.goal_states(o1[sl]))):
-                        if torch.isnan(log_z[i]):
-                            out[sl, i] = 0.0
-                        else:
-                            out[sl, i] = net(c, g) - log_z[i]
+                    for i, (net, g0, g1) in enumerate(zip(self.nets, obj.goal_states(o[sl]),
+                                                          obj.goal_states(o1[sl]))):
+                        out[sl, i] = action_pair_mi(net, c, g0, g1)
                 else:
                     c0, g0s = obj.split(o[sl])
                     c1, g1s = obj.split(o1[sl])
@@ -425,6 +432,23 @@ class MISCReward(IntrinsicReward):
         except ValueError as e:
             raise ValueError(f"estimator {path}: {e}") from None
         return est
+
+
+def action_pair_mi(net: StatisticsNetwork, c: torch.Tensor, g0: torch.Tensor,
+                   g1: torch.Tensor) -> torch.Tensor:
+    """Transition value ``(N,)`` (nats) of an ``action`` objective: the DV bound on the
+    transition with the joint pair ``(c, g1)`` and the goal state's marginal taken from the
+    transition's two goal states ``{g0, g1}`` (module docstring)::
+
+        T(c, g1) - log(0.5 (exp T(c, g0) + exp T(c, g1))) = x - log cosh(x),
+        x = (T(c, g1) - T(c, g0)) / 2
+
+    ``c`` is the controllable state of ``s_t+1`` with ``a_t``, ``g0``/``g1`` the goal state
+    of ``s_t``/``s_t+1``. In ``(-inf, log 2)``; exactly 0 when ``g0 == g1`` (both T values
+    are computed alike, so x is 0 bit for bit)."""
+    hc = net.project_c(c)
+    x = 0.5 * (net.head(hc + net.project_g(g1)) - net.head(hc + net.project_g(g0)))
+    return x - torch.log(torch.cosh(x))   # |x| < 1: cosh is safe
 
 
 def _norm(v):
