@@ -219,7 +219,19 @@ METRIC_TITLES = {
     "mean_task_reward": "mean task reward per episode",
     "mi_estimate": "MI estimate (nats)",
     "mi_reward_mean": "mean MI reward",
+    "object_motion": "object path per episode (m)",
 }
+
+#: a metric ``m`` with a column ``random_m`` (lean runs: the same figure for uniformly
+#: random episodes) gets that baseline drawn as a dashed line beside its curve
+BASELINE_PREFIX = "random_"
+
+
+def baseline_bands(runs: Sequence[RunCurves], metric: str) -> Dict[str, Band]:
+    """The ``random_<metric>`` bands of the groups whose runs have that column."""
+    col = BASELINE_PREFIX + metric
+    with_col = [r for r in runs if col in r.columns and np.isfinite(r.columns[col]).any()]
+    return group_bands(with_col, col) if with_col else {}
 
 
 def plot_runs(patterns: Sequence[str], out, metrics: Sequence[str] = ("success_rate",),
@@ -253,6 +265,10 @@ def plot_runs(patterns: Sequence[str], out, metrics: Sequence[str] = ("success_r
                     if metric in BOUNDED_METRICS:  # a rate's band is drawn inside [0, 1]
                         low, high = np.clip(low, 0.0, 1.0), np.clip(high, 0.0, 1.0)
                     ax.fill_between(band.steps, low, high, color=color, alpha=0.25, lw=0)
+            for i, (label, band) in enumerate(baseline_bands(runs, metric).items()):
+                ax.plot(band.steps, band.mean, color=f"C{list(bands).index(label) % 10}"
+                        if label in bands else "gray", ls="--", lw=1.2,
+                        label=f"{label}: random policy")
             ax.set_ylabel(METRIC_TITLES.get(metric, metric))
             if metric == "success_rate":
                 ax.set_ylim(-0.02, 1.02)

@@ -55,13 +55,26 @@ from misc.sb3.build import build_model, model_intrinsics
 from misc.sb3.onpolicy import RawTerminalObservation, raw_step_states
 
 EVAL_COLUMNS = ("step", "episodes", "success_rate", "mean_task_reward", "mi_estimate",
-                "mi_reward_mean", "mi_reward_std", "mi_reward_max", "wall_time")
+                "mi_reward_mean", "mi_reward_std", "mi_reward_max", "wall_time",
+                # lean engine only (empty for sb3 runs): object path length per training
+                # episode, and the same and the MI reward of uniformly random episodes
+                "object_motion", "random_object_motion", "random_mi_reward_mean")
 #: fields that may differ between a run's stored config and the config resuming it
 RESUMABLE_CHANGES = ("total_steps", "eval_every", "eval_episodes", "checkpoint_every",
                      "keep_checkpoints", "save_replay_buffer", "replay_buffer_max_mb", "device",
-                     "run_dir", "vec_env")
+                     "run_dir", "vec_env", "torch_threads")
 RAW_OBS_CLIP = 200.0
 EVAL_SEED_BASE = 1_000_000
+
+
+def set_torch_threads(n: int) -> None:
+    """torch's intra-op threads for this process (0 leaves torch's default). One thread per
+    run is the measured best for these small networks when runs share the cores (see
+    docs/results/train_throughput.md)."""
+    if n:
+        import torch
+
+        torch.set_num_threads(int(n))
 
 
 # ------------------------------------------------------------------------------ envs
@@ -500,6 +513,11 @@ def train(cfg: TrainConfig, resume: bool = True, progress: bool = True) -> Path:
     ``resume``: continue from the latest checkpoint when the run directory holds one
     (with ``resume=False`` such a directory is a FileExistsError)."""
     cfg = cfg.validate()
+    set_torch_threads(cfg.torch_threads)
+    if cfg.engine == "lean":
+        from misc.lean.trainer import train as lean_train
+
+        return lean_train(cfg, resume=resume, progress=progress)
     run_dir = Path(cfg.run_dir)
     ckpt = ck.latest_checkpoint(run_dir) if run_dir.is_dir() else None
     state: Dict[str, Any] = {}

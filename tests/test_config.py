@@ -60,7 +60,10 @@ def test_yaml_round_trip(tmp_path):
     path = cfg.to_yaml(tmp_path / "c.yaml")
     back = TrainConfig.from_yaml(path)
     assert back == TrainConfig.from_dict(cfg.to_dict())
-    assert back.algo_kwargs["train_freq"] == [2, "episode"]
+    assert back.algo_kwargs["net_arch"] == [256, 256, 256]   # lists survive YAML
+    sb3 = TrainConfig(preset="demo", engine="sb3").resolve()
+    back = TrainConfig.from_yaml(sb3.to_yaml(tmp_path / "s.yaml"))
+    assert back.algo_kwargs["train_freq"] == [2, "episode"] and back.resolve() == back
     assert back.resolve() == back  # a resolved config resolves to itself
     raw = TrainConfig(algo="sac", total_steps=10)
     assert TrainConfig.from_yaml(raw.to_yaml(tmp_path / "r.yaml")) == raw
