@@ -19,6 +19,11 @@ reward alone it is exactly the original ``[-1 / (1 - gamma), 0]``, and for MISC 
 original's upper bound (an episode of maximal MI reward) while the lower bound is as loose
 as the original's. With ``gamma = 0.98``: task ``[-50, 0]``, MISC (one goal state)
 ``[0, 50]``, MISC-r ``[-50, 50]``.
+
+A task reward whose best value is not 0 (``task_high``, e.g. 1 for a 0/1 reward) shifts
+``hi`` by ``w_task * task_high / (1 - gamma)`` in the same way. Callers that do not know the
+task reward's range should not clip (the lean engine clips automatically only on the Fetch
+envs, whose rewards are -1/0 or -distance, and on intrinsic-only runs).
 """
 from __future__ import annotations
 
@@ -26,7 +31,7 @@ from typing import Optional, Tuple
 
 
 def target_clip(gamma: float, w_task: float, w_intrinsic: float, n_intrinsic_terms: int,
-                clip_return: Optional[float] = None) -> Tuple[float, float]:
+                clip_return: Optional[float] = None, task_high: float = 0.0) -> Tuple[float, float]:
     """``(lo, hi)`` of the Bellman target (module docstring). ``clip_return`` overrides the
     width ``n_terms / (1 - gamma)``."""
     gamma = float(gamma)
@@ -37,6 +42,7 @@ def target_clip(gamma: float, w_task: float, w_intrinsic: float, n_intrinsic_ter
         raise ValueError(f"n_intrinsic_terms must be >= 0, got {n_intrinsic_terms}")
     horizon = 1.0 / (1.0 - gamma)
     hi = float(w_intrinsic) * n_intr * horizon if n_intr else 0.0
+    hi += float(w_task) * float(task_high) * horizon
     if clip_return is None:
         n_terms = (1 if w_task else 0) + n_intr
         clip_return = max(n_terms, 1) * horizon

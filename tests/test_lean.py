@@ -304,3 +304,14 @@ def test_misc_reward_update_fused_equals_autograd(monkeypatch):
     for p, q in zip(fused.nets.parameters(), plain.nets.parameters()):
         torch.testing.assert_close(p, q, rtol=1e-4, atol=1e-6)
     torch.testing.assert_close(fused._last_den, plain._last_den)
+
+
+def test_auto_target_clip_only_where_the_reward_range_is_known(tmp_path):
+    assert target_clip(0.98, 1.0, 0.0, 0, task_high=1.0) == pytest.approx((0.0, 50.0))
+    task = lean_run(tmp_path / "t", reward="task", objective=None)   # TinyGoal: range unknown
+    assert task.target_clip is None
+    misc = lean_run(tmp_path / "m")                                   # MI reward only: [0, 1]
+    assert misc.target_clip == pytest.approx((0.0, 50.0))
+    paper = TrainConfig(env_id="bullet_envs/FetchPush-v0", reward="task", preset="paper",
+                        run_dir=str(tmp_path / "p")).validate()
+    assert LeanRun(paper, progress=False).target_clip == pytest.approx((-50.0, 0.0))

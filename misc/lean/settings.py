@@ -24,7 +24,9 @@ class LeanDDPGSettings:
     noise: float = 0.2                 # std of the Gaussian action noise
     mi_updates_per_step: float = 1.0   # estimator steps per gradient step (misc)
     mi_batch_episodes: int = 256       # whole episodes per estimator step
-    target_clip: Union[str, None, List[float]] = "auto"   # "auto" (misc.returns), None, [lo, hi]
+    # Bellman target clip: "auto" (misc.returns; on Fetch envs and intrinsic-only runs, where
+    # the reward range is known), None, or [lo, hi]
+    target_clip: Union[str, None, List[float]] = "auto"
     obs_clip: float = 200.0            # raw observations clipped to [-obs_clip, obs_clip]
     norm_eps: float = 0.01             # std floor of the normaliser
     learning_starts: int = 0           # env steps before the first gradient step

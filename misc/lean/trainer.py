@@ -96,6 +96,11 @@ class EnvSpec:
             if not (np.allclose(act.low, -1) and np.allclose(act.high, 1)):
                 raise LeanUnsupported(f"{env_id}: the lean engine expects actions in [-1, 1]")
             self.act_dim = int(act.shape[0])
+            # best per-step task reward when known (the Fetch envs: -1/0 and -distance), for
+            # the automatic Bellman target clip (misc.returns); None: unknown, no clip
+            from bullet_envs.fetch.base import FetchEnv
+
+            self.task_high = 0.0 if isinstance(env.unwrapped, FetchEnv) else None
             if not self.horizon:
                 raise LeanUnsupported(f"{env_id}: the lean engine needs fixed-length episodes "
                                       "(a registered max_episode_steps)")
@@ -302,9 +307,10 @@ class LeanRun:
                                 and not getattr(self.intrinsic, "frozen", False))
         n_terms = int(getattr(self.reward_intr, "n_goals", 1)) if self.reward_intr is not None else 0
         clip = None
-        if self.s.target_clip == "auto":
-            clip = auto_target_clip(self.s.gamma, cfg.w_task, cfg.w_mi if self.reward_intr else 0.0, n_terms)
-        elif self.s.target_clip is not None:
+        if self.s.target_clip == "auto" and (spec.task_high is not None or not cfg.w_task):
+            clip = auto_target_clip(self.s.gamma, cfg.w_task, cfg.w_mi if self.reward_intr else 0.0,
+                                    n_terms, task_high=spec.task_high or 0.0)
+        elif self.s.target_clip not in (None, "auto"):
             clip = (float(self.s.target_clip[0]), float(self.s.target_clip[1]))
         self.target_clip = clip
         self.agent = LeanAgent(spec, self.s, clip, self.device, cfg.seed)
