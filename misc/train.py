@@ -13,7 +13,8 @@ Read top to bottom, :func:`train` does:
    source run's estimator, frozen, only logged);
 4. build the model (:func:`misc.sb3.build.build_model`); ``misc-f`` copies actor, critic
    and normaliser statistics from ``policy_from``;
-5. ``model.learn`` with the SB3 progress bar, TensorBoard logs under ``tb/`` and one
+5. ``model.learn`` with a progress line (:mod:`misc.progress`: a bar on a terminal,
+   periodic log lines otherwise, each evaluation printed as it happens), TensorBoard logs under ``tb/`` and one
    callback that records recent training episodes, evaluates every ``eval_every`` env
    steps (a row of ``eval.csv``) and checkpoints every ``checkpoint_every`` env steps
    (atomically, :func:`misc.checkpoint.save_checkpoint`);
@@ -399,6 +400,8 @@ class RunCallback(BaseCallback):
         run = self.run
         run.recorder.step(self.model, self.locals)
         step = self.model.num_timesteps
+        if run.bar is not None:
+            run.bar.update(step)
         if run.cfg.eval_every and step - run.last_eval >= run.cfg.eval_every:
             run.evaluate(step)
         if run.cfg.checkpoint_every and step - run.last_ckpt >= run.cfg.checkpoint_every:
@@ -423,6 +426,7 @@ class _Run:
         self.eval_csv = EvalCSV(self.run_dir / ck.EVAL_FILE,
                                 keep_upto=int(state["step"]) if state else None)
         self.eval_env = make_env(cfg, monitor=False)
+        self.bar = None  # a misc.progress.Progress while training with progress
 
     def wall_time(self) -> float:
         return self.elapsed0 + (time.time() - self.t0)
@@ -449,6 +453,13 @@ class _Run:
             if not (isinstance(row[k], float) and math.isnan(row[k])):
                 logger.record(f"eval/{k}", row[k])
         self.last_eval = int(step)
+        if self.bar is not None:
+            text = (f"eval step {int(step):,}: success {row['success_rate']:.3f}, "
+                    f"task reward {row['mean_task_reward']:.2f}")
+            if not (isinstance(row["mi_reward_mean"], float) and math.isnan(row["mi_reward_mean"])):
+                text += f", MI reward {row['mi_reward_mean']:.3f}"
+            self.bar.note(text)
+            self.bar.update(int(step), success=row["success_rate"])
         return row
 
     def checkpoint(self, step: int) -> Path:
@@ -543,11 +554,16 @@ def train(cfg: TrainConfig, resume: bool = True, progress: bool = True) -> Path:
     else:
         model, venv = _restore(cfg, ckpt, state, venv, intrinsic, tb)
     run = _Run(cfg, run_dir, model, venv, intrinsic, obs_key, state)
+    if progress:
+        from misc.progress import Progress
+
+        run.bar = Progress(total=cfg.total_steps, initial=model.num_timesteps,
+                           label=f"{cfg.reward} {cfg.env_id}")
     remaining = cfg.total_steps - model.num_timesteps
     try:
         if remaining > 0:
             model.learn(total_timesteps=remaining, callback=RunCallback(run),
-                        progress_bar=progress, reset_num_timesteps=ckpt is None,
+                        progress_bar=False, reset_num_timesteps=ckpt is None,
                         tb_log_name="run")
         step = model.num_timesteps
         if run.last_eval != step or run.eval_csv.rows == 0:
@@ -557,6 +573,8 @@ def train(cfg: TrainConfig, resume: bool = True, progress: bool = True) -> Path:
         run.checkpoint(model.num_timesteps)
         raise
     finally:
+        if run.bar is not None:
+            run.bar.close()
         run.close()
         venv.close()
     return run_dir

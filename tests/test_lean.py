@@ -315,3 +315,16 @@ def test_auto_target_clip_only_where_the_reward_range_is_known(tmp_path):
     paper = TrainConfig(env_id="bullet_envs/FetchPush-v0", reward="task", preset="paper",
                         run_dir=str(tmp_path / "p")).validate()
     assert LeanRun(paper, progress=False).target_clip == pytest.approx((-50.0, 0.0))
+
+
+@pytest.mark.parametrize("engine", ["lean", "sb3"])
+def test_training_prints_evaluations_and_a_final_line_when_not_a_terminal(tmp_path, capsys, engine):
+    from misc.train import train
+
+    cfg = tiny_config(tmp_path / engine, engine=engine, total_steps=60, eval_every=40,
+                      checkpoint_every=0, reward="task", objective=None)
+    train(cfg, progress=True)
+    err = capsys.readouterr().err
+    assert "eval step 40: success" in err
+    assert "step 60/60 (100.0%)" in err and "done in" in err
+    assert "\r" not in err            # plain log lines, no terminal redraws
