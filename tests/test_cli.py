@@ -291,11 +291,15 @@ def test_tiny_train_eval_video_plot(tiny_env_run, tmp_path, capsys):
 def test_tiny_corrupt_and_missing_checkpoints_exit_2(tiny_env_run, tmp_path, capsys):
     broken = tmp_path / "broken"
     shutil.copytree(tiny_env_run, broken)
-    for z in (broken / "checkpoints").rglob("model.zip"):
-        z.write_bytes(b"this is not a zip file")
+    corrupted = []
+    for name in ("model.zip", "agent.pt"):  # sb3 / lean engine model files
+        for z in (broken / "checkpoints").rglob(name):
+            z.write_bytes(b"this is not a model file")
+            corrupted.append(name)
+    assert corrupted
     assert main(["eval", str(broken)]) == 2
     line = _one_error_line(capsys.readouterr().err)
-    assert line.startswith("misc eval: error:") and "model.zip" in line
+    assert line.startswith("misc eval: error:") and corrupted[0] in line
     shutil.rmtree(broken / "checkpoints")
     assert main(["video", str(broken)]) == 2
     assert "no checkpoint" in _one_error_line(capsys.readouterr().err)
@@ -384,13 +388,14 @@ def test_e2e_plot(tiny_run, tmp_path, capsys):
 def test_e2e_corrupt_checkpoint_exits_2(tiny_run, tmp_path, capsys):
     broken = tmp_path / "broken"
     shutil.copytree(tiny_run, broken)
-    zips = sorted((broken / "checkpoints").rglob("*.zip"))
-    assert zips, "the run has no model .zip checkpoint"
-    for z in zips:
-        z.write_bytes(b"this is not a zip file")
+    models = sorted((broken / "checkpoints").rglob("model.zip")) + \
+        sorted((broken / "checkpoints").rglob("agent.pt"))   # sb3 / lean engine
+    assert models, "the run has no model checkpoint"
+    for z in models:
+        z.write_bytes(b"this is not a model file")
     assert main(["eval", str(broken), "--episodes", "1"]) == 2
     line = _one_error_line(capsys.readouterr().err)
-    assert line.startswith("misc eval: error:") and ".zip" in line
+    assert line.startswith("misc eval: error:") and models[0].name in line
 
 
 def test_e2e_estimator_that_does_not_fit_exits_2(tiny_run, tmp_path, capsys):
