@@ -74,13 +74,15 @@ PRESETS: Dict[str, Dict[str, Any]] = {
     },
     "demo": {
         "doc": "a short MISC run (FetchPush by default) that finishes in a few minutes on "
-               "2 cores: the paper's DDPG set-up for 12k steps (2 envs), evaluated every 4k",
-        "fields": {"n_envs": 2, "total_steps": 12_000, "eval_every": 4_000,
-                   "eval_episodes": 10, "checkpoint_every": 4_000},
+               "2 cores: the paper's schedule (32 envs, 40 gradient steps and one target "
+               "update per 1,600 env steps) for 3 epochs (240k steps), evaluated every 40k",
+        "fields": {"n_envs": 32, "total_steps": 240_000, "eval_every": 40_000,
+                   "eval_episodes": 20, "checkpoint_every": 80_000},
         "by_algo": {
-            algo: {"algo_kwargs": ("paper", {"buffer_size": 100_000})}
+            algo: {"algo_kwargs": ("paper", {"buffer_size": 300_000})}
             for algo in OFFPOLICY_ALGOS
-        } | {"ppo": {"algo_kwargs": {"net_arch": [64, 64], "n_steps": 500, "batch_size": 250,
+        } | {"ppo": {"n_envs": 2, "total_steps": 12_000, "eval_every": 4_000,
+                     "algo_kwargs": {"net_arch": [64, 64], "n_steps": 500, "batch_size": 250,
                                      "n_epochs": 5}}},
     },
 }

@@ -4,15 +4,17 @@ It trains MISC (intrinsic MI reward only, goals hidden from the policy) with DDP
 ``bullet_envs/FetchPush-v0`` under the ``demo`` preset of :mod:`misc.config` (its budget
 is set there) and then writes into the run directory
 
-* ``plot.png``: success rate and MI estimate over training (from eval.csv);
+* ``plot.png``: the mean MI reward per step and the object's path length per episode over
+  training, each beside the same figure for uniformly random episodes (from eval.csv);
 * ``video.mp4``: rollouts of the trained deterministic policy with the per-step MI reward
   drawn in a strip under each frame.
 
 A demo run directory that already holds a finished run is resumed, i.e. only the plot and
 the video are made again.
 
-The budget is the paper's DDPG set-up for 12k steps (see the ``demo`` preset); its
-measured wall time is in docs/results/experiments.md.
+The budget is the paper's DDPG schedule for 240k steps (see the ``demo`` preset): by then
+the policy pushes the cube in most episodes (docs/results/demo.md has the measured figures
+and wall time).
 """
 from __future__ import annotations
 
@@ -22,7 +24,9 @@ from typing import Dict, Optional
 
 DEMO_ENV = "bullet_envs/FetchPush-v0"
 DEMO_RUN_DIR = Path("runs") / "demo-fetchpush-misc"
-REPORT_METRICS = ("success_rate", "mi_estimate")
+#: what the demo's plot shows: the MI reward and the object's path per episode, each beside
+#: the same figure for uniformly random episodes (dashed)
+REPORT_METRICS = ("mi_reward_mean", "object_motion")
 
 
 def demo_config(run_dir=None):
@@ -34,15 +38,28 @@ def demo_config(run_dir=None):
     return cfg.validate()
 
 
+def report_metrics(run_dir):
+    """REPORT_METRICS when the run logged them (lean engine), else success rate and MI
+    estimate."""
+    import numpy as np
+
+    from misc.plot import read_eval_csv
+
+    cols = read_eval_csv(Path(run_dir) / "eval.csv")
+    if all(m in cols and np.isfinite(cols[m]).any() for m in REPORT_METRICS):
+        return REPORT_METRICS
+    return ("success_rate", "mi_estimate")
+
+
 def write_report(run_dir, video_episodes: int = 2, progress: bool = True,
            echo: bool = True) -> Dict[str, Path]:
-    """Write ``plot.png`` (success rate and MI estimate over training) and ``video.mp4``
+    """Write ``plot.png`` (:func:`report_metrics` over training) and ``video.mp4``
     (policy rollouts with the MI strip) into ``run_dir``; print and return their paths."""
     from misc.plot import plot_runs
     from misc.video import video_from_run
 
     run_dir = Path(run_dir)
-    plot = plot_runs([str(run_dir)], run_dir / "plot.png", metrics=REPORT_METRICS)
+    plot = plot_runs([str(run_dir)], run_dir / "plot.png", metrics=report_metrics(run_dir))
     if echo:
         print(f"plot:  {plot}")
     res = video_from_run(run_dir, out=run_dir / "video.mp4", episodes=video_episodes,

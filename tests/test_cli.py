@@ -253,7 +253,7 @@ def tiny_env_run(tmp_path_factory):
         "mi": {"hidden": [16]}}))
     run_dir = root / "run"
     rc = main(["train", "--config", str(cfg_file), "--preset", "demo", "--steps", "300",
-               "--eval-every", "100", "--eval-episodes", "2", "--checkpoint-every", "100",
+               "--n-envs", "2", "--eval-every", "100", "--eval-episodes", "2", "--checkpoint-every", "100",
                "--run-dir", str(run_dir), "--no-progress", "--no-report"])
     assert rc == 0
     return run_dir
@@ -338,7 +338,8 @@ def tiny_run(tmp_path_factory):
     }))
     run_dir = root / "run"
     rc = main(["train", "--env", FETCH, "--algo", "ddpg", "--reward", "misc", "--preset",
-               "demo", "--config", str(cfg_file), "--steps", "400", "--eval-every", "200",
+               "demo", "--config", str(cfg_file), "--steps", "400", "--n-envs", "2",
+               "--eval-every", "200",
                "--eval-episodes", "2", "--checkpoint-every", "200", "--seed", "1",
                "--run-dir", str(run_dir), "--no-progress", "--no-report"])
     assert rc == 0

@@ -29,12 +29,12 @@ def test_defaults_per_variant():
 def test_presets_fill_only_what_the_user_left_open():
     demo = TrainConfig(preset="demo").resolve()
     assert demo.total_steps == PRESETS["demo"]["fields"]["total_steps"]
-    assert demo.algo_kwargs["buffer_size"] == 100_000  # the demo's override
+    assert demo.algo_kwargs["buffer_size"] == 300_000  # the demo's override
     assert demo.algo_kwargs["action_l2"] == 1.0  # from the paper dict under the overrides
     mine = TrainConfig(preset="demo", total_steps=123, algo_kwargs={"batch_size": 7},
                        mi={"alpha": 10.0}).resolve()
     assert mine.total_steps == 123 and mine.algo_kwargs["batch_size"] == 7
-    assert mine.algo_kwargs["buffer_size"] == 100_000
+    assert mine.algo_kwargs["buffer_size"] == 300_000
     assert mine.mi == {"alpha": 10.0}
     assert mine.n_envs == demo.n_envs
 
