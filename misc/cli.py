@@ -29,6 +29,7 @@ _TRAIN_FIELDS = {
     "policy_from": "policy_from", "n_envs": "n_envs", "device": "device",
     "eval_every": "eval_every", "eval_episodes": "eval_episodes",
     "checkpoint_every": "checkpoint_every", "zero_goals": "zero_goals",
+    "engine": "engine", "torch_threads": "torch_threads",
 }
 
 
@@ -51,6 +52,16 @@ def _positive_int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
     if value < 1:
         raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def _nonneg_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {value}")
     return value
 
 
@@ -123,6 +134,12 @@ def build_parser() -> argparse.ArgumentParser:
     goals.add_argument("--no-zero-goals", dest="zero_goals", action="store_false",
                        help="let the policy see the goal")
     t.add_argument("--device", default=None, help="torch device (cpu, cuda, auto)")
+    t.add_argument("--engine", default=None, choices=("lean", "sb3"),
+                   help="training engine: lean (the original's DDPG schedule, fast; default "
+                        "for DDPG without HER) or sb3 (stable-baselines3: every algorithm, HER)")
+    t.add_argument("--torch-threads", type=_nonneg_int, default=None, metavar="N",
+                   help="torch threads of the run (default 1, the measured best when runs "
+                        "share the cores; 0: torch's default)")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.add_argument("--report", dest="report", action="store_true", default=None,
                    help="after training, write plot.png and video.mp4 into the run "
