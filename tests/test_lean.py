@@ -328,3 +328,20 @@ def test_training_prints_evaluations_and_a_final_line_when_not_a_terminal(tmp_pa
     assert "eval step 40: success" in err
     assert "step 60/60 (100.0%)" in err and "done in" in err
     assert "\r" not in err            # plain log lines, no terminal redraws
+
+
+def test_a_lean_run_loads_in_a_fresh_process(tmp_path):
+    """misc eval / misc video load a lean run without anything imported beforehand."""
+    import subprocess
+    import sys
+
+    from misc.train import train
+
+    cfg = tiny_config(tmp_path / "run", engine="lean", env_id="bullet_envs/FetchReach-v0",
+                      reward="task", objective=None, total_steps=100, n_envs=2, eval_every=0,
+                      checkpoint_every=0, mi={})
+    out = train(cfg, progress=False)
+    res = subprocess.run([sys.executable, "-m", "misc.cli", "eval", str(out), "--episodes", "1"],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert "success rate" in res.stdout

@@ -43,6 +43,7 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
+import bullet_envs  # noqa: F401  (registers the env ids: a run may be loaded in a fresh process)
 from misc import checkpoint as ck
 from misc.config import TrainConfig
 from misc.lean.buffer import EpisodeBuffer
