@@ -150,7 +150,9 @@ class MISCReward(IntrinsicReward):
         if t.dim() != ndim or t.shape[-1] != last:
             want = {2: "(N, {})", 3: "(B, T, {})"}[ndim].format(last)
             raise ValueError(f"{name}: expected shape {want}, got {tuple(t.shape)}")
-        if not bool(torch.isfinite(t).all()):
+        # one reduction instead of a boolean array; the exact check only if the sum is not
+        # finite (NaN/inf propagate into it; so would an overflow of huge finite values)
+        if not bool(torch.isfinite(t.sum())) and not bool(torch.isfinite(t).all()):
             raise ValueError(f"{name} contains NaN or inf")
         return t
 
