@@ -164,19 +164,24 @@ class TwoGoals(ConstantReward):
 
 
 def test_target_clip_auto():
-    m = make_offpolicy_model("ddpg", venv(), gamma=0.98, target_clip="auto", **SMALL)
+    import bullet_envs  # noqa: F401
+
+    fetch = lambda: venv("bullet_envs/FetchReach-v0")  # noqa: E731  (task reward -1/0)
+    m = make_offpolicy_model("ddpg", fetch(), gamma=0.98, target_clip="auto", **SMALL)
     assert m.target_clip == pytest.approx((-50.0, 0.0))   # task reward only
     m = make_offpolicy_model("ddpg", venv(), intrinsic=ConstantReward(1.0), w_task=0.0, gamma=0.98,
                              target_clip="auto", **SMALL)
-    assert m.target_clip == pytest.approx((0.0, 50.0))    # MISC, one goal state
-    m = make_offpolicy_model("sac", venv(), intrinsic=TwoGoals(), gamma=0.98, target_clip="auto", **SMALL)
+    assert m.target_clip == pytest.approx((0.0, 50.0))    # MISC, one goal state (any env)
+    m = make_offpolicy_model("sac", fetch(), intrinsic=TwoGoals(), gamma=0.98, target_clip="auto", **SMALL)
     assert m.target_clip == pytest.approx((-50.0, 100.0))  # task + two goal states
-    m = make_offpolicy_model("td3", venv(), target_clip="auto", **SMALL)
+    m = make_offpolicy_model("td3", fetch(), target_clip="auto", **SMALL)
     assert m.target_clip == pytest.approx((-100.0, 0.0))  # SB3's default gamma 0.99
+    # a task reward of unknown range (this test env): no clip rather than a wrong one
+    assert make_offpolicy_model("ddpg", venv(), target_clip="auto", **SMALL).target_clip is None
     # the paper presets clip (gamma 0.98, task reward: the original's [-50, 0])
-    assert make_offpolicy_model("ddpg", venv(), **{**PAPER_DDPG, "buffer_size": 1000}).target_clip == \
+    assert make_offpolicy_model("ddpg", fetch(), **{**PAPER_DDPG, "buffer_size": 1000}).target_clip == \
         pytest.approx((-50.0, 0.0))
-    assert make_offpolicy_model("sac", venv(), **{**PAPER_SAC, "buffer_size": 1000}).target_clip == \
+    assert make_offpolicy_model("sac", fetch(), **{**PAPER_SAC, "buffer_size": 1000}).target_clip == \
         pytest.approx((-50.0, 0.0))
     assert make_offpolicy_model("ddpg", venv(), **SMALL).target_clip is None   # off by default
 
@@ -185,7 +190,8 @@ def test_target_clip_bad_input():
     unclipped = TwoGoals()
     unclipped.clip = None
     with pytest.raises(ValueError, match=r"assumes intrinsic terms in \[0, 1\]"):
-        make_offpolicy_model("ddpg", venv(), intrinsic=unclipped, target_clip="auto", **SMALL)
+        make_offpolicy_model("ddpg", venv(), intrinsic=unclipped, w_task=0.0, target_clip="auto",
+                             **SMALL)
     with pytest.raises(ValueError, match="'auto'"):
         make_offpolicy_model("ddpg", venv(), target_clip="paper", **SMALL)
     with pytest.raises(ValueError, match="lo <= hi"):

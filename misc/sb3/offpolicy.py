@@ -637,7 +637,15 @@ def make_offpolicy_model(algo: str, env, *, intrinsic: Optional[IntrinsicReward]
         if clip != "auto":
             raise ValueError(f"target_clip must be None, (lo, hi) or 'auto', got {clip!r}")
         gamma = kw["gamma"] if "gamma" in kw else _default_gamma(cls)
-        clip = auto_target_clip(gamma, w_task, w_mi, intrinsic)
+        # the bounds need the task reward's best value: known for the Fetch envs (-1/0 and
+        # -distance: 0); elsewhere (e.g. PlayGround's 0/1) only intrinsic-only runs clip
+        from bullet_envs.fetch.base import FetchEnv
+
+        unwrapped = _env_attr(env, "unwrapped")
+        if isinstance(unwrapped, FetchEnv) or not w_task:
+            clip = auto_target_clip(gamma, w_task, w_mi, intrinsic)
+        else:
+            clip = None
 
     policy = kw.pop("policy", None) or ("MultiInputPolicy" if is_dict else "MlpPolicy")
     return cls(policy, env, intrinsic=intrinsic, target_clip=clip,
