@@ -297,6 +297,10 @@ def test_demo_preset_finishes(tmp_path):
     assert int(r[-1]["step"]) >= cfg.resolve().total_steps
     assert all(x["mi_estimate"] != "" for x in r)
     assert load_run(out).predict(load_run(out).make_env().reset(seed=0)[0]).shape == (4,)
+    # what the demo is there to show: the MI reward alone taught the policy to move the cube
+    last = r[-1]
+    assert float(last["object_motion"]) > 10 * float(last["random_object_motion"])
+    assert float(last["mi_reward_mean"]) > 5 * float(last["random_mi_reward_mean"])
 
 
 def test_recorded_episodes_are_whole(tmp_path):
