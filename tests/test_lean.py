@@ -345,3 +345,43 @@ def test_a_lean_run_loads_in_a_fresh_process(tmp_path):
                          capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
     assert "success rate" in res.stdout
+
+
+def test_lean_variants_from_a_misc_run(tmp_path):
+    """misc-r / misc-p / misc-t use the MISC run's estimator frozen; misc-f starts from its
+    networks and normalisers; each trains and evaluates."""
+    from misc.train import train
+
+    src = train(tiny_config(tmp_path / "misc", engine="lean", total_steps=60, eval_every=0,
+                            checkpoint_every=0), progress=False)
+    src_agent = torch.load(ck.latest_checkpoint(src) / "agent.pt", weights_only=True)
+    for reward, extra in (("misc-r", {"estimator_from": str(src)}),
+                          ("misc-p", {"estimator_from": str(src)}),
+                          ("misc-f", {"policy_from": str(src)})):
+        cfg = tiny_config(tmp_path / reward, engine="lean", reward=reward, total_steps=40,
+                          eval_every=0, checkpoint_every=0, **extra).validate()
+        run = LeanRun(cfg, progress=False)
+        if reward == "misc-f":
+            run.copy_policy_from(src)
+            for k, v in src_agent["ddpg"]["actor"].items():
+                torch.testing.assert_close(run.agent.ddpg.actor.state_dict()[k], v)
+            assert run.agent.o_norm.count == src_agent["o_norm"]["count"]
+            assert run.agent.g_norm.count == 0      # the source saw zero goals only
+            assert run.reward_intr is None          # w_mi = 0: task reward only
+        else:
+            assert run.intrinsic.frozen and not run.train_estimator
+            before = [p.detach().clone() for p in run.intrinsic.nets.parameters()]
+        if reward == "misc-p":
+            assert run.priority is run.intrinsic and run.reward_intr is None and run.buffer.prioritised
+        if reward == "misc-r":
+            assert run.reward_intr is run.intrinsic
+        run.cycle()
+        run.cycle()
+        if reward != "misc-f":
+            for b, p in zip(before, run.intrinsic.nets.parameters()):
+                torch.testing.assert_close(p, b, rtol=0, atol=0)   # frozen: not trained
+        if reward == "misc-p":
+            assert (run.buffer.priority[:len(run.buffer)] >= 0).all()
+        run.close()
+        out = train(cfg, progress=False)
+        assert [int(x["step"]) for x in rows(out)] == [40]
