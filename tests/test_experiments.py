@@ -35,3 +35,23 @@ def test_object_motion_measures_the_pushed_object():
 def test_scripted_success_rate():
     ss = load("scripted_success")
     assert ss.success_rate("bullet_envs/FetchReach-v0", 3) == 1.0
+
+
+def test_export_run_and_reproduction_table(tmp_path, capsys):
+    """An exported MISC run serves as --estimator-from; the table reads best/final success."""
+    import tiny_goal_env  # noqa: F401
+    from misc.train import train
+    from tiny_goal_env import tiny_config
+
+    src = train(tiny_config(tmp_path / "runs" / "m-s0", engine="lean", total_steps=40,
+                            eval_every=20, checkpoint_every=0), progress=False)
+    out = load("export_run").export(src, tmp_path / "kept" / "m-s0")
+    assert sorted(p.name for p in out.rglob("*") if p.is_file()) == \
+        ["config.yaml", "estimator.pt", "eval.csv", "state.json"]
+    cfg = tiny_config(tmp_path / "r", engine="lean", reward="misc-r", estimator_from=str(out),
+                      total_steps=20, eval_every=0, checkpoint_every=0)
+    train(cfg, progress=False)   # the exported estimator loads, frozen
+    load("reproduction_table").main([str(tmp_path / "runs" / "m-s*"), "--label", "tiny MISC",
+                                     "--paper", "1.0"])
+    table = capsys.readouterr().out
+    assert "| tiny MISC | 1 | 0.00 M" in table and "| 1.0% |" in table
