@@ -120,6 +120,8 @@ def main(argv=None) -> int:
     p.add_argument("--warmup", type=int, default=2)
     p.add_argument("--write", action="store_true", help=f"write {OUT.relative_to(ROOT)}")
     p.add_argument("--out", default=None, help="write the results to this file instead")
+    p.add_argument("--note", default="", help="a sentence on the machine's state for the results "
+                                              "file (e.g. what else was running)")
     args = p.parse_args(argv)
     if args.cycles < 1 or args.warmup < 1:
         p.error("--cycles and --warmup must be >= 1")
@@ -169,6 +171,7 @@ def main(argv=None) -> int:
         f"{time.strftime('%Y-%m-%d')}"
         + (f", GPU {torch.cuda.get_device_name(0)}" if "cuda" in devices else "") + ".",
         "",
+        *([args.note, ""] if args.note else []),
         f"FetchPush, the paper's schedule: 32 envs x one 50-step episode per cycle, then 40 "
         f"gradient steps and one target update; {args.cycles} timed cycles after "
         f"{args.warmup} warm-up cycles. Time split = share of the wall time in collection / "
