@@ -487,6 +487,25 @@ def _check_resumable(stored: TrainConfig, cfg: TrainConfig, run_dir: Path) -> No
                          "use another run_dir or pass the stored config")
 
 
+def resume_point(cfg: TrainConfig, resume: bool, engine: str) -> Tuple[Optional[Path], Dict[str, Any]]:
+    """``(latest checkpoint, its state)`` of ``cfg.run_dir``, or ``(None, {})`` for a fresh
+    run. FileExistsError when there is one and ``resume`` is False; ValueError when the
+    directory holds another run (:func:`_check_resumable`) or another engine's checkpoint."""
+    run_dir = Path(cfg.run_dir)
+    ckpt = ck.latest_checkpoint(run_dir) if run_dir.is_dir() else None
+    if ckpt is None:
+        return None, {}
+    if not resume:
+        raise FileExistsError(f"run directory {run_dir} already holds checkpoint "
+                              f"{ckpt.name}; resume it or choose another run_dir")
+    _check_resumable(ck.load_config(run_dir), cfg, run_dir)
+    state = ck.read_state(ckpt)
+    if state.get("engine", "sb3") != engine:
+        raise ValueError(f"run directory {run_dir} holds a checkpoint of another engine "
+                         f"({state.get('engine', 'sb3')})")
+    return ckpt, state
+
+
 def _copy_policy(model, cfg: TrainConfig, venv) -> None:
     """MISC-f: actor, critic and normaliser statistics from ``cfg.policy_from``."""
     src = ck.load_run(cfg.policy_from, device=str(model.device))
@@ -530,14 +549,7 @@ def train(cfg: TrainConfig, resume: bool = True, progress: bool = True) -> Path:
 
         return lean_train(cfg, resume=resume, progress=progress)
     run_dir = Path(cfg.run_dir)
-    ckpt = ck.latest_checkpoint(run_dir) if run_dir.is_dir() else None
-    state: Dict[str, Any] = {}
-    if ckpt is not None:
-        if not resume:
-            raise FileExistsError(f"run directory {run_dir} already holds checkpoint "
-                                  f"{ckpt.name}; resume it or choose another run_dir")
-        _check_resumable(ck.load_config(run_dir), cfg, run_dir)
-        state = ck.read_state(ckpt)
+    ckpt, state = resume_point(cfg, resume, engine="sb3")
     run_dir.mkdir(parents=True, exist_ok=True)
     cfg.to_yaml(run_dir / ck.CONFIG_FILE)
 

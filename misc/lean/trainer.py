@@ -382,7 +382,6 @@ class LeanRun:
             self._mi_debt += s.gradient_steps * s.mi_updates_per_step
             n_mi = int(self._mi_debt + 1e-9)
             self._mi_debt -= n_mi
-        sums = {"critic_loss": 0.0, "actor_loss": 0.0, "q": 0.0}
         mi_sums: Dict[str, float] = {}
         closs = aloss = qmean = None
         steps = s.gradient_steps
@@ -571,9 +570,6 @@ class LeanRun:
             if k not in ("step", "episodes") and isinstance(v, float) and math.isfinite(v):
                 w.add_scalar(f"eval/{k}", v, self.step)
 
-    def rate_fields(self) -> Dict[str, float]:
-        return dict(self.timers)
-
     def close(self) -> None:
         self.envs.close()
         if self._eval_envs is not None:
@@ -594,9 +590,6 @@ class _Saver:
 
     def save_replay_buffer(self, path) -> None:
         self.run.buffer.save(path)
-
-    def replay_nbytes(self) -> int:
-        return self.run.buffer.nbytes
 
 
 def _device(cfg: TrainConfig) -> str:
@@ -621,20 +614,10 @@ def check_supported(cfg: TrainConfig) -> None:
 def train(cfg: TrainConfig, resume: bool = True, progress: bool = True) -> Path:
     """Train ``cfg`` (resolved, ``engine: lean``) into its run directory; see the module
     docstring. Returns the run directory."""
-    from misc.train import EvalCSV, _check_resumable
+    from misc.train import EvalCSV, resume_point
 
     run_dir = Path(cfg.run_dir)
-    ckpt = ck.latest_checkpoint(run_dir) if run_dir.is_dir() else None
-    state: Dict[str, Any] = {}
-    if ckpt is not None:
-        if not resume:
-            raise FileExistsError(f"run directory {run_dir} already holds checkpoint "
-                                  f"{ckpt.name}; resume it or choose another run_dir")
-        _check_resumable(ck.load_config(run_dir), cfg, run_dir)
-        state = ck.read_state(ckpt)
-        if state.get("engine") != "lean":
-            raise ValueError(f"run directory {run_dir} holds a checkpoint of another engine "
-                             f"({state.get('engine', 'sb3')})")
+    ckpt, state = resume_point(cfg, resume, engine="lean")
     check_supported(cfg)
     run_dir.mkdir(parents=True, exist_ok=True)
     cfg.to_yaml(run_dir / ck.CONFIG_FILE)
