@@ -8,19 +8,28 @@ Layout of a run directory (see :func:`misc.train.train`)::
       tb/                         TensorBoard logs
       checkpoints/
         step_0000005000/          one directory per checkpoint (name = env steps)
-          model.zip               the SB3 model (policy, critic, optimisers)
+          model.zip               the SB3 model (policy, critic, optimisers); lean: agent.pt
           estimator.pt            the intrinsic reward's state (if the run has one)
-          vecnormalize.pkl        the observation normaliser (if any)
-          replay_buffer.pkl       off-policy replay buffer (optional)
-          state.json              step count, episodes, timing, file list; written last
+          normalizer.json         the observation normaliser's statistics (SB3, if any)
+          replay_buffer.npz       the filled part of the replay buffer (optional)
+          state.json              step count, counters, timing, file list; written last
 
 A checkpoint is written to a hidden temporary directory and moved into place with
 ``os.replace``, so a killed run leaves either a whole checkpoint or none; only
-directories with a readable ``state.json`` count.
+directories with a readable ``state.json`` count (:mod:`misc.rundir` cleans up what a
+killed save leaves behind).
+
+Loading is as safe as opening a data file: weights are read with
+``torch.load(weights_only=True)`` (the SB3 zip's parameter files only; its pickled
+``data`` entry is never read: the model is rebuilt from ``config.yaml``), the normaliser
+and run state are JSON, the replay buffer an ``.npz`` read with ``allow_pickle=False``,
+and classes are named from registries (algorithm from the config, intrinsic reward from
+:mod:`misc.rewards.registry`), never imported from a path in a file. Checkpoints of older
+versions hold pickles (``vecnormalize.pkl``, ``replay_buffer.pkl``): they are read only
+with ``trust_pickles=True`` (``--trust-pickles``), for files from a source you trust.
 """
 from __future__ import annotations
 
-import importlib
 import json
 import os
 import pickle
@@ -38,10 +47,24 @@ EVAL_FILE = "eval.csv"
 STATE_FILE = "state.json"
 MODEL_FILE = "model.zip"
 ESTIMATOR_FILE = "estimator.pt"
-NORMALIZER_FILE = "vecnormalize.pkl"
-REPLAY_FILE = "replay_buffer.pkl"
-FORMAT = "misc-checkpoint-v1"
+NORMALIZER_FILE = "normalizer.json"
+REPLAY_FILE = "replay_buffer.npz"
+FORMAT = "misc-checkpoint-v2"
+#: state.json formats this version reads (v1: SB3 files pickled, see the module docstring)
+READ_FORMATS = ("misc-checkpoint-v1", FORMAT)
+NORMALIZER_FORMAT = "misc-normalizer-v1"
 PREFIX = "step_"
+
+
+class UnsafeFileError(ValueError):
+    """A file that could only be read by unpickling it (code execution), without
+    ``trust_pickles``."""
+
+
+def _refuse_pickle(path: Path, what: str) -> None:
+    raise UnsafeFileError(f"{path} is a pickled {what} (written by an older version); reading "
+                          "it can run code stored in it: pass --trust-pickles "
+                          "(trust_pickles=True) only if you trust where the run came from")
 
 
 def checkpoint_name(step: int) -> str:
@@ -53,27 +76,30 @@ def class_path(obj_or_cls) -> str:
     return f"{cls.__module__}:{cls.__qualname__}"
 
 
-def import_path(path: str):
-    """``"package.module:Name"`` -> the object."""
-    if not isinstance(path, str) or ":" not in path:
-        raise ValueError(f"expected 'module:Name', got {path!r}")
-    mod, name = path.split(":", 1)
-    obj = importlib.import_module(mod)
-    for part in name.split("."):
-        obj = getattr(obj, part)
-    return obj
-
 
 # -------------------------------------------------------------------------- saving
 def save_intrinsic(intrinsic, path: Path) -> None:
     """Write an intrinsic reward's state. Rewards with their own atomic ``save`` (MISCReward)
-    use it; others are stored as ``{"class", "state"}`` with torch.save."""
+    use it; others are stored as ``{"class": registry name, "state"}`` with torch.save."""
     if hasattr(intrinsic, "save") and callable(intrinsic.save):
         intrinsic.save(path)
         return
     import torch
 
-    torch.save({"class": class_path(intrinsic), "state": intrinsic.state_dict()}, path)
+    from misc.rewards.registry import name_of
+
+    torch.save({"class": name_of(intrinsic), "state": intrinsic.state_dict()}, path)
+
+
+def _intrinsic_name(intrinsic) -> Optional[str]:
+    if intrinsic is None:
+        return None
+    from misc.rewards.registry import name_of
+
+    try:
+        return name_of(intrinsic)
+    except ValueError:
+        return class_path(intrinsic)  # informative only; never imported
 
 
 def save_checkpoint(run_dir: Union[str, Path], step: int, model, *, intrinsic=None,
@@ -100,19 +126,19 @@ def save_checkpoint(run_dir: Union[str, Path], step: int, model, *, intrinsic=No
         save_intrinsic(intrinsic, tmp / ESTIMATOR_FILE)
         files["estimator"] = ESTIMATOR_FILE
     if normalizer is not None:
-        normalizer.save(str(tmp / NORMALIZER_FILE))
+        save_normalizer(normalizer, tmp / NORMALIZER_FILE)
         files["normalizer"] = NORMALIZER_FILE
     rb = getattr(model, "replay_buffer", None)
     skipped = None
     if save_replay_buffer and rb is not None:
-        size = buffer_nbytes(rb)
+        size = filled_nbytes(rb)
         if replay_max_bytes is None or size <= replay_max_bytes:
             model.save_replay_buffer(tmp / replay_file)
             files["replay_buffer"] = replay_file
         else:
             skipped = size
     state = {"format": FORMAT, "step": int(step), "model_class": class_path(model),
-             "intrinsic_class": class_path(intrinsic) if intrinsic is not None else None,
+             "intrinsic_class": _intrinsic_name(intrinsic),
              "files": files, "saved_at": time.time(),
              "replay_buffer_skipped_bytes": skipped}
     state.update(extra or {})
@@ -134,8 +160,19 @@ def save_checkpoint(run_dir: Union[str, Path], step: int, model, *, intrinsic=No
     return final
 
 
+def filled_nbytes(buffer) -> int:
+    """Bytes of the filled part of a replay buffer's arrays (what its checkpoint writes)."""
+    if hasattr(buffer, "filled_nbytes"):
+        return int(buffer.filled_nbytes())
+    size = getattr(buffer, "buffer_size", None)
+    total = buffer_nbytes(buffer)
+    if size and not getattr(buffer, "full", True):
+        total = int(total * getattr(buffer, "pos", size) / size)
+    return total
+
+
 def buffer_nbytes(buffer) -> int:
-    """Bytes of the numpy arrays a replay buffer holds (what pickling it writes)."""
+    """Bytes of the numpy arrays a replay buffer holds (allocated, filled or not)."""
     total = 0
     for v in vars(buffer).values():
         if isinstance(v, np.ndarray):
@@ -206,7 +243,7 @@ def read_state(ckpt: Path) -> Dict[str, Any]:
         state = json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise ValueError(f"corrupt checkpoint state file {path}: {e}") from None
-    if not isinstance(state, dict) or state.get("format") != FORMAT:
+    if not isinstance(state, dict) or state.get("format") not in READ_FORMATS:
         raise ValueError(f"{path} is not a checkpoint state file (format {FORMAT!r})")
     return state
 
@@ -236,31 +273,55 @@ def load_config(run_dir: Union[str, Path]):
         raise ValueError(f"corrupt run config {path}: {e}") from None
 
 
-def load_intrinsic(path: Path, cls_path: Optional[str], layout, action_dim: Optional[int],
-                   template=None, device: str = "cpu"):
-    """Load an estimator file. With ``template`` (an intrinsic reward already built for
-    this run) the saved state is loaded into it (sizes checked by its load_state_dict);
-    otherwise the class named by ``cls_path`` is rebuilt (MISCReward.load binds the saved
-    objective to ``layout``; ValueError if it does not fit)."""
+def _torch_load(path: Path, what: str, trust_pickles: bool = False):
+    """``torch.load(weights_only=True)``; with ``trust_pickles`` a file that needs full
+    unpickling is read too. ValueError for a corrupt file, UnsafeFileError for one that
+    needs unpickling without ``trust_pickles``."""
     import torch
+
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as e:
+        if not trust_pickles:
+            if "weights_only" in str(e) or "Unsupported global" in str(e):
+                _refuse_pickle(path, what)
+            raise ValueError(f"corrupt {what} file {path} ({type(e).__name__}: "
+                             f"{' '.join(str(e).split())[:200]})") from None
+    except Exception as e:
+        raise ValueError(f"corrupt {what} file {path} ({type(e).__name__}: "
+                         f"{' '.join(str(e).split())[:200]})") from None
+    try:
+        return torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as e:
+        raise ValueError(f"corrupt {what} file {path} ({type(e).__name__}: {e})") from None
+
+
+def load_intrinsic(path: Path, cls_name: Optional[str], layout, action_dim: Optional[int],
+                   template=None, device: str = "cpu", trust_pickles: bool = False):
+    """Load an estimator file (``torch.load(weights_only=True)``). With ``template`` (an
+    intrinsic reward already built for this run) the saved state is loaded into it (sizes
+    checked by its load_state_dict); otherwise the class named by the file (generic
+    ``{"class", "state"}`` files) or by ``cls_name`` is looked up in the registry
+    (:mod:`misc.rewards.registry`; default MISCReward) and rebuilt; MISCReward.load binds
+    the saved objective to ``layout`` (ValueError if it does not fit)."""
+    from misc.rewards.registry import get_reward_class
 
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"estimator file not found: {path}")
-    try:
-        raw = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as e:
-        raise ValueError(f"corrupt estimator file {path} ({type(e).__name__}: {e})") from None
+    raw = _torch_load(path, "estimator", trust_pickles)
     generic = isinstance(raw, dict) and "class" in raw and "state" in raw
     state = raw["state"] if generic else raw
     if template is not None:
         try:
             template.load_state_dict(state)
-        except (ValueError, KeyError, RuntimeError) as e:
+        except (ValueError, KeyError, RuntimeError, TypeError) as e:
             raise ValueError(f"estimator {path} does not fit this run: {e}") from None
         return template
-    cls = import_path(raw["class"] if generic else (cls_path or
-                                                    "misc.rewards.misc_reward:MISCReward"))
+    try:
+        cls = get_reward_class(raw["class"] if generic else (cls_name or "misc"))
+    except ValueError as e:
+        raise ValueError(f"estimator {path}: {e}") from None
     if generic:
         est = cls.__new__(cls)
         try:
@@ -275,14 +336,107 @@ def load_intrinsic(path: Path, cls_path: Optional[str], layout, action_dim: Opti
     return cls.load(path, layout, action_dim, device=device)
 
 
-def load_normalizer(path: Path, venv=None):
-    """A VecNormalize from ``path``; with ``venv`` it wraps it (training), without it is a
-    bare normaliser for ``normalize_obs`` (inference, ``training=False``)."""
+# ------------------------------------------------------------------------ normaliser
+def _rms_to_json(rms) -> Dict[str, Any]:
+    return {"mean": np.asarray(rms.mean, np.float64).tolist(),
+            "var": np.asarray(rms.var, np.float64).tolist(), "count": float(rms.count)}
+
+
+def _rms_from_json(d, path: Path):
+    from stable_baselines3.common.running_mean_std import RunningMeanStd
+
+    try:
+        mean = np.asarray(d["mean"], dtype=np.float64)
+        var = np.asarray(d["var"], dtype=np.float64)
+        count = float(d["count"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise ValueError(f"corrupt normaliser file {path} (statistics: {e})") from None
+    if mean.shape != var.shape or not (np.all(np.isfinite(mean)) and np.all(np.isfinite(var))
+                                       and np.all(var >= 0) and count > 0):
+        raise ValueError(f"corrupt normaliser file {path} (statistics out of range)")
+    rms = RunningMeanStd(shape=mean.shape)
+    rms.mean, rms.var, rms.count = mean, var, count
+    return rms
+
+
+def save_normalizer(norm, path: Path) -> Path:
+    """A VecNormalize's statistics and settings as JSON (float64 values round-trip)."""
+    obs_rms = norm.obs_rms
+    data = {"format": NORMALIZER_FORMAT, "class": type(norm).__name__,
+            "norm_obs": bool(norm.norm_obs), "norm_reward": bool(norm.norm_reward),
+            "clip_obs": float(norm.clip_obs), "clip_reward": float(norm.clip_reward),
+            "gamma": float(norm.gamma), "epsilon": float(norm.epsilon),
+            "std_floor": getattr(norm, "std_floor", None),
+            "norm_obs_keys": list(norm.norm_obs_keys) if getattr(norm, "norm_obs_keys", None)
+            else None,
+            "obs_rms": ({k: _rms_to_json(v) for k, v in obs_rms.items()}
+                        if isinstance(obs_rms, dict) else _rms_to_json(obs_rms)),
+            "ret_rms": _rms_to_json(norm.ret_rms)}
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data))
+    os.replace(tmp, path)
+    return path
+
+
+def load_normalizer(path: Path, venv=None, trust_pickles: bool = False):
+    """The observation normaliser of ``path`` (``normalizer.json``; an old
+    ``vecnormalize.pkl`` only with ``trust_pickles``). With ``venv`` it wraps it (training,
+    a FlooredVecNormalize when the file says so); without, a bare normaliser for
+    ``normalize_obs`` (inference, ``training=False``)."""
     from stable_baselines3.common.vec_env import VecNormalize
 
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"normaliser file not found: {path}")
+    if path.suffix == ".pkl":
+        return _load_pickled_normalizer(path, venv, trust_pickles)
+    try:
+        data = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ValueError(f"corrupt normaliser file {path} ({e})") from None
+    if not isinstance(data, dict) or data.get("format") != NORMALIZER_FORMAT:
+        raise ValueError(f"{path} is not a normaliser file (format {NORMALIZER_FORMAT!r})")
+    from misc.sb3.wrappers import FlooredVecNormalize
+
+    obs = data.get("obs_rms")
+    if isinstance(obs, dict) and "mean" not in obs:
+        obs_rms = {str(k): _rms_from_json(v, path) for k, v in obs.items()}
+    else:
+        obs_rms = _rms_from_json(obs, path)
+    ret_rms = _rms_from_json(data.get("ret_rms"), path)
+    floor = data.get("std_floor")
+    cls = FlooredVecNormalize if floor is not None else VecNormalize
+    try:
+        settings = dict(norm_obs=bool(data["norm_obs"]), norm_reward=bool(data["norm_reward"]),
+                        clip_obs=float(data["clip_obs"]), clip_reward=float(data["clip_reward"]),
+                        gamma=float(data["gamma"]), epsilon=float(data["epsilon"]),
+                        norm_obs_keys=data.get("norm_obs_keys"))
+    except (KeyError, TypeError, ValueError) as e:
+        raise ValueError(f"corrupt normaliser file {path} (settings: {e})") from None
+    if floor is not None:
+        settings["std_floor"] = float(floor)
+    if venv is not None:
+        norm = cls(venv, training=True, **settings)
+        if isinstance(norm.obs_rms, dict) != isinstance(obs_rms, dict) or (
+                isinstance(obs_rms, dict) and set(norm.obs_rms) != set(obs_rms)):
+            raise ValueError(f"normaliser {path} does not fit this env's observations")
+        norm.obs_rms, norm.ret_rms = obs_rms, ret_rms
+        return norm
+    norm = cls.__new__(cls)  # a bare normaliser: statistics and settings, no env
+    for k, v in settings.items():
+        setattr(norm, k, v)
+    norm.obs_rms, norm.ret_rms = obs_rms, ret_rms
+    norm.venv, norm.class_attributes, norm.returns = None, {}, None
+    norm.training = False
+    return norm
+
+
+def _load_pickled_normalizer(path: Path, venv, trust_pickles: bool):
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    if not trust_pickles:
+        _refuse_pickle(path, "normaliser")
     try:
         if venv is not None:
             return VecNormalize.load(str(path), venv)
@@ -292,30 +446,70 @@ def load_normalizer(path: Path, venv=None):
         raise ValueError(f"corrupt normaliser file {path} ({type(e).__name__}: {e})") from None
     if not isinstance(norm, VecNormalize):
         raise ValueError(f"{path} does not hold a VecNormalize")
-    # what VecNormalize.__getstate__ dropped, so that the bare normaliser can be saved again
     norm.venv, norm.class_attributes, norm.returns = None, {}, None
     norm.training = False
     return norm
 
 
-def load_model(ckpt: Path, state: Dict[str, Any], env=None, device: str = "auto", **kwargs):
+# ----------------------------------------------------------------------------- model
+#: model counters kept in state.json (an SB3 zip's counters sit in its pickled data)
+MODEL_COUNTERS = ("_n_updates", "_episode_num", "_mi_update_debt")
+
+
+def model_counters(model) -> Dict[str, Any]:
+    return {k: getattr(model, k) for k in MODEL_COUNTERS
+            if isinstance(getattr(model, k, None), (int, float))}
+
+
+def load_model(ckpt: Path, state: Dict[str, Any], cfg, venv, intrinsic=None,
+               device: str = "auto", tensorboard_log: Optional[str] = None):
+    """The SB3 model of checkpoint ``ckpt``, safely: a fresh model is built from ``cfg`` on
+    ``venv`` (:func:`misc.sb3.build.build_model`), then its parameters and optimiser
+    states are read from the zip's ``.pth`` entries with ``torch.load(weights_only=True)``
+    and its counters from state.json. The zip's pickled ``data`` entry is never read."""
+    import zipfile
+
     path = _file(ckpt, state, "model")
     if path is None:
         raise ValueError(f"checkpoint {ckpt} names no model file")
-    try:
-        cls = import_path(state["model_class"])
-    except (ImportError, AttributeError, ValueError) as e:
-        raise ValueError(f"checkpoint {ckpt}: cannot import model class "
-                         f"{state.get('model_class')!r}: {e}") from None
-    import zipfile
-
     if not zipfile.is_zipfile(path):
         raise ValueError(f"corrupt model file {path} (not a zip archive)")
+    from stable_baselines3.common.save_util import load_from_zip_file
+    from stable_baselines3.common.utils import get_device
+
+    from misc.sb3.build import build_model
+
+    kw_cfg = cfg
+    if device != "auto":
+        import copy
+
+        kw_cfg = copy.deepcopy(cfg)
+        kw_cfg.device = device
+    model = build_model(kw_cfg, venv, intrinsic, tensorboard_log=tensorboard_log)
     try:
-        return cls.load(str(path), env=env, device=device, **kwargs)
-    except (zipfile.BadZipFile, EOFError, pickle.UnpicklingError, KeyError, RuntimeError,
-            OSError) as e:
+        _, params, variables = load_from_zip_file(str(path), load_data=False,
+                                                  device=get_device(model.device),
+                                                  print_system_info=False)
+    except pickle.UnpicklingError as e:
+        raise ValueError(f"model file {path} holds objects other than weights; refused "
+                         f"({' '.join(str(e).split())[:160]})") from None
+    except (zipfile.BadZipFile, EOFError, KeyError, RuntimeError, OSError, ValueError) as e:
         raise ValueError(f"corrupt model file {path} ({type(e).__name__}: {e})") from None
+    try:
+        model.set_parameters(params, exact_match=True, device=model.device)
+        for name, value in (variables or {}).items():
+            target = model
+            for part in name.split("."):
+                target = getattr(target, part)
+            target.data = value.data.to(target.device)
+    except (ValueError, KeyError, RuntimeError, AttributeError) as e:
+        raise ValueError(f"model file {path} does not fit the model of {cfg.algo} on "
+                         f"{cfg.env_id} ({type(e).__name__}: {e})") from None
+    model.num_timesteps = int(state["step"])
+    for k, v in (state.get("counters") or {}).items():
+        if k in MODEL_COUNTERS and isinstance(v, (int, float)):
+            setattr(model, k, type(getattr(model, k, v))(v))
+    return model
 
 
 @dataclass
@@ -354,11 +548,13 @@ class LoadedRun:
 
 
 def load_run(run_dir: Union[str, Path], which: Union[str, int] = "latest",
-             device: str = "cpu") -> LoadedRun:
-    """Load config, model, intrinsic reward and normaliser of a run's checkpoint.
+             device: str = "cpu", trust_pickles: bool = False) -> LoadedRun:
+    """Load config, model, intrinsic reward and normaliser of a run's checkpoint, without
+    unpickling anything (see the module docstring; ``trust_pickles`` admits the pickled
+    files of older versions).
 
     Raises FileNotFoundError (missing run dir, config, checkpoint or checkpoint file)
-    or ValueError (a corrupt file, an estimator that does not fit the env's layout)."""
+    or ValueError (a corrupt or unsafe file, an estimator that does not fit the env)."""
     run_dir = Path(run_dir)
     cfg = load_config(run_dir)
     ckpt = find_checkpoint(run_dir, which)
@@ -366,38 +562,35 @@ def load_run(run_dir: Union[str, Path], which: Union[str, int] = "latest",
     intrinsic = None
     epath = _file(ckpt, state, "estimator")
     if state.get("engine") == "lean":
-        return _load_lean_run(run_dir, ckpt, state, cfg, epath, device)
+        return _load_lean_run(run_dir, ckpt, state, cfg, epath, device, trust_pickles)
     if epath is not None:
         from misc.train import probe_env
 
         layout, _, action_dim = probe_env(cfg)
         intrinsic = load_intrinsic(epath, state.get("intrinsic_class"), layout, action_dim,
-                                   template=_template_for(cfg, layout, action_dim))
+                                   template=_template_for(cfg, layout, action_dim),
+                                   trust_pickles=trust_pickles)
         intrinsic.freeze()
-    env = None
-    if cfg.her:  # SB3 needs an env to rebuild a HerReplayBuffer
-        from stable_baselines3.common.vec_env import DummyVecEnv
-
-        from misc.train import make_env
-
-        env = DummyVecEnv([lambda: make_env(cfg)])
-    from misc.sb3.build import model_intrinsics
-
-    reward_intr, priority = model_intrinsics(cfg, intrinsic)
-    kwargs = {"intrinsic": reward_intr}
-    if cfg.algo != "ppo":
-        kwargs["priority_reward"] = priority
-    model = load_model(ckpt, state, env=env, device=device, **kwargs)
     normalizer = None
     npath = _file(ckpt, state, "normalizer")
     if npath is not None:
-        normalizer = load_normalizer(npath)
+        normalizer = load_normalizer(npath, trust_pickles=trust_pickles)
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from misc.train import make_env
+
+    venv = DummyVecEnv([lambda: make_env(cfg, monitor=False)])  # the spaces (and HER's env)
+    try:
+        model = load_model(ckpt, state, cfg, venv, intrinsic, device=device)
+    finally:
+        if not cfg.her:
+            venv.close()
     return LoadedRun(run_dir=run_dir, checkpoint=ckpt, state=state, config=cfg, model=model,
                      intrinsic=intrinsic, normalizer=normalizer)
 
 
 def _load_lean_run(run_dir: Path, ckpt: Path, state: Dict[str, Any], cfg, epath,
-                   device: str) -> LoadedRun:
+                   device: str, trust_pickles: bool = False) -> LoadedRun:
     """A lean-engine run: the policy object normalises its own inputs."""
     from misc.lean.trainer import EnvSpec, load_policy
 
@@ -405,7 +598,8 @@ def _load_lean_run(run_dir: Path, ckpt: Path, state: Dict[str, Any], cfg, epath,
     if epath is not None:
         spec = EnvSpec(cfg.env_id)
         intrinsic = load_intrinsic(epath, state.get("intrinsic_class"), spec.layout, spec.act_dim,
-                                   template=_template_for(cfg, spec.layout, spec.act_dim))
+                                   template=_template_for(cfg, spec.layout, spec.act_dim),
+                                   trust_pickles=trust_pickles)
         intrinsic.freeze()
     policy = load_policy(cfg, _file(ckpt, state, "model"), device=device)
     return LoadedRun(run_dir=run_dir, checkpoint=ckpt, state=state, config=cfg, model=policy,
@@ -415,7 +609,9 @@ def _load_lean_run(run_dir: Path, ckpt: Path, state: Dict[str, Any], cfg, epath,
 def _template_for(cfg, layout, action_dim):
     """A fresh intrinsic reward built from the config when it is not a MISCReward file
     format (custom ``mi["cls"]``), else None (MISCReward.load rebuilds it)."""
-    if "cls" not in (cfg.mi or {}):
+    from misc.rewards.registry import canonical_name
+
+    if (cfg.mi or {}).get("cls") is None or canonical_name(cfg.mi["cls"]) == "misc":
         return None
     from misc.train import make_intrinsic_from_config
 
@@ -423,4 +619,5 @@ def _template_for(cfg, layout, action_dim):
 
 
 __all__ = ["LoadedRun", "load_run", "save_checkpoint", "find_checkpoint", "latest_checkpoint",
-           "list_checkpoints", "read_state", "load_intrinsic", "load_normalizer", "load_model"]
+           "list_checkpoints", "read_state", "load_intrinsic", "load_normalizer", "load_model",
+           "save_normalizer", "UnsafeFileError"]

@@ -33,6 +33,7 @@ from __future__ import annotations
 import csv
 import math
 import os
+import sys
 import time
 import warnings
 from collections import deque
@@ -167,12 +168,19 @@ def _device(cfg: TrainConfig) -> str:
 
 def make_intrinsic_from_config(cfg: TrainConfig, layout, action_dim) -> IntrinsicReward:
     """A fresh intrinsic reward from ``cfg.mi``: MISCReward(objective, **mi) by default;
-    ``mi["cls"] = "module:Class"`` builds ``Class(**rest)`` instead (e.g. ConstantReward)."""
+    ``mi["cls"] = NAME`` builds the registered class ``NAME`` (:mod:`misc.rewards.registry`,
+    e.g. ``constant``) from the remaining keys instead."""
+    from misc.rewards.registry import canonical_name, get_reward_class
+
     mi = dict(cfg.mi or {})
-    cls_path = mi.pop("cls", None)
-    if cls_path is not None:
-        cls = ck.import_path(cls_path)
-        return cls(**mi)
+    cls_name = mi.pop("cls", None)
+    if cls_name is not None and canonical_name(cls_name) != "misc":
+        cls = get_reward_class(cls_name)
+        try:
+            return cls(**mi)
+        except TypeError as e:
+            raise ValueError(f"mi settings {sorted(mi)} do not fit intrinsic reward "
+                             f"{canonical_name(cls_name)!r}: {e}") from None
     from misc.objective import Objective
     from misc.rewards.misc_reward import MISCReward
 
@@ -212,13 +220,18 @@ def load_run_estimator(run_dir, cfg: TrainConfig, layout, action_dim) -> Intrins
     device = wanted.pop("device", None)
     device = _device(cfg) if device in (None, "auto") else device
     chunk_size = wanted.pop("chunk_size", None)
-    if wanted.get("cls", src_mi.get("cls")) != src_mi.get("cls"):
+    from misc.rewards.registry import canonical_name
+
+    def cls_of(mi):
+        return canonical_name(mi["cls"]) if mi.get("cls") is not None else "misc"
+
+    if "cls" in wanted and cls_of(wanted) != cls_of(src_mi):
         raise ValueError(f"mi.cls of this run is {wanted.get('cls')!r} but the estimator of "
                          f"{run_dir} is {src_mi.get('cls', state.get('intrinsic_class'))!r}; "
                          "a frozen estimator keeps its class: remove cls from mi or match it")
     wanted.pop("cls", None)
     template = None
-    if "cls" in src_mi:
+    if cls_of(src_mi) != "misc":
         template = make_intrinsic_from_config(src_cfg, layout, action_dim)
     try:
         est = ck.load_intrinsic(path, state.get("intrinsic_class"), layout, action_dim,
@@ -406,7 +419,7 @@ class RunCallback(BaseCallback):
             run.evaluate(step)
         if run.cfg.checkpoint_every and step - run.last_ckpt >= run.cfg.checkpoint_every:
             run.checkpoint(step)
-        return True
+        return not (run.stop is not None and run.stop.requested)
 
 
 # ----------------------------------------------------------------------------- run
@@ -423,8 +436,8 @@ class _Run:
         self.last_ckpt = int(state.get("step", 0))
         self.elapsed0 = float(state.get("wall_time", 0.0))
         self.t0 = time.time()
-        self.eval_csv = EvalCSV(self.run_dir / ck.EVAL_FILE,
-                                keep_upto=int(state["step"]) if state else None)
+        self.eval_csv = EvalCSV(self.run_dir / ck.EVAL_FILE, keep_upto=eval_rows_kept(state))
+        self.stop = None  # a misc.rundir.GracefulStop while training
         self.eval_env = make_env(cfg, monitor=False)
         self.bar = None  # a misc.progress.Progress while training with progress
 
@@ -465,7 +478,8 @@ class _Run:
     def checkpoint(self, step: int) -> Path:
         extra = {"episodes": self.recorder.count, "last_eval_step": self.last_eval,
                  "wall_time": self.wall_time(), "env_id": self.cfg.env_id,
-                 "algo": self.cfg.algo, "reward": self.cfg.reward}
+                 "algo": self.cfg.algo, "reward": self.cfg.reward,
+                 "counters": ck.model_counters(self.model)}
         path = ck.save_checkpoint(self.run_dir, step, self.model, intrinsic=self.intrinsic,
                                   normalizer=self.normalizer(),
                                   save_replay_buffer=self.cfg.save_replay_buffer,
@@ -489,21 +503,63 @@ def _check_resumable(stored: TrainConfig, cfg: TrainConfig, run_dir: Path) -> No
 
 def resume_point(cfg: TrainConfig, resume: bool, engine: str) -> Tuple[Optional[Path], Dict[str, Any]]:
     """``(latest checkpoint, its state)`` of ``cfg.run_dir``, or ``(None, {})`` for a fresh
-    run. FileExistsError when there is one and ``resume`` is False; ValueError when the
+    run. RunDirError when there is one and ``resume`` is False; ValueError when the
     directory holds another run (:func:`_check_resumable`) or another engine's checkpoint."""
+    from misc.rundir import RunDirError
+
     run_dir = Path(cfg.run_dir)
     ckpt = ck.latest_checkpoint(run_dir) if run_dir.is_dir() else None
     if ckpt is None:
         return None, {}
     if not resume:
-        raise FileExistsError(f"run directory {run_dir} already holds checkpoint "
-                              f"{ckpt.name}; resume it or choose another run_dir")
+        raise RunDirError(f"run directory {run_dir} already holds checkpoint "
+                          f"{ckpt.name}; resume it or choose another run_dir")
     _check_resumable(ck.load_config(run_dir), cfg, run_dir)
     state = ck.read_state(ckpt)
     if state.get("engine", "sb3") != engine:
         raise ValueError(f"run directory {run_dir} holds a checkpoint of another engine "
                          f"({state.get('engine', 'sb3')})")
     return ckpt, state
+
+
+def start_run(cfg: TrainConfig, resume: bool, restart: bool, engine: str):
+    """Open ``cfg.run_dir`` for training (:func:`misc.rundir.open_run_dir`: lock, clean-up,
+    refuse-rather-than-wipe) and find the resume point. Returns ``(handle, ckpt, state)``;
+    the caller closes the handle (``abandon()`` when its set-up fails)."""
+    from misc.rundir import open_run_dir
+
+    handle = open_run_dir(cfg.run_dir, restart=restart)
+    try:
+        ckpt, state = resume_point(cfg, resume, engine)
+    except BaseException:
+        handle.abandon() if handle.created else handle.close()
+        raise
+    return handle, ckpt, state
+
+
+def eval_rows_kept(state: Dict[str, Any]) -> Optional[int]:
+    """The last eval.csv step a resume keeps: the checkpoint's last evaluation (rows written
+    after the checkpoint are redone), None for a fresh run."""
+    if not state:
+        return None
+    return int(state.get("last_eval_step", state.get("step", 0)))
+
+
+def sb3_logger(run_dir: Path, purge_step: Optional[int]):
+    """An SB3 logger writing TensorBoard events to ``run_dir/tb/sb3``. On a resume
+    (``purge_step``), events at or after the checkpoint's step that the interrupted run had
+    already written are hidden, so curves have no duplicate points."""
+    from stable_baselines3.common.logger import Logger, TensorBoardOutputFormat
+
+    folder = str(Path(run_dir) / "tb" / "sb3")
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:  # tensorboard missing: logs are optional
+        return Logger(folder=folder, output_formats=[])
+    fmt = TensorBoardOutputFormat.__new__(TensorBoardOutputFormat)
+    fmt.writer = SummaryWriter(log_dir=folder, purge_step=purge_step)
+    fmt._is_closed = False
+    return Logger(folder=folder, output_formats=[fmt])
 
 
 def _copy_policy(model, cfg: TrainConfig, venv) -> None:
@@ -537,34 +593,46 @@ def _attach(model, intrinsic, priority) -> None:
         rb.priority_reward = priority
 
 
-def train(cfg: TrainConfig, resume: bool = True, progress: bool = True) -> Path:
+def train(cfg: TrainConfig, resume: bool = True, progress: bool = True, restart: bool = False,
+          trust_pickles: bool = False) -> Path:
     """Train the run of ``cfg``; returns its run directory (see the module docstring).
 
     ``resume``: continue from the latest checkpoint when the run directory holds one
-    (with ``resume=False`` such a directory is a FileExistsError)."""
+    (with ``resume=False`` such a directory is an error). ``restart``: delete the results
+    of a run directory first and start from step 0 (needed for a directory with results
+    but no checkpoint). ``trust_pickles``: admit the pickled files of checkpoints written
+    by older versions (:mod:`misc.checkpoint`). A SIGTERM or SIGINT stops the run after the
+    current step with a checkpoint (exit 143 / 130, via SystemExit)."""
     cfg = cfg.validate()
     set_torch_threads(cfg.torch_threads)
     if cfg.engine == "lean":
         from misc.lean.trainer import train as lean_train
 
-        return lean_train(cfg, resume=resume, progress=progress)
+        return lean_train(cfg, resume=resume, progress=progress, restart=restart)
+    handle, ckpt, state = start_run(cfg, resume, restart, engine="sb3")
     run_dir = Path(cfg.run_dir)
-    ckpt, state = resume_point(cfg, resume, engine="sb3")
-    run_dir.mkdir(parents=True, exist_ok=True)
-    cfg.to_yaml(run_dir / ck.CONFIG_FILE)
+    venv = None
+    try:
+        set_random_seed(cfg.seed + int(state.get("step", 0)))
+        layout, obs_key, action_dim = probe_env(cfg)
+        intrinsic = make_intrinsic(cfg, layout, action_dim)
+        venv = make_vec_env(cfg)
+        if ckpt is None:
+            venv = normalize(venv, cfg)
+            model = build_model(cfg, venv, intrinsic)
+            if cfg.reward == "misc-f":
+                _copy_policy(model, cfg, venv)
+        else:
+            model, venv = _restore(cfg, ckpt, state, venv, intrinsic, trust_pickles)
+        model.set_logger(sb3_logger(run_dir, int(state["step"]) + 1 if state else None))
+        cfg.to_yaml(run_dir / ck.CONFIG_FILE)
+    except BaseException:
+        if venv is not None:
+            venv.close()
+        handle.abandon() if ckpt is None else handle.close()
+        raise
+    from misc.rundir import GracefulStop
 
-    set_random_seed(cfg.seed + int(state.get("step", 0)))
-    layout, obs_key, action_dim = probe_env(cfg)
-    intrinsic = make_intrinsic(cfg, layout, action_dim)
-    venv = make_vec_env(cfg)
-    tb = str(run_dir / "tb")
-    if ckpt is None:
-        venv = normalize(venv, cfg)
-        model = build_model(cfg, venv, intrinsic, tensorboard_log=tb)
-        if cfg.reward == "misc-f":
-            _copy_policy(model, cfg, venv)
-    else:
-        model, venv = _restore(cfg, ckpt, state, venv, intrinsic, tb)
     run = _Run(cfg, run_dir, model, venv, intrinsic, obs_key, state)
     if progress:
         from misc.progress import Progress
@@ -573,49 +641,61 @@ def train(cfg: TrainConfig, resume: bool = True, progress: bool = True) -> Path:
                            label=f"{cfg.reward} {cfg.env_id}")
     remaining = cfg.total_steps - model.num_timesteps
     try:
-        if remaining > 0:
-            model.learn(total_timesteps=remaining, callback=RunCallback(run),
-                        progress_bar=False, reset_num_timesteps=ckpt is None,
-                        tb_log_name="run")
-        step = model.num_timesteps
-        if run.last_eval != step or run.eval_csv.rows == 0:
-            run.evaluate(step)
-        run.checkpoint(step)
-    except KeyboardInterrupt:
-        run.checkpoint(model.num_timesteps)
-        raise
+        with GracefulStop() as stop:
+            run.stop = stop
+            try:
+                if remaining > 0:
+                    model.learn(total_timesteps=remaining, callback=RunCallback(run),
+                                progress_bar=False, reset_num_timesteps=ckpt is None)
+                step = model.num_timesteps
+                if stop.requested:
+                    path = run.checkpoint(step)
+                    print(f"stopped at step {step:,}: checkpoint {path}; run the same "
+                          "command to resume", file=sys.stderr)
+                    raise SystemExit(stop.exit_code)
+                if run.last_eval != step or run.eval_csv.rows == 0:
+                    run.evaluate(step)
+                    model.logger.dump(step)
+                run.checkpoint(step)
+            except KeyboardInterrupt:
+                path = run.checkpoint(model.num_timesteps)
+                print(f"interrupted at step {model.num_timesteps:,}: checkpoint {path}",
+                      file=sys.stderr)
+                raise
     finally:
         if run.bar is not None:
             run.bar.close()
         run.close()
         venv.close()
+        handle.close()
     return run_dir
 
 
-def _restore(cfg, ckpt, state, venv, intrinsic, tb):
+def _restore(cfg, ckpt, state, venv, intrinsic, trust_pickles: bool = False):
     """Model, normaliser, estimator state and replay buffer from checkpoint ``ckpt``."""
     npath = ck._file(ckpt, state, "normalizer")
     if npath is not None:
-        venv = ck.load_normalizer(npath, venv)
+        venv = ck.load_normalizer(npath, venv, trust_pickles=trust_pickles)
         venv.training, venv.norm_reward = True, False
     epath = ck._file(ckpt, state, "estimator")
     if intrinsic is not None and epath is not None:
         frozen = getattr(intrinsic, "frozen", False)
-        ck.load_intrinsic(epath, state.get("intrinsic_class"), None, None, template=intrinsic)
+        ck.load_intrinsic(epath, state.get("intrinsic_class"), None, None, template=intrinsic,
+                          trust_pickles=trust_pickles)
         intrinsic.frozen = frozen
-    reward_intr, priority = model_intrinsics(cfg, intrinsic)
-    kwargs: Dict[str, Any] = {"intrinsic": reward_intr}
-    if cfg.algo != "ppo":
-        kwargs["priority_reward"] = priority
-    model = ck.load_model(ckpt, state, env=venv, device=_device(cfg), tensorboard_log=tb,
-                          **kwargs)
+    model = ck.load_model(ckpt, state, cfg, venv, intrinsic, device=_device(cfg))
     rpath = ck._file(ckpt, state, "replay_buffer")
     if rpath is not None and getattr(model, "replay_buffer", None) is not None:
+        if rpath.suffix == ".pkl" and not trust_pickles:
+            ck._refuse_pickle(rpath, "replay buffer")
         try:
             model.load_replay_buffer(rpath)
+        except (ValueError, FileNotFoundError):
+            raise
         except Exception as e:
             raise ValueError(f"corrupt replay buffer file {rpath} ({type(e).__name__}: {e})") \
                 from None
+    reward_intr, priority = model_intrinsics(cfg, intrinsic)
     _attach(model, reward_intr, priority)
     # start from fresh episodes (the saved last observation belongs to the killed envs)
     venv.seed(cfg.seed + int(state["step"]))

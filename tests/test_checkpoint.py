@@ -90,7 +90,7 @@ def test_missing_things_are_file_not_found(copy, tmp_path):
 @pytest.mark.parametrize("name, needle", [
     (ck.MODEL_FILE, "corrupt model file .*model.zip"),
     (ck.ESTIMATOR_FILE, "estimator.pt"),
-    (ck.NORMALIZER_FILE, "corrupt normaliser file .*vecnormalize.pkl"),
+    (ck.NORMALIZER_FILE, "corrupt normaliser file .*normalizer.json"),
     (ck.STATE_FILE, "corrupt checkpoint state file .*state.json"),
 ])
 def test_corrupt_files_are_value_errors_naming_the_file(copy, name, needle):

@@ -264,18 +264,27 @@ class _DictEnv(gym.Env):
         return self.reset()[0], 0.0, False, False, {}
 
 
-def test_floored_normalizer_pickles_and_loads(tmp_path):
+def test_floored_normalizer_saves_and_loads(tmp_path):
     from misc import checkpoint as ck
 
     v = FlooredVecNormalize(venv(), norm_reward=False, clip_obs=5.0, std_floor=0.02)
     v.reset()
     for _ in range(7):
         v.step(np.zeros((1, 2), np.float32))
-    path = tmp_path / "norm.pkl"
-    v.save(str(path))
     obs = np.array([[0.1, -0.2, 0.3, 0.0]])
-    for loaded in (VecNormalize.load(str(path), venv()), ck.load_normalizer(path, venv()),
-                   ck.load_normalizer(path), pickle.loads(pickle.dumps(v))):
+    # the JSON format of checkpoints (no pickle)
+    path = ck.save_normalizer(v, tmp_path / "normalizer.json")
+    for loaded in (ck.load_normalizer(path, venv()), ck.load_normalizer(path)):
+        assert type(loaded) is FlooredVecNormalize and loaded.std_floor == 0.02
+        np.testing.assert_array_equal(loaded.normalize_obs(obs), v.normalize_obs(obs))
+        np.testing.assert_array_equal(loaded.obs_rms.var, v.obs_rms.var)
+    # SB3's pickle (older checkpoints): read only when trusted
+    pkl = tmp_path / "norm.pkl"
+    v.save(str(pkl))
+    with pytest.raises(ck.UnsafeFileError, match="trust-pickles"):
+        ck.load_normalizer(pkl)
+    for loaded in (VecNormalize.load(str(pkl), venv()), ck.load_normalizer(pkl, venv(), trust_pickles=True),
+                   ck.load_normalizer(pkl, trust_pickles=True), pickle.loads(pickle.dumps(v))):
         assert type(loaded) is FlooredVecNormalize and loaded.std_floor == 0.02
         np.testing.assert_array_equal(loaded.normalize_obs(obs), v.normalize_obs(obs))
 

@@ -86,7 +86,7 @@ def test_task_baselines(tmp_path, algo, her):
 def test_resume_refuses_another_run_or_overwrite(tmp_path):
     cfg = tiny_config(tmp_path / "run", total_steps=100)
     train(cfg, progress=False)
-    with pytest.raises(FileExistsError, match="resume"):
+    with pytest.raises(ValueError, match="resume"):
         train(cfg, resume=False, progress=False)
     with pytest.raises(ValueError, match="seed"):
         train(cfg.replace(seed=5), progress=False)

@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import math
 import os
-import signal
 import sys
 import time
 from pathlib import Path
@@ -287,10 +286,6 @@ def reward_stats(intrinsic, traj: np.ndarray, acts: np.ndarray) -> Dict[str, flo
 
 
 # ------------------------------------------------------------------------------ the run
-class _Stop(Exception):
-    """Raised by the SIGTERM handler: checkpoint and stop."""
-
-
 class LeanRun:
     """State and steps of one lean run (see the module docstring)."""
 
@@ -555,7 +550,9 @@ class LeanRun:
         if self._tb is None:
             try:
                 from torch.utils.tensorboard import SummaryWriter
-                self._tb = SummaryWriter(str(Path(self.cfg.run_dir) / "tb" / "lean"))
+                # a resumed run hides the events the interrupted one wrote after its checkpoint
+                self._tb = SummaryWriter(str(Path(self.cfg.run_dir) / "tb" / "lean"),
+                                         purge_step=self.last_ckpt + 1 if self.last_ckpt else None)
             except Exception:  # tensorboard missing or broken: logs are optional
                 self._tb = False
         return self._tb or None
@@ -611,59 +608,64 @@ def check_supported(cfg: TrainConfig) -> None:
 
 
 # ------------------------------------------------------------------------------ train
-def train(cfg: TrainConfig, resume: bool = True, progress: bool = True) -> Path:
+def train(cfg: TrainConfig, resume: bool = True, progress: bool = True,
+          restart: bool = False) -> Path:
     """Train ``cfg`` (resolved, ``engine: lean``) into its run directory; see the module
-    docstring. Returns the run directory."""
-    from misc.train import EvalCSV, resume_point
+    docstring. Returns the run directory. A SIGTERM or SIGINT stops it after the current
+    cycle with a checkpoint (SystemExit 143 / 130)."""
+    from misc.rundir import GracefulStop
+    from misc.train import EvalCSV, eval_rows_kept, start_run
 
-    run_dir = Path(cfg.run_dir)
-    ckpt, state = resume_point(cfg, resume, engine="lean")
     check_supported(cfg)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    cfg.to_yaml(run_dir / ck.CONFIG_FILE)
-    torch.manual_seed(cfg.seed + int(state.get("step", 0)))
-    np.random.seed((cfg.seed + int(state.get("step", 0))) % 2 ** 32)
-
-    run = LeanRun(cfg, progress)
-    if ckpt is not None:
-        run.restore(ckpt, state)
-    elif cfg.reward == "misc-f":
-        run.copy_policy_from(cfg.policy_from)
-    eval_csv = EvalCSV(run_dir / ck.EVAL_FILE, keep_upto=run.step if state else None)
-    bar = _progress(cfg.total_steps, run.step, progress, f"{cfg.reward} {cfg.env_id}")
-
-    def on_term(signum, frame):
-        raise _Stop(signum)
-
-    old = None
+    handle, ckpt, state = start_run(cfg, resume, restart, engine="lean")
+    run_dir = Path(cfg.run_dir)
+    run = None
     try:
-        old = signal.signal(signal.SIGTERM, on_term)
-    except ValueError:  # not the main thread
-        pass
-    try:
-        while run.step < cfg.total_steps:
-            run.cycle()
-            if cfg.eval_every and run.step - run.last_eval >= cfg.eval_every:
-                _eval_row(run, eval_csv, bar)
-            if cfg.checkpoint_every and run.step - run.last_ckpt >= cfg.checkpoint_every:
-                run.checkpoint()
-            if bar is not None:
-                bar.update(run.step)
-        if run.last_eval != run.step or eval_csv.rows == 0:
-            _eval_row(run, eval_csv, bar)
-        run.checkpoint()
-    except (KeyboardInterrupt, _Stop) as e:
-        path = run.checkpoint()
-        print(f"interrupted at step {run.step}: checkpoint {path}", file=sys.stderr)
-        if isinstance(e, _Stop):
-            raise SystemExit(128 + signal.SIGTERM) from None
+        torch.manual_seed(cfg.seed + int(state.get("step", 0)))
+        np.random.seed((cfg.seed + int(state.get("step", 0))) % 2 ** 32)
+        run = LeanRun(cfg, progress)
+        if ckpt is not None:
+            run.restore(ckpt, state)
+        elif cfg.reward == "misc-f":
+            run.copy_policy_from(cfg.policy_from)
+        cfg.to_yaml(run_dir / ck.CONFIG_FILE)
+    except BaseException:
+        if run is not None:
+            run.close()
+        handle.abandon() if ckpt is None else handle.close()
         raise
+    eval_csv = EvalCSV(run_dir / ck.EVAL_FILE, keep_upto=eval_rows_kept(state))
+    bar = _progress(cfg.total_steps, run.step, progress, f"{cfg.reward} {cfg.env_id}")
+    try:
+        with GracefulStop() as stop:
+            try:
+                while run.step < cfg.total_steps and not stop.requested:
+                    run.cycle()
+                    if cfg.eval_every and run.step - run.last_eval >= cfg.eval_every:
+                        _eval_row(run, eval_csv, bar)
+                    if cfg.checkpoint_every and run.step - run.last_ckpt >= cfg.checkpoint_every:
+                        run.checkpoint()
+                    if bar is not None:
+                        bar.update(run.step)
+                if stop.requested:
+                    path = run.checkpoint()
+                    print(f"stopped at step {run.step:,}: checkpoint {path}; run the same "
+                          "command to resume", file=sys.stderr)
+                    raise SystemExit(stop.exit_code)
+                if run.last_eval != run.step or eval_csv.rows == 0:
+                    _eval_row(run, eval_csv, bar)
+                run.checkpoint()
+            except KeyboardInterrupt:
+                # a second Ctrl-C, or one outside the main thread's handler: the state of
+                # the interrupted cycle is not saved; the last checkpoint is kept
+                print(f"interrupted at step {run.step:,}; resume starts from the last "
+                      "checkpoint", file=sys.stderr)
+                raise
     finally:
-        if old is not None:
-            signal.signal(signal.SIGTERM, old)
         if bar is not None:
             bar.close()
         run.close()
+        handle.close()
     return run_dir
 
 

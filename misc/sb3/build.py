@@ -41,6 +41,8 @@ def build_model(cfg, venv, intrinsic: Optional[IntrinsicReward],
     """
     kw = copy.deepcopy(dict(cfg.algo_kwargs))
     kw.setdefault("device", _device(cfg))
+    if isinstance(kw.get("train_freq"), list):  # a tuple, after a YAML round trip
+        kw["train_freq"] = tuple(kw["train_freq"])
     reward_intrinsic, priority = model_intrinsics(cfg, intrinsic)
     if cfg.algo == "ppo":
         from misc.sb3.onpolicy import make_ppo_model

@@ -164,9 +164,27 @@ class _MISCMixin:
         if self.replay_buffer is not None and hasattr(self.replay_buffer, "set_intrinsic"):
             self.replay_buffer.set_intrinsic(intrinsic)
 
+    def save_replay_buffer(self, path) -> None:
+        """``.npz`` paths: the filled part of the buffer's arrays, no pickle
+        (:mod:`misc.sb3.buffer_io`); other paths: SB3's pickle."""
+        if str(path).endswith(".npz"):
+            from misc.sb3.buffer_io import save_buffer
+
+            save_buffer(self.replay_buffer, path)
+            return
+        super().save_replay_buffer(path)
+
     def load_replay_buffer(self, path, truncate_last_traj: bool = True) -> None:
-        """SB3's loader, then re-attach the estimators (a pickled buffer holds none)."""
-        super().load_replay_buffer(path, truncate_last_traj)
+        """``.npz``: fill this model's own buffer (:mod:`misc.sb3.buffer_io`, no pickle);
+        else SB3's pickle loader. Then re-attach the estimators (a saved buffer holds none)."""
+        if str(path).endswith(".npz"):
+            from misc.sb3.buffer_io import load_buffer
+
+            load_buffer(self.replay_buffer, path)
+            if truncate_last_traj and isinstance(self.replay_buffer, HerReplayBuffer):
+                self.replay_buffer.truncate_last_trajectory()
+        else:
+            super().load_replay_buffer(path, truncate_last_traj)
         rb = self.replay_buffer
         if truncate_last_traj and hasattr(rb, "discard_unfinished_episodes") and not isinstance(rb, HerReplayBuffer):
             rb.discard_unfinished_episodes()  # the env is reset when learning resumes

@@ -1,0 +1,278 @@
+"""Opening a run directory for training: one writer at a time, leftovers of killed saves
+cleaned up, results never wiped silently, graceful stops on SIGTERM / SIGINT.
+
+Both engines' trainers go through :func:`open_run_dir` and :class:`GracefulStop`:
+
+* **one writer**: an exclusive OS lock (``fcntl.flock``) on ``run_dir/.lock``, held for
+  the whole run. A second trainer on the same directory gets :class:`RunDirLocked`
+  (a ValueError: the command line exits 2) naming the process that holds it. The lock
+  goes away with the process, however it ends (``kill -9`` included).
+* **leftovers**: a save killed half-way leaves ``checkpoints/.tmp-*`` (an incomplete
+  checkpoint: removed) or ``checkpoints/.old-*`` (a complete checkpoint moved aside while
+  its replacement was renamed in: moved back when the replacement is missing, else
+  removed).
+* **refuse rather than wipe**: a directory with results (``eval.csv`` rows, TensorBoard
+  logs) but no checkpoint to resume from is an error unless ``restart=True``, which
+  deletes those results and starts again from step 0.
+* **a failed start leaves nothing**: :func:`open_run_dir` returns a handle whose
+  :meth:`RunDirHandle.abandon` removes a directory this start created (used when the
+  set-up fails before training begins).
+* :class:`GracefulStop`: the first SIGTERM or SIGINT sets a flag that the training loop
+  checks between steps; the loop then writes a checkpoint and the trainer exits with
+  143 (SIGTERM) or 130 (SIGINT). A second SIGINT raises KeyboardInterrupt at once.
+"""
+from __future__ import annotations
+
+import csv
+import errno
+import os
+import shutil
+import signal
+import sys
+from pathlib import Path
+from typing import Optional
+
+from misc import checkpoint as ck
+
+LOCK_FILE = ".lock"
+
+
+class RunDirError(ValueError):
+    """A run directory that cannot be used as asked (the command line exits 2)."""
+
+
+class RunDirLocked(RunDirError):
+    """Another process is training into this run directory."""
+
+
+# ------------------------------------------------------------------------------ lock
+class RunLock:
+    """An exclusive, non-blocking ``flock`` on ``run_dir/.lock``; the file holds the pid of
+    the holder (for the error message of the next one)."""
+
+    def __init__(self, run_dir: Path):
+        self.path = Path(run_dir) / LOCK_FILE
+        self._fd: Optional[int] = None
+
+    def acquire(self) -> "RunLock":
+        import fcntl
+
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as e:
+            os.close(fd)
+            if e.errno not in (errno.EAGAIN, errno.EACCES, errno.EWOULDBLOCK):
+                raise
+            holder = _read_pid(self.path)
+            who = f"process {holder}" if holder else "another process"
+            raise RunDirLocked(f"run directory {self.path.parent} is in use by {who} "
+                               f"(lock {self.path}); wait for it to finish, stop it, or "
+                               "choose another run_dir") from None
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        os.fsync(fd)
+        self._fd = fd
+        return self
+
+    def release(self) -> None:
+        if self._fd is None:
+            return
+        import fcntl
+
+        try:
+            os.ftruncate(self._fd, 0)
+            fcntl.flock(self._fd, fcntl.LOCK_UN)
+        finally:
+            os.close(self._fd)
+            self._fd = None
+
+    @property
+    def held(self) -> bool:
+        return self._fd is not None
+
+
+def _read_pid(path: Path) -> Optional[int]:
+    try:
+        text = path.read_text().strip()
+        return int(text) if text else None
+    except (OSError, ValueError):
+        return None
+
+
+# -------------------------------------------------------------------------- leftovers
+def clean_leftovers(run_dir: Path) -> list:
+    """Remove incomplete saves in ``checkpoints/`` and restore checkpoints that a killed
+    save had moved aside. Returns what it did, one string per action."""
+    root = Path(run_dir) / ck.CKPT_DIR
+    done = []
+    if not root.is_dir():
+        return done
+    for d in sorted(root.iterdir()):
+        if not d.is_dir():
+            continue
+        if d.name.startswith(".old-"):
+            name = d.name[len(".old-"):].rsplit("-", 1)[0]
+            final = root / name
+            if not (final / ck.STATE_FILE).is_file() and (d / ck.STATE_FILE).is_file():
+                if final.exists():
+                    shutil.rmtree(final)
+                os.replace(d, final)
+                done.append(f"restored {final.name} (a save was killed while replacing it)")
+            else:
+                shutil.rmtree(d, ignore_errors=True)
+                done.append(f"removed {d.name}")
+        elif d.name.startswith(".tmp-"):
+            shutil.rmtree(d, ignore_errors=True)
+            done.append(f"removed incomplete save {d.name}")
+    tmp_csv = Path(run_dir) / (ck.EVAL_FILE + ".tmp")
+    if tmp_csv.is_file():
+        tmp_csv.unlink()
+    return done
+
+
+def _has_results(run_dir: Path) -> Optional[str]:
+    """What results ``run_dir`` holds without a checkpoint (None when it holds none)."""
+    found = []
+    eval_path = run_dir / ck.EVAL_FILE
+    if eval_path.is_file():
+        try:
+            with open(eval_path, newline="") as f:
+                rows = sum(1 for _ in csv.DictReader(f))
+        except (OSError, UnicodeDecodeError, csv.Error):
+            rows = 1
+        if rows:
+            found.append(f"{rows} evaluation rows in {ck.EVAL_FILE}")
+    tb = run_dir / "tb"
+    if tb.is_dir() and any(p.is_file() for p in tb.rglob("*")):
+        found.append("TensorBoard logs in tb/")
+    return " and ".join(found) or None
+
+
+def _wipe_results(run_dir: Path) -> None:
+    for name in (ck.EVAL_FILE, ck.EVAL_FILE + ".tmp"):
+        p = run_dir / name
+        if p.is_file():
+            p.unlink()
+    for name in ("tb", ck.CKPT_DIR):
+        p = run_dir / name
+        if p.is_dir():
+            shutil.rmtree(p)
+
+
+# ---------------------------------------------------------------------------- opening
+class RunDirHandle:
+    """A run directory opened for training (locked). ``close()`` releases the lock;
+    ``abandon()`` also removes the directory when this start created it."""
+
+    def __init__(self, run_dir: Path, lock: RunLock, created: bool):
+        self.run_dir, self.lock, self.created = run_dir, lock, created
+
+    def close(self) -> None:
+        self.lock.release()
+
+    def abandon(self) -> None:
+        """The set-up failed before training started: leave the disk as it was."""
+        self.lock.release()
+        if self.created:
+            shutil.rmtree(self.run_dir, ignore_errors=True)
+
+    def __enter__(self) -> "RunDirHandle":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def check_run_dir_path(run_dir: Path) -> None:
+    """RunDirError for a path that cannot be a run directory (a file, or under one)."""
+    p = Path(run_dir)
+    if p.exists() and not p.is_dir():
+        raise RunDirError(f"run_dir {p} is a file, not a directory")
+    for parent in p.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise RunDirError(f"run_dir {p}: {parent} is a file, not a directory")
+            if not os.access(parent, os.W_OK | os.X_OK) and not p.exists():
+                raise RunDirError(f"run_dir {p}: cannot create it, {parent} is not writable")
+            break
+
+
+def open_run_dir(run_dir, restart: bool = False) -> RunDirHandle:
+    """Create (if needed) and lock ``run_dir``, clean leftovers of killed saves, and refuse
+    a directory with results but no checkpoint unless ``restart`` (which deletes them).
+    A directory with a checkpoint is left as it is: resuming is the caller's decision."""
+    run_dir = Path(run_dir)
+    check_run_dir_path(run_dir)
+    created = not run_dir.exists()
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise RunDirError(f"run_dir {run_dir}: cannot create it ({e.strerror or e})") from None
+    try:
+        lock = RunLock(run_dir).acquire()
+    except PermissionError as e:
+        raise RunDirError(f"run_dir {run_dir}: cannot write to it ({e.strerror or e})") from None
+    handle = RunDirHandle(run_dir, lock, created)
+    try:
+        for line in clean_leftovers(run_dir):
+            print(f"{run_dir}: {line}", file=sys.stderr)
+        if restart:
+            _wipe_results(run_dir)
+        elif ck.latest_checkpoint(run_dir) is None:
+            results = _has_results(run_dir)
+            if results:
+                raise RunDirError(
+                    f"run directory {run_dir} holds {results} but no checkpoint to resume "
+                    "from (were the checkpoints deleted?); pass --restart (restart: true) to "
+                    "delete its results and start again from step 0, or choose another run_dir")
+    except BaseException:
+        handle.close()
+        raise
+    return handle
+
+
+# ------------------------------------------------------------------------------ signals
+class GracefulStop:
+    """Within ``with GracefulStop() as stop:`` the first SIGTERM or SIGINT sets
+    ``stop.signum`` instead of killing the process; the training loop polls ``stop.requested``
+    between steps. A second SIGINT raises KeyboardInterrupt. Outside the main thread it
+    installs nothing (``requested`` stays False)."""
+
+    def __init__(self):
+        self.signum: Optional[int] = None
+        self._old = {}
+
+    @property
+    def requested(self) -> bool:
+        return self.signum is not None
+
+    @property
+    def exit_code(self) -> int:
+        return 128 + int(self.signum or 0)
+
+    def _handler(self, signum, frame) -> None:
+        if self.signum is not None and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        if self.signum is None:
+            self.signum = signum
+            name = signal.Signals(signum).name
+            print(f"\n{name} received: stopping after this step and saving a checkpoint "
+                  "(Ctrl-C again to stop at once, without one)", file=sys.stderr, flush=True)
+
+    def __enter__(self) -> "GracefulStop":
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            try:
+                self._old[sig] = signal.signal(sig, self._handler)
+            except ValueError:  # not the main thread
+                pass
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        self._old = {}
+
+
+__all__ = ["open_run_dir", "RunDirHandle", "RunDirError", "RunDirLocked", "RunLock",
+           "clean_leftovers", "check_run_dir_path", "GracefulStop"]
