@@ -465,6 +465,7 @@ class _Run:
         for k in ("success_rate", "mean_task_reward", "mi_estimate", "mi_reward_mean"):
             if not (isinstance(row[k], float) and math.isnan(row[k])):
                 logger.record(f"eval/{k}", row[k])
+        logger.dump(int(step))  # at the evaluation's step (SB3 dumps at its own intervals)
         self.last_eval = int(step)
         if self.bar is not None:
             text = (f"eval step {int(step):,}: success {row['success_rate']:.3f}, "
@@ -655,7 +656,6 @@ def train(cfg: TrainConfig, resume: bool = True, progress: bool = True, restart:
                     raise SystemExit(stop.exit_code)
                 if run.last_eval != step or run.eval_csv.rows == 0:
                     run.evaluate(step)
-                    model.logger.dump(step)
                 run.checkpoint(step)
             except KeyboardInterrupt:
                 path = run.checkpoint(model.num_timesteps)

@@ -84,6 +84,9 @@ def load_buffer(buffer, path) -> None:
         except (KeyError, ValueError, OSError, EOFError) as e:
             if isinstance(e, ValueError) and "replay buffer file" in str(e):
                 raise
+            if "allow_pickle" in str(e):
+                raise ValueError(f"replay buffer file {path} holds pickled objects; "
+                                 "refused") from None
             raise ValueError(f"corrupt replay buffer file {path} ({type(e).__name__}: {e})") from None
     if size != int(buffer.buffer_size):
         raise ValueError(f"replay buffer {path} holds a buffer of size {size:,}; this run's has "
