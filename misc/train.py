@@ -18,7 +18,9 @@ Read top to bottom, :func:`train` does:
    callback that records recent training episodes, evaluates every ``eval_every`` env
    steps (a row of ``eval.csv``) and checkpoints every ``checkpoint_every`` env steps
    (atomically, :func:`misc.checkpoint.save_checkpoint`);
-6. a final evaluation and checkpoint. Ctrl-C saves a checkpoint before re-raising.
+6. a final evaluation and checkpoint. The run directory is locked for the whole run and
+   opened by :func:`misc.rundir.open_run_dir`; SIGTERM or Ctrl-C stops training after the
+   current step with a checkpoint (:class:`misc.rundir.GracefulStop`, exit 143 / 130).
 
 Resuming after a kill continues the step count and keeps ``eval.csv`` (rows after the
 checkpoint's step are dropped, they will be redone). What a resume loses: the episodes
