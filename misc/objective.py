@@ -31,6 +31,35 @@ ACTION = "action"
 
 Index = Union[slice, np.ndarray]
 
+#: objectives that make sense where their names exist (the default objectives of the env
+#: families); error messages suggest the first one that fits the layout at hand
+EXAMPLE_SPECS = ("grip_pos:object_pos", "robot_pos:ball_pos+blue_ball_pos", "robot_pos:ball_pos")
+
+
+def _spec_names(spec: str) -> List[str]:
+    return [n for side in spec.split(":") for g in side.split("+") for n in g.split(",")]
+
+
+def example_spec(layout: ObsLayout) -> Optional[str]:
+    """The first of :data:`EXAMPLE_SPECS` whose names all exist in ``layout`` (None if none
+    does: e.g. FetchReach, which has no object, or the wheel states of PlayGroundImage)."""
+    for spec in EXAMPLE_SPECS:
+        if all(n in layout for n in _spec_names(spec)):
+            return spec
+    return None
+
+
+def names_hint(layout: ObsLayout) -> str:
+    """What an objective for ``layout`` may name, for error messages: its state names,
+    ``action`` (controllable side only) and an example when one of :data:`EXAMPLE_SPECS`
+    fits. Never suggests a name the layout does not have."""
+    text = (f"valid state names for this layout: {', '.join(layout.names)}, and "
+            f"{ACTION!r} (controllable side only)")
+    example = example_spec(layout)
+    if example is not None:
+        text += f"; e.g. {example!r}"
+    return text
+
 
 def _make_index(layout: ObsLayout, names: Sequence[str]) -> Tuple[Index, int]:
     """Indices of the concatenation of ``names`` in ``layout``: a slice when contiguous."""
@@ -82,7 +111,6 @@ class Objective:
         self.controllable = tuple(controllable)
         self.goals = tuple(tuple(g) for g in goals)
         self.action_dim = None if action_dim is None else int(action_dim)
-        valid = list(layout.names) + [ACTION]
 
         def check(names, side):
             if not names:
@@ -94,8 +122,7 @@ class Objective:
                         f"(left of ':'), found it in a goal state")
                 if n not in layout and n != ACTION:
                     raise ValueError(
-                        f"objective: unknown state name {n!r}; valid names for this "
-                        f"layout: {', '.join(valid)}")
+                        f"objective: unknown state name {n!r}; {names_hint(layout)}")
             if len(set(names)) != len(names):
                 raise ValueError(f"objective: repeated name in {side} state {list(names)}")
 
@@ -138,29 +165,33 @@ class Objective:
             ValueError: malformed spec (no/more than one ``:``, empty side or name) or an
                 unknown name (the message lists the valid names for ``layout``).
         """
+        hint = names_hint(layout)
         if not isinstance(spec, str):
-            raise ValueError(f"objective spec must be a string, got {type(spec).__name__}")
+            raise ValueError(f"objective spec must be a string 'controllable:goal', got "
+                             f"{type(spec).__name__} {spec!r}; {hint}")
         text = spec.replace(" ", "")
         if text.count(":") != 1:
             raise ValueError(
                 f"objective spec {spec!r} must have exactly one ':' separating the "
-                f"controllable state from the goal states, e.g. 'grip_pos:object_pos'")
+                f"controllable state from the goal states; {hint}")
         left, right = text.split(":")
         if not left:
-            raise ValueError(f"objective spec {spec!r}: empty controllable side (left of ':')")
+            raise ValueError(f"objective spec {spec!r}: empty controllable side (left of "
+                             f"':'); {hint}")
         if not right:
-            raise ValueError(f"objective spec {spec!r}: empty goal side (right of ':')")
+            raise ValueError(f"objective spec {spec!r}: empty goal side (right of ':'); {hint}")
 
         def names(part, what):
             out = part.split(",")
             if any(not n for n in out):
-                raise ValueError(f"objective spec {spec!r}: empty name in {what} {part!r}")
+                raise ValueError(f"objective spec {spec!r}: empty name in {what} {part!r}; "
+                                 f"{hint}")
             return out
 
         controllable = names(left, "controllable state")
         goal_parts = right.split("+")
         if any(not g for g in goal_parts):
-            raise ValueError(f"objective spec {spec!r}: empty goal state between '+'")
+            raise ValueError(f"objective spec {spec!r}: empty goal state between '+'; {hint}")
         goals = [names(g, "goal state") for g in goal_parts]
         return cls(controllable, goals, layout, action_dim)
 

@@ -155,3 +155,29 @@ def test_objective_on_real_env_layout(env_id, spec, layout):
         assert c.shape == (1, 3) and [g.shape for g in gs] == [(1, 3)] * obj.n_goals
     finally:
         env.close()
+
+
+REACH = ObsLayout((("grip_pos", 3), ("gripper_state", 2), ("grip_velp", 3), ("gripper_vel", 2)))
+WHEELS = ObsLayout((("left_wheel", 3), ("right_wheel", 3)))
+
+
+@pytest.mark.parametrize("layout, example", [
+    (FETCH, "grip_pos:object_pos"), (TWO_BALLS, "robot_pos:ball_pos+blue_ball_pos"),
+    (PLAYGROUND, "robot_pos:ball_pos"), (REACH, None), (WHEELS, None),
+])
+def test_errors_suggest_only_names_of_the_layout(layout, example):
+    """A malformed spec or an unknown name gets the layout's own names (and an example
+    only where one fits: FetchReach has no object_pos, the image env only wheels)."""
+    from misc.objective import example_spec
+
+    assert example_spec(layout) == example
+    for spec in ("nope", "nope:nope"):
+        with pytest.raises(ValueError) as e:
+            Objective.parse(spec, layout)
+        msg = str(e.value)
+        for name in layout.names:
+            assert name in msg
+        hint = msg.split("valid state names for this layout:")[1]
+        named = {w.strip(" ',;.") for w in hint.replace(":", " ").replace("+", " ").split()}
+        known = set(FETCH.names) | set(TWO_BALLS.names) | set(PLAYGROUND.names)
+        assert (named & known) <= set(layout.names)
