@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Dict, Optional, Union
@@ -45,6 +46,8 @@ ENGINES = ("lean", "sb3")
 #: default objective per env family (first match on the env id wins)
 DEFAULT_OBJECTIVES = (
     ("bullet_envs/FetchReach", None),  # Reach has no object: no default MI objective
+    # the image env's flat states are only its wheels (no robot or ball position)
+    ("bullet_envs/PlayGroundImage", None),
     ("bullet_envs/Fetch", "grip_pos:object_pos"),
     ("bullet_envs/PlayGroundTwoBalls", "robot_pos:ball_pos+blue_ball_pos"),
     ("bullet_envs/PlayGround", "robot_pos:ball_pos"),
@@ -95,6 +98,195 @@ BASE_DEFAULTS: Dict[str, Any] = {
     "eval_episodes": 10,
     "checkpoint_every": 50_000,
 }
+
+
+#: the largest seed: numpy's legacy seeding takes seeds below 2**32 and a run adds its step
+#: count to the seed on resume, so seeds stay below 2**31
+SEED_MAX = 2 ** 31 - 1
+#: sanity bounds of the command line and of config files alike
+N_ENVS_MAX = 1024
+TORCH_THREADS_MAX = 256
+EVAL_EPISODES_MAX = 100_000
+#: torch devices a run may name (``auto``: cuda when available, else cpu)
+DEVICE_PATTERN = r"auto|cpu|mps|cuda(:[0-9]+)?"
+
+
+@dataclass(frozen=True)
+class FieldRule:
+    """What a TrainConfig field may hold: ``kind`` is ``int``, ``float`` (ints accepted,
+    finite only), ``bool``, ``str``, ``path`` (a str, or an os.PathLike from Python code),
+    ``choice`` (one of ``choices``) or ``mapping``; numbers lie in ``[lo, hi]``
+    (``lo_open``: ``lo`` itself excluded); ``optional``: None allowed (left for
+    :meth:`TrainConfig.resolve` to fill); ``pattern``: a full-match regex for a str. The
+    command line parses its flags with the same rules (misc.cli), and a YAML config file
+    is checked with them field by field, so both refuse the same values."""
+
+    kind: str
+    lo: Optional[float] = None
+    hi: Optional[float] = None
+    lo_open: bool = False
+    choices: tuple = ()
+    optional: bool = False
+    pattern: Optional[str] = None
+    pattern_doc: str = ""
+
+    def describe(self, null: bool = True) -> str:
+        """``a positive integer``, ``true or false``, ``one of ddpg, td3, sac, ppo`` ...;
+        ``null``: mention that None is allowed (for config files, not for flags)."""
+        if self.kind in ("int", "float"):
+            noun = "integer" if self.kind == "int" else "number"
+            article = "an" if self.kind == "int" else "a"
+            if self.lo == 0 and not self.lo_open:
+                text = f"a non-negative {noun}"
+            elif (self.lo == 0 and self.lo_open) or (self.kind == "int" and self.lo == 1):
+                text = f"a positive {noun}"
+            elif self.lo is not None and self.hi is not None:
+                text = (f"{article} {noun} in {'(' if self.lo_open else '['}"
+                        f"{_num(self.lo)}, {_num(self.hi)}]")
+            elif self.lo is not None:
+                text = (f"{article} {noun} {'>' if self.lo_open else '>='} "
+                        f"{_num(self.lo)}")
+            else:
+                text = f"{article} {noun}"
+            if self.hi is not None and " in " not in text:
+                text += f" <= {_num(self.hi)}"
+        elif self.kind == "bool":
+            text = "true or false"
+        elif self.kind == "choice":
+            text = f"one of {', '.join(map(str, self.choices))}"
+        elif self.kind == "mapping":
+            text = "a mapping"
+        elif self.pattern_doc:
+            text = f"one of {self.pattern_doc}"
+        elif self.kind == "path":
+            text = "a path (a non-empty string)"
+        else:
+            text = "a non-empty string"
+        return text + (" (or null)" if self.optional and null else "")
+
+    def problem(self, value) -> Optional[str]:
+        """None when ``value`` is allowed, else why not (``expected ..., got ...``)."""
+        import math
+        import numbers
+        import re
+
+        if value is None:
+            return None if self.optional else f"expected {self.describe()}, got null"
+        bad = f"expected {self.describe()}, got {value!r}"
+        if isinstance(value, str) and self.kind in ("int", "float", "bool"):
+            bad += " (a string)"
+        if self.kind == "bool":
+            return None if isinstance(value, bool) else bad
+        if self.kind in ("int", "float"):
+            number = numbers.Integral if self.kind == "int" else numbers.Real
+            if isinstance(value, bool) or not isinstance(value, number):
+                return bad
+            if self.kind == "float" and not math.isfinite(value):
+                return bad + " (not finite)"
+            if self.lo is not None and (value <= self.lo if self.lo_open else value < self.lo):
+                return bad
+            if self.hi is not None and value > self.hi:
+                return bad
+            return None
+        if self.kind == "mapping":
+            return None if isinstance(value, dict) else bad
+        if self.kind == "path" and isinstance(value, os.PathLike):
+            value = os.fspath(value)
+        if not isinstance(value, str) or not value:
+            return bad
+        if self.kind == "choice" and value not in self.choices:
+            return bad
+        if self.pattern is not None and not re.fullmatch(self.pattern, value):
+            return bad
+        return None
+
+
+def _num(x) -> str:
+    return f"{x:,}".replace(",", "_") if isinstance(x, int) and abs(x) >= 10_000 else str(x)
+
+
+def _int(lo=None, hi=None, optional=False) -> FieldRule:
+    return FieldRule("int", lo=lo, hi=hi, optional=optional)
+
+
+def _float(lo=None, hi=None, lo_open=False, optional=False) -> FieldRule:
+    return FieldRule("float", lo=lo, hi=hi, lo_open=lo_open, optional=optional)
+
+
+#: one rule per TrainConfig field (tests check that none is missing)
+FIELD_RULES: Dict[str, FieldRule] = {
+    "env_id": FieldRule("str"),
+    "algo": FieldRule("choice", choices=ALGOS),
+    "reward": FieldRule("choice", choices=REWARDS),
+    "her": FieldRule("bool"),
+    "objective": FieldRule("str", optional=True),
+    "preset": FieldRule("choice", choices=tuple(PRESETS), optional=True),
+    "seed": _int(0, SEED_MAX),
+    "total_steps": _int(1, optional=True),
+    "n_envs": _int(1, N_ENVS_MAX, optional=True),
+    "vec_env": FieldRule("choice", choices=VEC_ENVS),
+    "w_task": _float(0, optional=True),
+    "w_mi": _float(0, optional=True),
+    "zero_goals": FieldRule("bool", optional=True),
+    "estimator_from": FieldRule("path", optional=True),
+    "policy_from": FieldRule("path", optional=True),
+    "eval_every": _int(0, optional=True),           # 0: no periodic evaluation
+    "eval_episodes": _int(1, EVAL_EPISODES_MAX, optional=True),
+    "checkpoint_every": _int(0, optional=True),     # 0: no periodic checkpoint
+    "keep_checkpoints": _int(0),
+    "save_replay_buffer": FieldRule("bool"),
+    "replay_buffer_max_mb": _float(0),
+    "norm_obs": FieldRule("bool"),
+    "clip_obs": _float(0, lo_open=True),
+    "run_dir": FieldRule("path", optional=True),
+    "device": FieldRule("str", pattern=DEVICE_PATTERN, pattern_doc="auto, cpu, cuda, cuda:N, mps"),
+    "engine": FieldRule("choice", choices=ENGINES, optional=True),
+    "torch_threads": _int(0, TORCH_THREADS_MAX),
+    "mi": FieldRule("mapping"),
+    "algo_kwargs": FieldRule("mapping"),
+}
+
+
+def check_fields(values: Dict[str, Any], source: Optional[str] = None) -> None:
+    """ValueError naming the first field of ``values`` (field -> value) that breaks its
+    :data:`FIELD_RULES` rule, and ``source`` (e.g. ``config file run.yaml``) if given."""
+    where = f"{source}: " if source else ""
+    for name, value in values.items():
+        rule = FIELD_RULES.get(name)
+        why = None if rule is None else rule.problem(value)
+        if why is None:
+            continue
+        if rule.kind == "choice" and isinstance(value, str):
+            raise ValueError(f"{where}unknown {name} {value!r}; choose one of "
+                             f"{', '.join(rule.choices)}{' (or null)' if rule.optional else ''}")
+        raise ValueError(f"{where}field {name!r}: {why}")
+
+
+def read_config_file(path: Union[str, Path]) -> Dict[str, Any]:
+    """The mapping a YAML config file holds (an empty file: ``{}``). FileNotFoundError
+    when there is no such file; ValueError for a directory, an unreadable file, YAML that
+    does not parse, or a document that is not a mapping (each naming the file)."""
+    import yaml
+
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"config file {path} is a directory, not a YAML file")
+    if not path.is_file():
+        raise FileNotFoundError(f"config file not found: {path}")
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as e:
+        raise ValueError(f"config file {path}: cannot read it ({e})") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        raise ValueError(f"could not parse config file {path} (not valid YAML): {e}") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ValueError(f"config file {path} must hold a mapping of TrainConfig fields, "
+                         f"got a {type(data).__name__}")
+    return data
 
 
 def _default_objective(env_id: str) -> Optional[str]:
@@ -191,42 +383,35 @@ class TrainConfig:
         return tuple(f.name for f in dataclasses.fields(cls))
 
     @classmethod
-    def from_dict(cls, d: Dict[str, Any]) -> "TrainConfig":
-        """Build from a plain dict; unknown keys are a ValueError listing the valid ones."""
+    def from_dict(cls, d: Dict[str, Any], source: Optional[str] = None) -> "TrainConfig":
+        """Build from a plain dict. Unknown keys are a ValueError listing the valid ones, a
+        value that breaks its field's rule (:data:`FIELD_RULES`: type, range, choices) a
+        ValueError naming the field; both name ``source`` (e.g. ``config file F``) if given."""
+        where = f"{source}: " if source else ""
         if not isinstance(d, dict):
-            raise ValueError(f"a config must be a mapping, got {type(d).__name__}")
+            raise ValueError(f"{where}a config must be a mapping of TrainConfig fields, got "
+                             f"{type(d).__name__}")
         valid = cls.field_names()
-        unknown = sorted(set(d) - set(valid))
+        unknown = sorted(set(d) - set(valid), key=str)
         if unknown:
-            raise ValueError(f"unknown config key(s) {unknown}; valid keys: {', '.join(valid)}")
+            raise ValueError(f"{where}unknown config key(s) {unknown}; valid keys: "
+                             f"{', '.join(valid)}")
         d = dict(d)
         for key in ("mi", "algo_kwargs"):
             if d.get(key) is None:
                 d[key] = {}
-            elif not isinstance(d[key], dict):
-                raise ValueError(f"config key {key!r} must be a mapping, got {d[key]!r}")
+        check_fields(d, source)
         return cls(**d)
 
     @classmethod
     def from_yaml(cls, path: Union[str, Path]) -> "TrainConfig":
-        import yaml
-
-        path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"config file not found: {path}")
-        try:
-            data = yaml.safe_load(path.read_text())
-        except yaml.YAMLError as e:
-            raise ValueError(f"config file {path} is not valid YAML: {e}") from e
-        return cls.from_dict(data or {})
+        return cls.from_dict(read_config_file(path), source=f"config file {path}")
 
     def to_dict(self) -> Dict[str, Any]:
         return _to_plain(dataclasses.asdict(self))
 
     def to_yaml(self, path: Union[str, Path]) -> Path:
         """Write atomically (tmp file + os.replace)."""
-        import os
-
         import yaml
 
         path = Path(path)
@@ -241,6 +426,7 @@ class TrainConfig:
 
     # -- checks and defaults -------------------------------------------------------
     def _check_choices(self) -> None:
+        check_fields({name: getattr(self, name) for name in self.field_names()})
         if self.algo not in ALGOS:
             raise ValueError(f"unknown algo {self.algo!r}; choose one of {', '.join(ALGOS)}")
         if self.reward not in REWARDS:
@@ -253,9 +439,6 @@ class TrainConfig:
         if self.engine == "lean" and (self.algo != "ddpg" or self.her):
             raise ValueError(f"engine 'lean' trains DDPG without HER only (got algo {self.algo!r}"
                              f"{', her' if self.her else ''}); use engine 'sb3'")
-        if (not isinstance(self.torch_threads, int) or isinstance(self.torch_threads, bool)
-                or self.torch_threads < 0):
-            raise ValueError(f"torch_threads must be a non-negative integer, got {self.torch_threads!r}")
         if self.vec_env not in VEC_ENVS:
             raise ValueError(f"unknown vec_env {self.vec_env!r}; choose one of {', '.join(VEC_ENVS)}")
         import gymnasium as gym
@@ -275,11 +458,6 @@ class TrainConfig:
                              "MISC run whose estimator is loaded and frozen)")
         if self.reward == "misc-f" and not self.policy_from:
             raise ValueError("reward 'misc-f' needs policy_from (the run dir of a MISC run)")
-        for name in ("total_steps", "n_envs", "eval_every", "eval_episodes", "checkpoint_every"):
-            v = getattr(self, name)
-            if v is not None and (not isinstance(v, int) or isinstance(v, bool) or v < 0
-                                  or (v == 0 and name in ("n_envs",))):
-                raise ValueError(f"{name} must be a positive integer, got {v!r}")
 
     def resolve(self) -> "TrainConfig":
         """A copy with every ``None`` filled (preset, then defaults) and the choices checked.
@@ -318,6 +496,9 @@ class TrainConfig:
             cfg.w_mi = 1.0 if cfg.reward in ("misc", "misc-r", "misc-t") else 0.0
         if cfg.zero_goals is None:
             cfg.zero_goals = cfg.reward == "misc"
+        for name in ("run_dir", "estimator_from", "policy_from"):  # Path objects -> str
+            if isinstance(getattr(cfg, name), os.PathLike):
+                setattr(cfg, name, os.fspath(getattr(cfg, name)))
         if cfg.run_dir is None:
             short = cfg.env_id.split("/")[-1]
             cfg.run_dir = str(Path("runs") / f"{short}-{cfg.algo}-{cfg.reward}-s{cfg.seed}")
@@ -341,55 +522,100 @@ class TrainConfig:
             self.reward == "misc-f" and bool(self.w_mi))
 
     def validate(self, make_env: bool = True) -> "TrainConfig":
-        """Resolve, then (``make_env``) make one env and check the objective's state names
-        against its ``obs_layout``. Returns the resolved config; raises ValueError."""
+        """Resolve, then (``make_env``) check that the device exists on this machine, make
+        one env and check the objective's state names against its ``obs_layout``. Returns
+        the resolved config; raises ValueError (messages name the valid choices)."""
         cfg = self.resolve()
         if not make_env:
             return cfg
+        check_device_available(cfg.device)
         import gymnasium as gym
 
-        env = gym.make(cfg.env_id)
+        try:
+            env = gym.make(cfg.env_id)
+        except (gym.error.Error, ImportError) as e:
+            raise ValueError(f"cannot make env {cfg.env_id}: {e}") from e
         try:
             layout = getattr(env.unwrapped, "obs_layout", None)
             act_dim = int(env.action_space.shape[0]) if env.action_space.shape else None
             if cfg.needs_intrinsic() and "cls" not in cfg.mi:
-                if cfg.objective is None:
-                    raise ValueError(f"reward {cfg.reward!r} needs an objective for {cfg.env_id} "
-                                     "(no default for this env), e.g. 'grip_pos:object_pos'")
                 if layout is None:
-                    raise ValueError(f"env {cfg.env_id} has no obs_layout; cannot use an "
-                                     f"MI objective")
-                check_objective(cfg.objective, layout, act_dim)
+                    raise ValueError(_no_layout_message(cfg))
+                if cfg.objective is None:
+                    raise ValueError(_no_objective_message(cfg, layout))
+                try:
+                    check_objective(cfg.objective, layout, act_dim, env_id=cfg.env_id)
+                except ValueError as e:
+                    if self.objective is not None:
+                        raise
+                    # the objective is the env family's default, which the user never gave
+                    raise ValueError(
+                        f"the default objective {cfg.objective!r} of {cfg.env_id}'s env family "
+                        f"does not fit its obs layout; {_objective_request(cfg, layout)}"
+                    ) from e
         finally:
             env.close()
         return cfg
 
 
-def check_objective(spec: str, layout, action_dim: Optional[int] = None):
+def _objective_request(cfg: "TrainConfig", layout) -> str:
+    from misc.objective import names_hint
+
+    return (f"give one with --objective CONTROLLABLE:GOAL (or objective: in the config "
+            f"file); {names_hint(layout)}")
+
+
+def _no_objective_message(cfg: "TrainConfig", layout) -> str:
+    return (f"reward {cfg.reward!r} needs an objective for {cfg.env_id} (this env has no "
+            f"default objective); {_objective_request(cfg, layout)}")
+
+
+def _no_layout_message(cfg: "TrainConfig") -> str:
+    import bullet_envs
+
+    return (f"env {cfg.env_id} publishes no obs_layout (the named state slices an MI "
+            f"objective refers to), so reward {cfg.reward!r} cannot be used with it; use "
+            f"--reward task, or an env with a layout: {', '.join(bullet_envs.ALL_IDS)}")
+
+
+def check_device_available(device: str) -> None:
+    """ValueError when ``device`` (``cuda``, ``cuda:N``, ``mps``) does not exist on this
+    machine; ``auto`` and ``cpu`` always do (torch is only imported for the others)."""
+    if device in ("auto", "cpu"):
+        return
+    import torch
+
+    if device.startswith("cuda"):
+        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        index = int(device.split(":")[1]) if ":" in device else 0
+        if count == 0:
+            raise ValueError(f"device {device!r}: this machine has no CUDA device available "
+                             f"to torch {torch.__version__}; use device cpu or auto")
+        if index >= count:
+            raise ValueError(f"device {device!r}: this machine has {count} CUDA device(s) "
+                             f"(cuda:0 .. cuda:{count - 1})")
+    elif device == "mps":
+        mps = getattr(torch.backends, "mps", None)
+        if mps is None or not mps.is_available():
+            raise ValueError("device 'mps': not available on this machine; use device cpu "
+                             "or auto")
+
+
+def check_objective(spec: str, layout, action_dim: Optional[int] = None,
+                    env_id: Optional[str] = None):
     """Parse ``spec`` against ``layout``; a ValueError naming the bad state name and the
-    valid names otherwise. Uses misc.objective.Objective when it is available."""
+    valid names of ``layout`` (only those) otherwise."""
+    from misc.objective import Objective
+
     try:
-        from misc.objective import Objective
-    except ImportError:
-        Objective = None
-    if Objective is not None:
-        try:
-            return Objective.parse(spec, layout, action_dim=action_dim)
-        except (KeyError, ValueError) as e:
-            msg = e.args[0] if e.args else str(e)
-            raise ValueError(f"bad objective {spec!r}: {msg}") from None
-    # light fallback: "c1+c2:g1+g2" style names
-    if not isinstance(spec, str) or spec.count(":") != 1:
-        raise ValueError(f"bad objective {spec!r}: expected 'controllable:goal', "
-                         f"e.g. 'grip_pos:object_pos'")
-    for part in spec.replace(":", "+").split("+"):
-        name = part.strip()
-        if name == "action":
-            continue
-        if name not in layout:
-            raise ValueError(f"bad objective {spec!r}: unknown state name {name!r}; "
-                             f"valid names: action, {', '.join(layout.names)}")
-    return None
+        return Objective.parse(spec, layout, action_dim=action_dim)
+    except (KeyError, ValueError) as e:
+        msg = str(e.args[0] if e.args else e)
+        if msg.startswith("objective: "):
+            msg = msg[len("objective: "):]
+        where = f" for {env_id}" if env_id else ""
+        raise ValueError(f"bad objective {spec!r}{where}: {msg}") from None
 
 
-__all__ = ["TrainConfig", "PRESETS", "ALGOS", "REWARDS", "check_objective"]
+__all__ = ["TrainConfig", "PRESETS", "ALGOS", "REWARDS", "FIELD_RULES", "FieldRule",
+           "check_fields", "check_objective", "check_device_available", "read_config_file"]
