@@ -22,6 +22,9 @@ def evaluate(policy: Callable[[Any], np.ndarray], env, episodes: int, seed: int 
     episodes = int(episodes)
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer (episode i is reset with "
+                         f"seed + i), got {seed!r}")
     if hasattr(env, "num_envs"):
         raise TypeError("evaluate() takes a single gymnasium env, not a VecEnv")
     successes = np.zeros(episodes, dtype=np.float64)

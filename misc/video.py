@@ -22,6 +22,8 @@ import numpy as np
 from bullet_envs.video import write_mp4
 
 STRIP_HEIGHT = 64                     # pixels added under each frame by the MI strip
+MIN_FRAME_SIDE, MAX_FRAME_SIDE = 16, 4096   # allowed --width / --height (pixels)
+MAX_FPS = 1000.0                      # allowed --fps: (0, MAX_FPS]
 _BG = (24, 24, 24)                    # RGB colours of the strip
 _AXIS = (90, 90, 90)
 _CURVE = (80, 200, 120)
@@ -252,6 +254,35 @@ def _make_render_env(loaded, width: Optional[int], height: Optional[int]):
     return loaded.make_env(render_mode="rgb_array")
 
 
+def check_video_args(episodes: int = 1, seed: int = 0, width: Optional[int] = None,
+                     height: Optional[int] = None, fps: Optional[float] = None) -> None:
+    """ValueError for settings that cannot make a video: fewer than one episode, a
+    negative seed, a frame size outside [MIN_FRAME_SIDE, MAX_FRAME_SIDE] pixels (a huge
+    one aborts inside the renderer) or only one of width / height, an fps that is not
+    in (0, MAX_FPS]."""
+    import math
+
+    def is_int(x):
+        return isinstance(x, (int, np.integer)) and not isinstance(x, bool)
+
+    if not is_int(episodes) or episodes < 1:
+        raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
+    if not is_int(seed) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    if (width is None) != (height is None):
+        raise ValueError("give both --width and --height, or neither")
+    for name, side in (("width", width), ("height", height)):
+        if side is not None and (not is_int(side)
+                                 or not MIN_FRAME_SIDE <= side <= MAX_FRAME_SIDE):
+            raise ValueError(f"video {name} must be an integer in [{MIN_FRAME_SIDE}, "
+                             f"{MAX_FRAME_SIDE}] pixels, got {side!r}")
+    if fps is not None:
+        ok = (isinstance(fps, (int, float, np.number)) and not isinstance(fps, bool)
+              and math.isfinite(fps) and 0 < fps <= MAX_FPS)
+        if not ok:
+            raise ValueError(f"fps must be a number in (0, {MAX_FPS:g}], got {fps!r}")
+
+
 def video_from_run(run_dir, out=None, episodes: int = 2, seed: int = 0,
                    checkpoint: str = "latest", mi_strip: bool = True,
                    width: Optional[int] = None, height: Optional[int] = None,
@@ -262,10 +293,7 @@ def video_from_run(run_dir, out=None, episodes: int = 2, seed: int = 0,
     raises (FileNotFoundError / ValueError)."""
     from misc.checkpoint import load_run
 
-    if (width is None) != (height is None):
-        raise ValueError("give both --width and --height, or neither")
-    if width is not None and (width < 16 or height < 16):
-        raise ValueError(f"video size must be at least 16x16, got {width}x{height}")
+    check_video_args(episodes=episodes, seed=seed, width=width, height=height, fps=fps)
     run_dir = Path(run_dir)
     loaded = load_run(run_dir, which=checkpoint)
     out = Path(out) if out is not None else run_dir / "video.mp4"
