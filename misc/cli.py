@@ -5,11 +5,21 @@
 ``--help``. Heavy imports (torch, stable-baselines3, matplotlib, the envs) happen inside
 the subcommands so that ``misc --help`` is fast.
 
-Bad input that the config, trainer or loaders report as ValueError / FileNotFoundError
-(unknown env ids, algorithms, objectives or presets, a missing or corrupt checkpoint, an
-estimator whose input sizes do not fit) is printed as one line on stderr and the command
-exits with status 2. Set ``MISC_TRACEBACK=1`` in the environment to get the full
-traceback instead (for debugging: a ValueError can also be a bug).
+Every bad input is one line on stderr and exit status 2, never a traceback:
+
+* flags are parsed with range checks (numbers) by argparse, whose errors are printed as
+  one line (no usage block; ``--help`` has it). The flags that set TrainConfig fields
+  use that field's rule (:data:`misc.config.FIELD_RULES`), so ``--seed -1`` and
+  ``seed: -1`` in a ``--config`` file are refused alike;
+* what the config, trainer or loaders report as ValueError, or as a path error
+  (FileNotFoundError, NotADirectoryError, IsADirectoryError, FileExistsError,
+  PermissionError): unknown env ids, algorithms, objectives, presets or config keys, a
+  config field of the wrong type or range (naming the field and the file), a run
+  directory that is a file or cannot be created, a missing or corrupt checkpoint, an
+  estimator whose input sizes do not fit, an output path inside a file ...
+
+Set ``MISC_TRACEBACK=1`` in the environment to get the full traceback instead (for
+debugging: a ValueError can also be a bug).
 """
 from __future__ import annotations
 
@@ -20,6 +30,14 @@ from pathlib import Path
 from typing import List, Optional
 
 EXIT_BAD_INPUT = 2
+#: errors reported as bad input (one line, exit 2); anything else is a bug: a traceback
+BAD_INPUT_ERRORS = (ValueError, FileNotFoundError, NotADirectoryError, IsADirectoryError,
+                    FileExistsError, PermissionError)
+SEED_MAX = 2 ** 31 - 1          # = misc.config.SEED_MAX (not imported: --help stays light)
+EVAL_EPISODES_MAX = 100_000     # = misc.config.EVAL_EPISODES_MAX
+VIDEO_EPISODES_MAX = 1_000
+VIDEO_SIDE = (16, 4096)         # = misc.video.MIN_FRAME_SIDE, MAX_FRAME_SIDE
+VIDEO_FPS_MAX = 1000.0          # = misc.video.MAX_FPS
 
 # Maps ``misc train`` flags (argparse dest) to TrainConfig fields.
 _TRAIN_FIELDS = {
@@ -31,6 +49,14 @@ _TRAIN_FIELDS = {
     "checkpoint_every": "checkpoint_every", "zero_goals": "zero_goals",
     "engine": "engine", "torch_threads": "torch_threads",
 }
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line on stderr (exit status 2)."""
+
+    def error(self, message: str):
+        message = " ".join(str(message).split())
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
 
 
 class _Formatter(argparse.HelpFormatter):
@@ -45,38 +71,65 @@ class _Formatter(argparse.HelpFormatter):
         return text
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
-    return value
+def _number(kind: str, lo=None, hi=None, lo_open: bool = False):
+    """An argparse type: ``int`` or ``float`` (finite) text in ``[lo, hi]`` (``lo_open``:
+    ``lo`` excluded). The message says what is valid."""
+    import math
+
+    noun = "integer" if kind == "int" else "number"
+    article = "an" if kind == "int" else "a"
+    if lo == 0 and not lo_open:
+        what = f"a non-negative {noun}"
+    elif (lo == 0 and lo_open) or (kind == "int" and lo == 1):
+        what = f"a positive {noun}"
+    elif lo is not None and hi is not None:
+        what = f"{article} {noun} in {'(' if lo_open else '['}{lo:g}, {hi:g}]"
+    elif lo is not None:
+        what = f"{article} {noun} {'>' if lo_open else '>='} {lo:g}"
+    else:
+        what = f"{article} {noun}"
+    if hi is not None and " in " not in what:
+        what += f" <= {hi:_}" if isinstance(hi, int) and hi >= 10_000 else f" <= {hi:g}"
+
+    def parse(text: str):
+        try:
+            value = int(text) if kind == "int" else float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+        if (kind == "float" and not math.isfinite(value)) \
+                or (lo is not None and (value <= lo if lo_open else value < lo)) \
+                or (hi is not None and value > hi):
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
+        return value
+
+    parse.__name__ = kind
+    return parse
 
 
-def _nonneg_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {value}")
-    return value
+def _field(name: str):
+    """The argparse type of the flag that sets TrainConfig field ``name``: the text parsed
+    (int / float / str) and checked with that field's rule of misc.config.FIELD_RULES,
+    so that a flag and a config-file field are refused alike. Imported when parsing only
+    (misc.config is light: no torch, no envs)."""
+    def parse(text: str):
+        from misc.config import FIELD_RULES
 
+        rule = FIELD_RULES[name]
+        try:
+            value = {"int": int, "float": float}.get(rule.kind, str)(text)
+        except ValueError:
+            value = text
+        if rule.problem(value) is not None:
+            raise argparse.ArgumentTypeError(
+                f"expected {rule.describe(null=False)}, got {text!r}")
+        return value
 
-def _nonneg_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not value >= 0:
-        raise argparse.ArgumentTypeError(f"expected a non-negative number, got {text}")
-    return value
+    parse.__name__ = name
+    return parse
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="misc",
         description="Train, evaluate, film and plot MISC (mutual-information state "
                     "control) agents on the headless PyBullet Fetch and PlayGround envs.",
@@ -103,8 +156,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--objective", default=None, metavar="SPEC",
                    help="controllable:goal state names, e.g. grip_pos:object_pos or "
                         "robot_pos:ball_pos+blue_ball_pos (default: per env family)")
-    t.add_argument("--seed", type=int, default=None, help="random seed")
-    t.add_argument("--steps", type=_positive_int, default=None, metavar="N",
+    t.add_argument("--seed", type=_field("seed"), default=None,
+                   help=f"random seed, 0 .. {SEED_MAX}")
+    t.add_argument("--steps", type=_field("total_steps"), default=None, metavar="N",
                    help="training budget in environment steps")
     t.add_argument("--preset", default=None, help="named hyper-parameter set (e.g. paper, demo)")
     t.add_argument("--config", default=None, metavar="FILE",
@@ -112,41 +166,43 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--run-dir", default=None, metavar="DIR", help="run directory")
     t.add_argument("--her", action="store_true", default=None,
                    help="hindsight experience replay (task reward)")
-    t.add_argument("--w-task", type=_nonneg_float, default=None, metavar="W",
+    t.add_argument("--w-task", type=_field("w_task"), default=None, metavar="W",
                    help="weight of the task reward")
-    t.add_argument("--w-mi", type=_nonneg_float, default=None, metavar="W",
+    t.add_argument("--w-mi", type=_field("w_mi"), default=None, metavar="W",
                    help="weight of the MI reward")
     t.add_argument("--estimator-from", default=None, metavar="RUN_DIR",
                    help="MISC run whose frozen estimator to use (misc-r, misc-p, misc-t)")
     t.add_argument("--policy-from", default=None, metavar="RUN_DIR",
                    help="MISC run whose actor and critic to start from (misc-f)")
-    t.add_argument("--n-envs", type=_positive_int, default=None, metavar="N",
-                   help="parallel environments")
-    t.add_argument("--eval-every", type=_positive_int, default=None, metavar="STEPS",
-                   help="evaluate every this many environment steps")
-    t.add_argument("--eval-episodes", type=_positive_int, default=None, metavar="N",
-                   help="episodes per evaluation")
-    t.add_argument("--checkpoint-every", type=_positive_int, default=None, metavar="STEPS",
-                   help="checkpoint every this many environment steps")
+    t.add_argument("--n-envs", type=_field("n_envs"), default=None, metavar="N",
+                   help="parallel environments (1 .. 1024)")
+    t.add_argument("--eval-every", type=_field("eval_every"), default=None, metavar="STEPS",
+                   help="evaluate every this many environment steps (0: only at the end)")
+    t.add_argument("--eval-episodes", type=_field("eval_episodes"), default=None, metavar="N",
+                   help=f"episodes per evaluation (1 .. {EVAL_EPISODES_MAX})")
+    t.add_argument("--checkpoint-every", type=_field("checkpoint_every"), default=None,
+                   metavar="STEPS",
+                   help="checkpoint every this many environment steps (0: only at the end)")
     goals = t.add_mutually_exclusive_group()
     goals.add_argument("--zero-goals", dest="zero_goals", action="store_true", default=None,
                        help="hide the goal from the policy (default for reward misc)")
     goals.add_argument("--no-zero-goals", dest="zero_goals", action="store_false",
                        help="let the policy see the goal")
-    t.add_argument("--device", default=None, help="torch device (cpu, cuda, auto)")
+    t.add_argument("--device", type=_field("device"), default=None,
+                   help="torch device: auto, cpu, cuda, cuda:N or mps")
     t.add_argument("--engine", default=None, choices=("lean", "sb3"),
                    help="training engine: lean (the original's DDPG schedule, fast; default "
                         "for DDPG without HER) or sb3 (stable-baselines3: every algorithm, HER)")
-    t.add_argument("--torch-threads", type=_nonneg_int, default=None, metavar="N",
-                   help="torch threads of the run (default 1, the measured best when runs "
-                        "share the cores; 0: torch's default)")
+    t.add_argument("--torch-threads", type=_field("torch_threads"), default=None, metavar="N",
+                   help="torch threads of the run, 0 .. 256 (default 1, the measured best "
+                        "when runs share the cores; 0: torch's default)")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.add_argument("--report", dest="report", action="store_true", default=None,
                    help="after training, write plot.png and video.mp4 into the run "
                         "directory (default: only for the demo)")
     t.add_argument("--no-report", dest="report", action="store_false",
                    help="skip the plot and video after training")
-    t.set_defaults(func=cmd_train)
+    t.set_defaults(parser=t, func=cmd_train)
 
     # ------------------------------------------------------------------ eval
     e = sub.add_parser(
@@ -155,12 +211,13 @@ def build_parser() -> argparse.ArgumentParser:
                     "episodes; success = info['is_success'] at the last step.",
         formatter_class=_Formatter)
     e.add_argument("run_dir", metavar="RUN_DIR", help="run directory written by 'misc train'")
-    e.add_argument("--episodes", type=_positive_int, default=20, help="number of episodes")
-    e.add_argument("--seed", type=int, default=10_000,
-                   help="seed of the first episode (episode i uses seed + i)")
+    e.add_argument("--episodes", type=_number("int", 1, EVAL_EPISODES_MAX), default=20,
+                   help=f"number of episodes (1 .. {EVAL_EPISODES_MAX})")
+    e.add_argument("--seed", type=_number("int", 0, SEED_MAX), default=10_000,
+                   help=f"seed of the first episode (episode i uses seed + i), 0 .. {SEED_MAX}")
     e.add_argument("--checkpoint", default="latest",
                    help="which checkpoint: latest, or a checkpoint name / step")
-    e.set_defaults(func=cmd_eval)
+    e.set_defaults(parser=e, func=cmd_eval)
 
     # ------------------------------------------------------------------ video
     v = sub.add_parser(
@@ -171,8 +228,10 @@ def build_parser() -> argparse.ArgumentParser:
                     "highlighted (computed with the run's own estimator).",
         formatter_class=_Formatter)
     v.add_argument("run_dir", metavar="RUN_DIR", help="run directory written by 'misc train'")
-    v.add_argument("--episodes", type=_positive_int, default=2, help="number of episodes")
-    v.add_argument("--seed", type=int, default=0, help="seed of the first episode")
+    v.add_argument("--episodes", type=_number("int", 1, VIDEO_EPISODES_MAX), default=2,
+                   help=f"number of episodes (1 .. {VIDEO_EPISODES_MAX})")
+    v.add_argument("--seed", type=_number("int", 0, SEED_MAX), default=0,
+                   help=f"seed of the first episode, 0 .. {SEED_MAX}")
     v.add_argument("--checkpoint", default="latest", help="which checkpoint")
     v.add_argument("--out", default=None, metavar="FILE",
                    help="output MP4 (default: RUN_DIR/video.mp4)")
@@ -180,11 +239,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="draw the MI reward strip under the frames")
     v.add_argument("--no-mi-strip", dest="mi_strip", action="store_false",
                    help="frames only")
-    v.add_argument("--width", type=_positive_int, default=None, help="frame width in pixels")
-    v.add_argument("--height", type=_positive_int, default=None, help="frame height in pixels")
-    v.add_argument("--fps", type=float, default=None, help="frames per second "
-                   "(default: the env's render_fps)")
-    v.set_defaults(func=cmd_video)
+    v.add_argument("--width", type=_number("int", *VIDEO_SIDE), default=None,
+                   help="frame width in pixels, %d .. %d (with --height)" % VIDEO_SIDE)
+    v.add_argument("--height", type=_number("int", *VIDEO_SIDE), default=None,
+                   help="frame height in pixels, %d .. %d (with --width)" % VIDEO_SIDE)
+    v.add_argument("--fps", type=_number("float", 0, VIDEO_FPS_MAX, lo_open=True), default=None,
+                   help=f"frames per second, up to {VIDEO_FPS_MAX:g} (default: the env's "
+                        "render_fps)")
+    v.set_defaults(parser=v, func=cmd_video)
 
     # ------------------------------------------------------------------ plot
     p = sub.add_parser(
@@ -205,7 +267,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="group label for the runs of each RUN_DIR_OR_GLOB, one per "
                         "pattern in order (default: from each run's config)")
     p.add_argument("--title", default=None, help="figure title")
-    p.set_defaults(func=cmd_plot)
+    p.set_defaults(parser=p, func=cmd_plot)
     return parser
 
 
@@ -215,28 +277,57 @@ def _train_overrides(args: argparse.Namespace) -> dict:
             if getattr(args, dest, None) is not None}
 
 
+def _flag(dest: str) -> str:
+    return "--" + dest.replace("_", "-")
+
+
 def make_train_config(args: argparse.Namespace):
     """The resolved, validated TrainConfig of ``misc train`` flags: the YAML of
-    ``--config`` (if any) with the flags given on the command line written over it."""
-    from misc.config import TrainConfig
+    ``--config`` (if any) with the flags given on the command line written over it.
+
+    The file's fields are checked as strictly as the flags (misc.config.FIELD_RULES:
+    types, ranges, choices; unknown keys), the errors naming the field and the file. Then
+    the paths: the run directory must be creatable (not a file, not under one, in a
+    writable place) and ``estimator_from`` / ``policy_from`` existing directories; these
+    errors name where the path came from (the flag, the file or the default)."""
+    from misc.config import TrainConfig, read_config_file
 
     data: dict = {}
+    origin: dict = {}
     if args.config is not None:
-        import yaml
-        path = Path(args.config)
-        if not path.is_file():
-            raise FileNotFoundError(f"config file not found: {path}")
-        try:
-            loaded = yaml.safe_load(path.read_text())
-        except yaml.YAMLError as exc:
-            raise ValueError(f"could not parse {path}: {exc}".replace("\n", " ")) from None
-        if loaded is None:
-            loaded = {}
-        if not isinstance(loaded, dict):
-            raise ValueError(f"{path} must hold a mapping of TrainConfig fields")
+        source = f"config file {args.config}"
+        loaded = read_config_file(args.config)
+        TrainConfig.from_dict(loaded, source=source)  # unknown keys, types, ranges
         data.update(loaded)
-    data.update(_train_overrides(args))
-    return TrainConfig.from_dict(data).validate()
+        origin.update({k: source for k in loaded})
+    overrides = _train_overrides(args)
+    data.update(overrides)
+    flags = {field: dest for dest, field in _TRAIN_FIELDS.items()}
+    origin.update({k: _flag(flags[k]) for k in overrides})
+    cfg = TrainConfig.from_dict(data)
+    resolved = cfg.resolve()
+    _check_train_paths(resolved, origin)
+    return cfg.validate()
+
+
+def _check_train_paths(cfg, origin: dict) -> None:
+    from misc.rundir import check_run_dir_path
+
+    try:
+        check_run_dir_path(Path(cfg.run_dir))
+    except ValueError as e:
+        where = f"given in {origin['run_dir']}" if "run_dir" in origin else "the default"
+        raise type(e)(f"{e} ({where})") from None
+    for name in ("estimator_from", "policy_from"):
+        value = getattr(cfg, name)
+        if value is None:
+            continue
+        p = Path(value)
+        where = f"(given in {origin[name]})" if name in origin else ""
+        if not p.exists():
+            raise FileNotFoundError(f"{name} {p}: no such run directory {where}".rstrip())
+        if not p.is_dir():
+            raise ValueError(f"{name} {p} is a file, not a run directory {where}".rstrip())
 
 
 def is_demo(args: argparse.Namespace) -> bool:
@@ -264,7 +355,32 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 # ---------------------------------------------------------------------------- eval
+def _check_run_dir_arg(run_dir: str) -> None:
+    """RUN_DIR of eval / video: an existing directory."""
+    p = Path(run_dir)
+    if not p.exists():
+        raise FileNotFoundError(f"run directory not found: {p}")
+    if not p.is_dir():
+        raise ValueError(f"RUN_DIR {p} is a file, not a run directory")
+
+
+def _check_out_file(path, flag: str) -> None:
+    """An output file path that can be written: not a directory, not under a file, in a
+    directory that exists or can be made and is writable."""
+    p = Path(path)
+    if p.is_dir():
+        raise ValueError(f"{flag} {p} is a directory; give a file name")
+    for parent in p.absolute().parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise ValueError(f"{flag} {p}: {parent} is a file, not a directory")
+            if not os.access(parent, os.W_OK | os.X_OK):
+                raise ValueError(f"{flag} {p}: {parent} is not writable")
+            break
+
+
 def cmd_eval(args: argparse.Namespace) -> int:
+    _check_run_dir_arg(args.run_dir)
     from misc.checkpoint import load_run
     from misc.evaluate import evaluate
 
@@ -283,6 +399,11 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 # ---------------------------------------------------------------------------- video
 def cmd_video(args: argparse.Namespace) -> int:
+    if (args.width is None) != (args.height is None):
+        raise ValueError("give both --width and --height, or neither")
+    _check_run_dir_arg(args.run_dir)
+    _check_out_file(args.out if args.out is not None else Path(args.run_dir) / "video.mp4",
+                    "--out")
     from misc.video import video_from_run
 
     res = video_from_run(args.run_dir, out=args.out, episodes=args.episodes, seed=args.seed,
@@ -295,6 +416,7 @@ def cmd_video(args: argparse.Namespace) -> int:
 
 # ---------------------------------------------------------------------------- plot
 def cmd_plot(args: argparse.Namespace) -> int:
+    _check_out_file(args.out, "--out")
     from misc.plot import metrics_arg, plot_runs
 
     metrics = metrics_arg(args.metric or ["success_rate"])
@@ -315,10 +437,12 @@ def main(argv: Optional[List[str]] = None) -> int:
     success, 2 on bad input)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra:  # reported by the subcommand's parser, whose --help lists its flags
+        getattr(args, "parser", parser).error(f"unrecognized arguments: {' '.join(extra)}")
     try:
         return int(args.func(args) or 0)
-    except (ValueError, FileNotFoundError) as exc:
+    except BAD_INPUT_ERRORS as exc:
         if os.environ.get("MISC_TRACEBACK"):
             raise
         print(f"misc {args.command}: error: {_one_line(exc)}", file=sys.stderr)
