@@ -9,6 +9,10 @@ A Pioneer 2DX-like robot in a walled arena has to reach a red ball. Registered i
   states=float32 (6,) wheel states)``.
 
 Units: metres, radians, seconds; velocities in the world frame. One env step is 0.1 s.
+
+An episode also ends (``terminated=True``, ``info["fell_off"] = True``) when the robot, a
+ball or a distraction leaves the floor: its centre beyond the floor's edge (+-15 m) or more
+than 0.5 m below the floor's top. Only the open arena lets anything get there.
 """
 from __future__ import annotations
 
@@ -23,8 +27,9 @@ from gymnasium import spaces
 from bullet_envs.layout import ObsLayout
 from bullet_envs.playground.quiet import quiet_stdout
 from bullet_envs.playground.robot import CONTROLS, ROBOT, Pioneer, load_pd_plugin
-from bullet_envs.playground.scene import (BALL, DISTRACTIONS, PLACEMENTS, load_arena,
-                                          load_ball, load_distraction, sample_position)
+from bullet_envs.playground.scene import (BALL, DISTRACTIONS, FELL_OFF_DEPTH, FLOOR_HALF,
+                                          PLACEMENTS, load_arena, load_ball,
+                                          load_distraction, sample_position)
 from bullet_envs.playground.task import (ON_SUCCESS, REWARD_TYPES, TASK, facing_error,
                                          planar_distance)
 from bullet_envs.sim import BulletSim
@@ -60,7 +65,12 @@ class PlayGroundEnv(gym.Env):
         blue_ball: add the blue ball (no role in the task; it is pushable).
         control: "velocity" (30 a rad/s through the original's torque-limited P controller,
             clip(1.0 (target - omega), +-1 N m) every physics step) or "torque" (a * 1 N m).
-        arena: "closed" (default) or "open" (the original U, open towards +x).
+        arena: "closed" (default) or "open" (the original U, open towards +x). In the open
+            arena the robot and the balls can leave the 30 x 30 m floor: a step on which the
+            robot, a ball or a distraction has its centre beyond the floor's edge (|x| or
+            |y| > 15 m) or more than 0.5 m below the floor's top returns ``terminated=True``
+            and ``info["fell_off"] = True`` (the reward is computed as usual; the key is in
+            every info, normally False).
         distractions: names from ``DISTRACTIONS`` (can, beer_can, cup, car_wheel, table).
         placement: "uniform" (MISC era: uniform in [-2.5, 2.5]^2) or "polar" (radius uniform
             in [0, 5) around the robot, inside +-5). Both keep >= 0.5 m from the robot and
@@ -238,7 +248,10 @@ class PlayGroundEnv(gym.Env):
             self._prev_distance = dist
             if self.timeout_reward is not None and self._steps == self.timeout_steps:
                 reward = self.timeout_reward
-        return obs, float(reward), terminated, False, self._info(dist, success, failure)
+        fell_off = self._fell_off()
+        terminated = terminated or fell_off
+        return (obs, float(reward), terminated, False,
+                self._info(dist, success, failure, fell_off))
 
     def render(self):
         """Overview camera frame: uint8 (height, width, 3), or None without render_mode."""
@@ -328,9 +341,22 @@ class PlayGroundEnv(gym.Env):
             values = ball + pos + rpy + vel + angvel + wheels
         return np.array(values, dtype=np.float32), dist
 
-    def _info(self, dist: float, success: bool, failure: bool) -> dict:
+    def _info(self, dist: float, success: bool, failure: bool, fell_off: bool = False) -> dict:
         return {"is_success": bool(success), "is_failure": bool(failure),
-                "distance": dist, "initial_distance": self._initial_distance}
+                "distance": dist, "initial_distance": self._initial_distance,
+                "fell_off": bool(fell_off)}
+
+    def _fell_off(self) -> bool:
+        """Whether the robot or any object has left the floor (see the class docstring)."""
+        cid, lim, low = self._cid, FLOOR_HALF, -FELL_OFF_DEPTH
+        p = self._robot_pose[0]
+        if not (abs(p[0]) <= lim and abs(p[1]) <= lim and p[2] >= low):
+            return True
+        for body, _, _ in self._objects:
+            p = pybullet.getBasePositionAndOrientation(body, physicsClientId=cid)[0]
+            if not (abs(p[0]) <= lim and abs(p[1]) <= lim and p[2] >= low):
+                return True
+        return False
 
     def _build_world(self) -> None:
         """(Re)create the whole scene in a reset PyBullet world."""

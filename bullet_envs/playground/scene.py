@@ -18,6 +18,8 @@ ARENAS: Dict[str, str] = {
     "closed": "playground/arena_closed.urdf",  # the later proposal: closed on all sides
 }
 FLOOR_BASE_Z = -0.05   # the arena URDF's floor link centre (its top face is z = 0)
+FLOOR_HALF = 15.0      # the floor box is 30 x 30 m (both arena URDFs)
+FELL_OFF_DEPTH = 0.5   # a body this far below the floor's top has fallen off it
 PLACEMENT_LIMIT = 5.0  # objects are placed inside |x|, |y| <= 5
 PLACEMENTS = ("uniform", "polar")
 
