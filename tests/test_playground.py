@@ -146,9 +146,13 @@ def test_urdf_numbers():
                    for j in env.robot.wheels)
     assert left[1] == b"left_wheel_joint" and right[1] == b"right_wheel_joint"
     assert left[10] == pytest.approx(1.0) and right[10] == pytest.approx(1.0)  # max force
-    # joint frames relative to the chassis centre (z 0.16): x 0.1, y +-0.17, axle z 0.11
-    np.testing.assert_allclose(left[14], (0.1, 0.17, -0.05), atol=1e-6)
-    np.testing.assert_allclose(right[14], (0.1, -0.17, -0.05), atol=1e-6)
+    # joint frames relative to the chassis centre (z 0.16): x 0.1, y +-0.17, axle z 0.11.
+    # PyBullet gives them relative to the chassis body's centre of mass, which the merged
+    # drive_and_batteries link (4.5 of the 5.67 kg, 0.06 m below) puts 0.0476 m lower.
+    com = np.array(env.robot._inertial[0])
+    np.testing.assert_allclose(com, (0.0, 0.0, -4.5 * 0.06 / 5.67), atol=1e-6)
+    np.testing.assert_allclose(np.add(left[14], com), (0.1, 0.17, -0.05), atol=1e-6)
+    np.testing.assert_allclose(np.add(right[14], com), (0.1, -0.17, -0.05), atol=1e-6)
     np.testing.assert_allclose(left[13], (0, 1, 0))
     assert env.robot.camera_mount == pytest.approx((0.25, 0.0, 0.20))
     # box / wheel / caster sizes from the URDF text

@@ -6,7 +6,12 @@
      above the ground; a frictionless caster sphere r 0.04 at x = -0.2 (part of the chassis
      body, so the total mass is 8.67 kg); wheel torque limit 1 N m; a forward camera at
      (0.25, 0, 0.20) in the chassis frame (the env renders it with a 120 deg FOV).
-     The base link frame is the chassis centre: x forward, y left, z up. -->
+     The base link frame is the chassis centre: x forward, y left, z up.
+     Mass distribution (a modelling choice, not in the spec): of the chassis' 5.67 kg, 4.5 kg
+     (batteries, drive motors and gearboxes) sit in a block on the bottom plate and 1.17 kg
+     (body shell, electronics) fill the box, so the robot's centre of mass is 0.11 m above
+     the ground, at axle height; a uniform 5.67 kg box would put it at 0.143 m, high enough
+     for the robot to roll over in hard turns (see bullet_envs/playground/robot.py). -->
 <robot name="pioneer2dx">
   <material name="chassis_orange"><color rgba="0.90 0.55 0.10 1"/></material>
   <material name="tyre_black"><color rgba="0.08 0.08 0.08 1"/></material>
@@ -14,11 +19,12 @@
   <material name="camera_black"><color rgba="0.15 0.15 0.2 1"/></material>
 
   <link name="chassis">
+    <!-- body shell and electronics: 1.17 kg spread over the box, I = m (b^2 + c^2) / 12;
+         the rest of the chassis mass is the merged "drive_and_batteries" link below -->
     <inertial>
       <origin xyz="0 0 0" rpy="0 0 0"/>
-      <mass value="5.67"/>
-      <!-- solid box: I = m (b^2 + c^2) / 12 -->
-      <inertia ixx="0.049911" ixy="0" ixz="0" iyy="0.107222" iyz="0" izz="0.129816"/>
+      <mass value="1.17"/>
+      <inertia ixx="0.010299" ixy="0" ixz="0" iyy="0.022125" iyz="0" izz="0.026789"/>
     </inertial>
     <visual>
       <geometry><box size="0.445 0.277 0.17"/></geometry>
@@ -57,9 +63,12 @@
       <material name="camera_black"/>
     </visual>
     <!-- the chassis and caster are frictionless (the caster must be); the wheels grip:
-         PyBullet multiplies the two surfaces' coefficients, so wheel 2.0 x floor 1.0 = 2.0,
-         "high friction" like the original's mu 100 (with 1.0 the robot skids in tight,
-         fast arcs) -->
+         PyBullet multiplies the two surfaces' coefficients, so wheel 1.2 x floor 1.0 = 1.2.
+         The original's mu 100 means "no slip"; 1.2 keeps the wheels from slipping in every
+         arc the velocity controller drives at moderate speed, and keeps the grip limit
+         (about 0.94 g sideways) below the lateral acceleration that tips the robot over
+         (about 1.2 g), so in a too-hard turn it skids instead of rolling over. With 2.0 it
+         rolled over. -->
     <contact>
       <lateral_friction value="0.0"/>
       <rolling_friction value="0.0"/>
@@ -86,7 +95,7 @@
       <geometry><sphere radius="0.11"/></geometry>
     </collision>
     <contact>
-      <lateral_friction value="2.0"/>
+      <lateral_friction value="1.2"/>
       <rolling_friction value="0.0"/>
       <spinning_friction value="0.0"/>
     </contact>
@@ -110,11 +119,28 @@
       <geometry><sphere radius="0.11"/></geometry>
     </collision>
     <contact>
-      <lateral_friction value="2.0"/>
+      <lateral_friction value="1.2"/>
       <rolling_friction value="0.0"/>
       <spinning_friction value="0.0"/>
     </contact>
   </link>
+
+  <!-- batteries, drive motors and gearboxes: 4.5 kg, a solid 0.40 x 0.25 x 0.05 m slab on
+       the chassis' bottom deck (centre 0.06 m below the box centre, bottom face flush with
+       the box's). No geometry of its own (the chassis box collides and shows). Merged into
+       the chassis at load time (URDF_MERGE_FIXED_LINKS): the chassis body then has 5.67 kg
+       with its centre of mass 0.0476 m below the box centre. -->
+  <link name="drive_and_batteries">
+    <inertial>
+      <mass value="4.5"/>
+      <inertia ixx="0.024375" ixy="0" ixz="0" iyy="0.060938" iyz="0" izz="0.083438"/>
+    </inertial>
+  </link>
+  <joint name="drive_and_batteries_joint" type="fixed">
+    <parent link="chassis"/>
+    <child link="drive_and_batteries"/>
+    <origin xyz="0 0 -0.06"/>
+  </joint>
 
   <!-- camera mount: optical axis along the chassis +x, image up = chassis +z. The env reads
        this joint's origin and renders a 120 deg (horizontal) field of view from it. The link

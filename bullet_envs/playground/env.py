@@ -64,7 +64,8 @@ class PlayGroundEnv(gym.Env):
         observation: "state" or "image".
         blue_ball: add the blue ball (no role in the task; it is pushable).
         control: "velocity" (30 a rad/s through the original's torque-limited P controller,
-            clip(1.0 (target - omega), +-1 N m) every physics step) or "torque" (a * 1 N m).
+            clip(1.0 (target - omega), +-1 N m) every physics step) or "torque" (a * 1 N m,
+            falling to 0 as the wheel reaches the motors' top speed of 30 rad/s).
         arena: "closed" (default) or "open" (the original U, open towards +x). In the open
             arena the robot and the balls can leave the 30 x 30 m floor: a step on which the
             robot, a ball or a distraction has its centre beyond the floor's edge (|x| or

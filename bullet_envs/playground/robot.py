@@ -5,15 +5,29 @@ frictionless caster (numbers in ``shared/spec/playground.md``). Wheel control is
 applied *every physics sub-step* without a Python loop: PyBullet's built-in
 ``pdControlPlugin`` evaluates ``torque = clip(kp (q* - q) + kd (qdot* - qdot), +-F)`` inside
 each ``stepSimulation``. With ``kp = 0, kd = 1, F = 1 N m`` that is exactly the original's
-P controller ``clip(1.0 (target - omega), +-1)``; raw torque control ``a * 1 N m`` uses the
-same formula driven into saturation (``qdot* = +-1e9, F = |a|``), which yields exactly
-``a`` N m. The plugin takes float32 arguments, so commands are rounded to float32 (a
-relative 6e-8) on both paths. Both match a per-sub-step Python loop bit for bit (tested);
+P controller ``clip(1.0 (target - omega), +-1)``; torque control ``a * 1 N m`` uses the
+same formula aimed at the motors' top speed (``qdot* = +-30 rad/s, F = |a|``): exactly
+``a`` N m while the wheel turns slower than ``30 - |a|`` rad/s in the commanded direction,
+falling to 0 at 30 rad/s, as a DC motor's back-EMF caps its speed. (Without that cap,
+``a * 1 N m`` spun airborne or slipping wheels up to PyBullet's 100 rad/s limit and drove
+the robot past 4 m/s.) The plugin takes float32 arguments, so commands are rounded to
+float32 (a relative 6e-8) on both paths. Both match a per-sub-step Python loop bit for bit (tested);
 the Python loop is kept as a fallback when the plugin does not load. Measured on the shared
 2-core machine, the plugin is only ~5% faster than the Python loop: physics dominates.
 
 Collision model: chassis box, caster sphere and two frictionless "wheel guard" boxes on
 the chassis link meet walls and objects; the wheels' sphere colliders touch the floor only.
+
+Roll-over: a robot on two wheels and a frictionless caster tips over sideways when its
+lateral acceleration exceeds about ``g d / (h cos b)``: ``d`` the distance of the centre of
+mass from the line through a wheel's and the caster's ground contacts, ``h`` its height,
+``b`` the angle between that line and the robot's x axis (30 deg). The acceleration is
+capped by the wheels' grip, ``mu`` times the share of the weight on the wheels (78%; the
+caster carries the rest and has no friction). With a uniform chassis box (``h = 0.143 m``,
+``d = 0.116 m``) and wheel friction 2.0 the robot tipped at 0.93 g while its wheels could
+hold 1.56 g, so hard turns at speed rolled it over (e.g. full speed ahead, then a spin).
+Now the heavy parts sit low (``h = 0.111 m``, tipping at 1.20 g) and the wheel friction is
+1.2 (grip 0.94 g): in a turn that is too hard the robot skids before it can tip.
 """
 from __future__ import annotations
 
@@ -41,7 +55,7 @@ class RobotConstants:
     wheel_radius: float = 0.11
     track: float = 0.34              # distance between the wheels
     torque_limit: float = 1.0        # N m per wheel
-    max_wheel_speed: float = 30.0    # rad/s per unit action (velocity control)
+    max_wheel_speed: float = 30.0    # rad/s per unit action (velocity); top speed (torque)
     p_gain: float = 1.0              # N m per (rad/s), the original's P controller
     camera_fov_deg: float = 120.0    # horizontal field of view of the robot camera
     camera_near: float = 0.02
@@ -51,7 +65,6 @@ class RobotConstants:
 
 ROBOT = RobotConstants()
 CONTROLS = ("velocity", "torque")
-_SATURATE = 1e9  # target velocity that drives the PD formula into its torque clip
 _F32 = struct.Struct("2f")  # rounds two floats to float32 (the plugin's argument type)
 
 
@@ -84,7 +97,7 @@ class Pioneer:
     Args:
         client: PyBullet physics client id.
         control: "velocity" (target ``30 a`` rad/s through the torque-limited P controller)
-            or "torque" (``a * 1`` N m).
+            or "torque" (``a * 1`` N m, tapering to 0 as the wheel reaches 30 rad/s).
         plugin: id of the client's pdControlPlugin (:func:`load_pd_plugin`) to evaluate the
             controller inside PyBullet's sub-steps (fast); -1 uses a Python loop over
             sub-steps (the reference implementation, slower).
@@ -101,6 +114,12 @@ class Pioneer:
                 urdf, list(ROBOT.spawn_pos), [0, 0, 0, 1],
                 flags=pybullet.URDF_MERGE_FIXED_LINKS | pybullet.URDF_USE_INERTIA_FROM_FILE,
                 physicsClientId=cid)
+        # PyBullet moves a body by its centre-of-mass frame, which the merged
+        # drive_and_batteries link puts below the chassis centre: keep the offset to report
+        # and set the chassis centre (the URDF base frame) instead.
+        info = pybullet.getDynamicsInfo(self.body, -1, physicsClientId=cid)
+        self._inertial = (tuple(info[3]), tuple(info[4]))  # COM frame in the chassis frame
+        self._com_to_chassis = pybullet.invertTransform(*self._inertial)
         names = {pybullet.getJointInfo(self.body, j, physicsClientId=cid)[1].decode(): j
                  for j in range(pybullet.getNumJoints(self.body, physicsClientId=cid))}
         self.wheels = [names["left_wheel_joint"], names["right_wheel_joint"]]
@@ -129,24 +148,22 @@ class Pioneer:
     def apply_action(self, left: float, right: float) -> None:
         """Set the wheel command for the next env step: ``left``, ``right`` in [-1, 1]
         (already validated and clipped)."""
-        lim = ROBOT.torque_limit
+        lim, s = ROBOT.torque_limit, ROBOT.max_wheel_speed
         if self.control == "velocity":
-            s = ROBOT.max_wheel_speed
             self._target[0], self._target[1] = s * left, s * right
             self._force[0] = self._force[1] = lim
-        else:
-            self._target[0] = math.copysign(_SATURATE, left)
-            self._target[1] = math.copysign(_SATURATE, right)
+        else:  # full speed in the commanded direction, torque limit |a| N m
+            self._target[0] = math.copysign(s, left)
+            self._target[1] = math.copysign(s, right)
             self._force[0], self._force[1] = abs(left) * lim, abs(right) * lim
         # The plugin takes float32 arguments: round the command the same way on both paths.
         self._target[:] = _F32.unpack(_F32.pack(*self._target))
         self._force[:] = _F32.unpack(_F32.pack(*self._force))
         if self.use_plugin:
-            gain = ROBOT.p_gain if self.control == "velocity" else 1.0
             for i in range(2):  # floats: desired q, desired qdot, kd, kp, max force
                 pybullet.executePluginCommand(
                     self.plugin, "", self._plugin_ints[i],
-                    [0.0, self._target[i], gain, 0.0, self._force[i]],
+                    [0.0, self._target[i], ROBOT.p_gain, 0.0, self._force[i]],
                     physicsClientId=self.client)
 
     def step_physics(self, substeps: int) -> None:
@@ -158,14 +175,10 @@ class Pioneer:
             return
         tau = self._py_torque
         for _ in range(substeps):  # reference path: the controller in Python
-            if self.control == "velocity":
-                states = pybullet.getJointStates(self.body, self.wheels, physicsClientId=cid)
-                for i in range(2):
-                    err = self._target[i] - states[i][1]
-                    tau[i] = min(max(ROBOT.p_gain * err, -self._force[i]), self._force[i])
-            else:
-                tau[0] = math.copysign(self._force[0], self._target[0])
-                tau[1] = math.copysign(self._force[1], self._target[1])
+            states = pybullet.getJointStates(self.body, self.wheels, physicsClientId=cid)
+            for i in range(2):
+                err = self._target[i] - states[i][1]
+                tau[i] = min(max(ROBOT.p_gain * err, -self._force[i]), self._force[i])
             pybullet.setJointMotorControlArray(self.body, self.wheels, pybullet.TORQUE_CONTROL,
                                                forces=tau, physicsClientId=cid)
             step(physicsClientId=cid)
@@ -174,8 +187,8 @@ class Pioneer:
     def reset(self) -> None:
         """Back to the origin, yaw 0, at rest; wheel angles 0; zero command."""
         cid = self.client
-        pybullet.resetBasePositionAndOrientation(self.body, list(ROBOT.spawn_pos), [0, 0, 0, 1],
-                                                 physicsClientId=cid)
+        pos, orn = pybullet.multiplyTransforms(ROBOT.spawn_pos, (0, 0, 0, 1), *self._inertial)
+        pybullet.resetBasePositionAndOrientation(self.body, pos, orn, physicsClientId=cid)
         pybullet.resetBaseVelocity(self.body, [0, 0, 0], [0, 0, 0], physicsClientId=cid)
         for j in self.wheels:
             pybullet.resetJointState(self.body, j, 0.0, 0.0, physicsClientId=cid)
@@ -189,13 +202,26 @@ class Pioneer:
                 self.body, self.wheels, physicsClientId=cid)):
             pybullet.resetJointState(self.body, j, q, 0.0, physicsClientId=cid)
 
-    def pose(self):
-        """((x, y, z), (qx, qy, qz, qw)) of the chassis centre."""
+    def com_pose(self):
+        """((x, y, z), (qx, qy, qz, qw)) of the robot body's centre-of-mass frame (chassis
+        and merged links, not counting the wheels)."""
         return pybullet.getBasePositionAndOrientation(self.body, physicsClientId=self.client)
 
+    def pose(self):
+        """((x, y, z), (qx, qy, qz, qw)) of the chassis centre (the box centre)."""
+        pos, orn = pybullet.getBasePositionAndOrientation(self.body, physicsClientId=self.client)
+        return pybullet.multiplyTransforms(pos, orn, *self._com_to_chassis)
+
     def velocity(self):
-        """((vx, vy, vz), (wx, wy, wz)) of the chassis in the world frame (m/s, rad/s)."""
-        return pybullet.getBaseVelocity(self.body, physicsClientId=self.client)
+        """((vx, vy, vz), (wx, wy, wz)) of the chassis centre in the world frame (m/s,
+        rad/s)."""
+        cid = self.client
+        (v, w) = pybullet.getBaseVelocity(self.body, physicsClientId=cid)
+        com, orn = pybullet.getBasePositionAndOrientation(self.body, physicsClientId=cid)
+        pos = pybullet.multiplyTransforms(com, orn, *self._com_to_chassis)[0]
+        rx, ry, rz = pos[0] - com[0], pos[1] - com[1], pos[2] - com[2]
+        return ((v[0] + w[1] * rz - w[2] * ry, v[1] + w[2] * rx - w[0] * rz,
+                 v[2] + w[0] * ry - w[1] * rx), tuple(w))
 
     def wheel_states(self):
         """((q_left, qdot_left), (q_right, qdot_right)) in rad and rad/s."""
