@@ -10,7 +10,12 @@ or without an explicit import: ``gym.make("bullet_envs:bullet_envs/FetchPush-v0"
 """
 from gymnasium.envs.registration import register, registry
 
-from bullet_envs.layout import ObsLayout
+from bullet_envs.quiet import quiet_output
+
+with quiet_output():  # PyBullet prints a "pybullet build time" banner from C on import
+    import pybullet  # noqa: F401
+
+from bullet_envs.layout import ObsLayout  # noqa: E402
 
 __version__ = "0.1.0"
 

@@ -1,9 +1,16 @@
-"""Envs you can trust (issue 9): the PlayGround robot does not roll over, and objects that
-leave the open arena's floor end the episode.
+"""Envs you can trust (issue 9): closed envs refuse to run, copies and pickles are refused,
+the PlayGround robot does not roll over, objects that leave the open arena's floor end the
+episode, and PyBullet's start-up banner stays out of the user's output.
 
 The 100,000-step roll-over fuzz runs with ``--runslow``.
 """
+import copy
+import gc
 import math
+import os
+import pickle
+import subprocess
+import sys
 
 import gymnasium as gym
 import numpy as np
@@ -13,8 +20,90 @@ import pytest
 import bullet_envs
 from bullet_envs.playground import PlayGroundEnv
 from bullet_envs.playground.scene import FELL_OFF_DEPTH, FLOOR_HALF
+from bullet_envs.quiet import quiet_fds, quiet_output
 
 PG = bullet_envs.PLAYGROUND_IDS
+
+
+def world_state(cid):
+    """Every body's pose and velocity, and every joint's state, in client ``cid``."""
+    out = []
+    for i in range(pybullet.getNumBodies(physicsClientId=cid)):
+        body = pybullet.getBodyUniqueId(i, physicsClientId=cid)
+        out.append(pybullet.getBasePositionAndOrientation(body, physicsClientId=cid))
+        out.append(pybullet.getBaseVelocity(body, physicsClientId=cid))
+        n = pybullet.getNumJoints(body, physicsClientId=cid)
+        if n:
+            out.append([s[:2] for s in pybullet.getJointStates(body, range(n),
+                                                               physicsClientId=cid)])
+    return out
+
+
+# ------------------------------------------------------------------- closed envs
+@pytest.mark.parametrize("env_id", bullet_envs.ALL_IDS)
+def test_closed_env_raises_and_leaves_newer_env_alone(env_id):
+    a = gym.make(env_id, render_mode="rgb_array")
+    a.reset(seed=0)
+    a.step(a.action_space.sample())
+    a.close()
+    a.close()  # twice is fine
+    b = gym.make(env_id, render_mode="rgb_array")
+    b.reset(seed=1)
+    b.step(np.zeros(b.action_space.shape, np.float32))
+    cid = b.unwrapped._cid
+    # the case that made this dangerous: PyBullet hands A's freed id to B
+    assert a.unwrapped._cid == cid
+    before = world_state(cid)
+    for call in (lambda: a.step(a.action_space.sample()), lambda: a.reset(seed=0),
+                 a.render, a.unwrapped.render):
+        with pytest.raises(RuntimeError, match="is closed; make a new env"):
+            call()
+    assert world_state(cid) == before
+    b.step(np.zeros(b.action_space.shape, np.float32))  # B still works
+    b.close()
+
+
+def test_closed_playground_helpers_raise():
+    env = PlayGroundEnv(render_mode="rgb_array")
+    env.reset(seed=0)
+    env.close()
+    for call in (env.render_overview, env.camera_image, env.render,
+                 lambda: env.step(np.zeros(2, np.float32))):
+        with pytest.raises(RuntimeError, match="PlayGroundEnv is closed"):
+            call()
+    env = PlayGroundEnv()
+    env.sim.close()  # closing the sim alone counts too
+    with pytest.raises(RuntimeError, match="closed"):
+        env.reset(seed=0)
+
+
+@pytest.mark.parametrize("env_id", [bullet_envs.FETCH_IDS[2], PG[0], PG[2]])
+def test_copy_deepcopy_and_pickle_refused(env_id):
+    env = gym.make(env_id)
+    env.reset(seed=0)
+    cid = env.unwrapped._cid
+    # (a shallow copy of a wrapper only shares the env, as any second reference does)
+    attempts = [(copy.deepcopy, env), (pickle.dumps, env), (lambda e: pickle.dumps(e, 2), env),
+                (copy.deepcopy, env.unwrapped), (copy.copy, env.unwrapped),
+                (pickle.dumps, env.unwrapped)]
+    for attempt, target in attempts:
+        with pytest.raises(TypeError, match=r"cannot be copied or pickled.*gymnasium\.make"):
+            attempt(target)
+    with pytest.raises(TypeError, match="BulletSim cannot be copied"):
+        copy.deepcopy(env.unwrapped.sim)
+    gc.collect()  # no half-made copy disconnects the client when it is collected
+    assert pybullet.getConnectionInfo(physicsClientId=cid)["isConnected"] == 1
+    env.step(env.action_space.sample())
+    env.close()
+
+
+def test_refusal_names_a_direct_construction():
+    env = PlayGroundEnv()
+    with pytest.raises(TypeError, match=r"PlayGroundEnv\(\.\.\.\)"):
+        copy.deepcopy(env)
+    env.close()
+    with pytest.raises(RuntimeError, match=r"make a new env with PlayGroundEnv\(\.\.\.\)"):
+        env.reset()
 
 
 # ---------------------------------------------------------------------- roll-over
@@ -172,3 +261,43 @@ def test_distraction_leaving_the_floor_terminates():
     put(env, env.distraction_bodies[0], (0.0, -(FLOOR_HALF + 1.0), 0.1))
     assert env.step(np.zeros(2, np.float32))[4]["fell_off"]
     env.close()
+
+
+# ------------------------------------------------------------------ start-up banner
+def _run(code):
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    env.pop("BULLET_ENVS_VERBOSE", None)
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          env=env, timeout=300)
+
+
+def test_no_pybullet_banner_on_stdout_or_stderr():
+    code = ("print('before', flush=True)\n"
+            "import gymnasium, bullet_envs\n"
+            "for i in bullet_envs.ALL_IDS:  # the Fetch envs load the EGL plugin if it loads\n"
+            "    e = gymnasium.make(i, render_mode='rgb_array'); e.reset(seed=0)\n"
+            "    e.step(e.action_space.sample()); e.render(); e.close()\n"
+            "print('after')\n")
+    res = _run(code)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout == "before\nafter\n"  # nothing from PyBullet, user output intact
+    for banner in ("pybullet build time", "argv[0]", "EGL", "GL_VENDOR"):
+        assert banner not in res.stderr, res.stderr
+
+
+def test_silencing_does_not_swallow_errors():
+    res = _run("import gymnasium, bullet_envs\n"
+               "gymnasium.make('bullet_envs/PlayGround-v0', arena='round')\n")
+    assert res.returncode != 0
+    assert res.stdout == ""
+    assert res.stderr.lstrip().startswith("Traceback") and "unknown arena" in res.stderr
+
+
+def test_quiet_fds_restores_descriptors():
+    before = [os.fstat(fd).st_ino for fd in (1, 2)]
+    with pytest.raises(ZeroDivisionError):
+        with quiet_output():
+            with quiet_fds((1,)):  # nesting is fine
+                assert os.fstat(1).st_ino == os.stat(os.devnull).st_ino
+                1 / 0
+    assert [os.fstat(fd).st_ino for fd in (1, 2)] == before

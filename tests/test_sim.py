@@ -1,3 +1,6 @@
+import copy
+import pickle
+
 import numpy as np
 import pytest
 
@@ -50,3 +53,19 @@ def test_auto_renderer_gives_egl_to_one_live_sim_only():
     assert third.uses_egl  # released by close()
     second.close()
     third.close()
+
+
+def test_closed_sim_raises_and_copies_are_refused():
+    a = BulletSim(0.002, 1)
+    for attempt in (copy.copy, copy.deepcopy, pickle.dumps):
+        with pytest.raises(TypeError, match="BulletSim cannot be copied or pickled"):
+            attempt(a)
+    a.close()
+    b = BulletSim(0.002, 1)  # may get a's freed client id
+    view, proj = b.orbit_camera((0, 0, 0), 2.0, 0, -30, 60, 1.0)
+    for call in (a.step, lambda: a.render(8, 8, view, proj),
+                 lambda: a.load_urdf("playground/ball.urdf")):
+        with pytest.raises(RuntimeError, match="closed"):
+            call()
+    assert b.p.getNumBodies() == 0
+    b.close()

@@ -11,6 +11,8 @@ Interface (as Fetch-v4):
 * ``compute_reward(achieved_goal, desired_goal, info)`` works on any leading batch shape
   ``(..., 3)``: sparse ``-(d > 0.05)`` as float32, dense ``-d`` (float64).
 * ``info["is_success"]`` is 0.0/1.0; the env never terminates (use the TimeLimit of 50).
+* After ``close()``, ``reset``, ``step`` and ``render`` raise RuntimeError; copying or
+  pickling an env raises TypeError (make a new one with ``gymnasium.make``).
 """
 from __future__ import annotations
 
@@ -26,7 +28,7 @@ from gymnasium import spaces
 from bullet_envs.fetch.robot import FetchRobot
 from bullet_envs.fetch.tasks import FetchTask
 from bullet_envs.layout import ObsLayout
-from bullet_envs.sim import RENDERERS, BulletSim
+from bullet_envs.sim import RENDERERS, BulletSim, SimEnvMixin
 
 FINGER_TIP_BELOW_GRIP = 0.0135  # fingertips below the grip site (assets/fetch/build_urdf.py)
 CUBE_HALF = 0.025
@@ -94,7 +96,7 @@ def quat_to_euler_xyz(x: float, y: float, z: float, w: float):
     return 0.0, b, math.atan2(r10, r11)
 
 
-class FetchEnv(gym.Env):
+class FetchEnv(SimEnvMixin, gym.Env):
     """One Fetch task (``task``) on PyBullet. See the module docstring for the interface.
 
     Args:
@@ -249,6 +251,7 @@ class FetchEnv(gym.Env):
     def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
         """Restore the set-up state, place the object and sample the goal (Fetch-v4's
         order of random draws). Returns ``(obs, {})``."""
+        self._check_open()
         super().reset(seed=seed)
         cid = self._cid
         self._forget_contacts()
@@ -293,6 +296,7 @@ class FetchEnv(gym.Env):
     # -------------------------------------------------------------------- step
     def step(self, action):
         """Apply ``action`` (4,), advance ``dt`` = 0.04 s, return Gymnasium's 5-tuple."""
+        self._check_open()
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (4,):
             raise ValueError(f"action must have shape (4,), got {a.shape}")
@@ -376,6 +380,7 @@ class FetchEnv(gym.Env):
 
     def render(self):
         """An RGB uint8 image (height, width, 3) in "rgb_array" mode, else None."""
+        self._check_open()
         if self.render_mode != "rgb_array":
             return None
         if self._view is None:
@@ -386,4 +391,6 @@ class FetchEnv(gym.Env):
 
     def close(self):
         """Free the PyBullet client (idempotent)."""
-        self.sim.close()
+        sim = self.__dict__.get("sim")
+        if sim is not None:
+            sim.close()

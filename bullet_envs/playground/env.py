@@ -32,7 +32,7 @@ from bullet_envs.playground.scene import (BALL, DISTRACTIONS, FELL_OFF_DEPTH, FL
                                           load_distraction, sample_position)
 from bullet_envs.playground.task import (ON_SUCCESS, REWARD_TYPES, TASK, facing_error,
                                          planar_distance)
-from bullet_envs.sim import BulletSim
+from bullet_envs.sim import BulletSim, SimEnvMixin
 
 ENV_STEP = 0.1            # seconds per env step
 SPEC_SUBSTEPS = 40        # the original: 40 physics steps of 2.5 ms
@@ -46,7 +46,7 @@ WHEEL_FIELDS = (("left_wheel", 3), ("right_wheel", 3))
 STATE_FIELDS = (("ball_pos", 3),) + ROBOT_FIELDS
 
 
-class PlayGroundEnv(gym.Env):
+class PlayGroundEnv(SimEnvMixin, gym.Env):
     """Reach the red ball with a two-wheeled robot.
 
     Action: ``Box(-1, 1, (2,), float32)`` = [left wheel, right wheel]. Finite values
@@ -196,6 +196,7 @@ class PlayGroundEnv(gym.Env):
 
     # ================================================================ gym API
     def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
+        self._check_open()
         super().reset(seed=seed)
         if options:
             raise ValueError(f"reset options are not supported, got {sorted(options)}")
@@ -211,6 +212,7 @@ class PlayGroundEnv(gym.Env):
         return obs, self._info(dist, False, False)
 
     def step(self, action):
+        self._check_open()
         left, right = self._check_action(action)
         self.robot.apply_action(left, right)
         self.robot.step_physics(self.substeps)
@@ -256,6 +258,7 @@ class PlayGroundEnv(gym.Env):
 
     def render(self):
         """Overview camera frame: uint8 (height, width, 3), or None without render_mode."""
+        self._check_open()
         if self.render_mode != "rgb_array":
             return None
         return self.render_overview()
@@ -278,6 +281,7 @@ class PlayGroundEnv(gym.Env):
                         shadow: bool = False) -> np.ndarray:
         """The whole arena seen steeply from above, +x (the robot's start heading) up in the
         image: uint8 (height, width, 3). TinyRenderer (or EGL if the sim loaded it)."""
+        self._check_open()
         w, h = width or self.render_size[0], height or self.render_size[1]
         view, proj = self.sim.orbit_camera(target=(0.0, 0.0, 0.0), distance=14.0, yaw=-90.0,
                                            pitch=-72.0, fov=55.0, aspect=w / h, far=40.0)
@@ -286,6 +290,7 @@ class PlayGroundEnv(gym.Env):
     def camera_image(self) -> np.ndarray:
         """The robot camera now: uint8 (image_size, image_size, 3), TinyRenderer, no
         shadows (the cheapest renderer for small images)."""
+        self._check_open()
         return self._camera(*self.robot.pose())
 
     def _camera(self, pos, orn) -> np.ndarray:
