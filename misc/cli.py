@@ -196,6 +196,14 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--torch-threads", type=_field("torch_threads"), default=None, metavar="N",
                    help="torch threads of the run, 0 .. 256 (default 1, the measured best "
                         "when runs share the cores; 0: torch's default)")
+    t.add_argument("--restart", action="store_true",
+                   help="delete the results (eval.csv, TensorBoard logs, checkpoints) of the "
+                        "run directory and start again from step 0; needed for a directory "
+                        "with results but no checkpoint")
+    t.add_argument("--trust-pickles", action="store_true",
+                   help="read the pickled files of checkpoints written by older versions "
+                        "(vecnormalize.pkl, replay_buffer.pkl) when resuming; only for runs "
+                        "from a source you trust: unpickling can run code")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.add_argument("--report", dest="report", action="store_true", default=None,
                    help="after training, write plot.png and video.mp4 into the run "
@@ -217,6 +225,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"seed of the first episode (episode i uses seed + i), 0 .. {SEED_MAX}")
     e.add_argument("--checkpoint", default="latest",
                    help="which checkpoint: latest, or a checkpoint name / step")
+    e.add_argument("--trust-pickles", action="store_true",
+                   help="read the pickled files of checkpoints written by older versions; "
+                        "only for runs from a source you trust: unpickling can run code")
     e.set_defaults(parser=e, func=cmd_eval)
 
     # ------------------------------------------------------------------ video
@@ -246,6 +257,9 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--fps", type=_number("float", 0, VIDEO_FPS_MAX, lo_open=True), default=None,
                    help=f"frames per second, up to {VIDEO_FPS_MAX:g} (default: the env's "
                         "render_fps)")
+    v.add_argument("--trust-pickles", action="store_true",
+                   help="read the pickled files of checkpoints written by older versions; "
+                        "only for runs from a source you trust: unpickling can run code")
     v.set_defaults(parser=v, func=cmd_video)
 
     # ------------------------------------------------------------------ plot
@@ -332,19 +346,21 @@ def _check_train_paths(cfg, origin: dict) -> None:
 
 def is_demo(args: argparse.Namespace) -> bool:
     """``misc train`` runs the demo when no flag that changes the run was given (only
-    --no-progress / --report / --no-report)."""
+    --no-progress / --report / --no-report / --restart)."""
     return args.config is None and not _train_overrides(args)
 
 
 def cmd_train(args: argparse.Namespace) -> int:
     if is_demo(args):
         from misc.demo import run_demo
-        run_demo(progress=not args.no_progress, report=args.report is not False)
+        run_demo(progress=not args.no_progress, report=args.report is not False,
+                 restart=args.restart)
         return 0
     cfg = make_train_config(args)  # bad input is reported before the heavy imports
     from misc.train import train
 
-    run_dir = Path(train(cfg, progress=not args.no_progress))
+    run_dir = Path(train(cfg, progress=not args.no_progress, restart=args.restart,
+                         trust_pickles=args.trust_pickles))
     print(f"run directory: {run_dir}")
     if args.report:
         from misc.demo import write_report
@@ -384,7 +400,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from misc.checkpoint import load_run
     from misc.evaluate import evaluate
 
-    loaded = load_run(args.run_dir, which=args.checkpoint)
+    loaded = load_run(args.run_dir, which=args.checkpoint, trust_pickles=args.trust_pickles)
     env = loaded.make_env()
     try:
         result = evaluate(loaded.predict, env, args.episodes, seed=args.seed)
@@ -408,7 +424,8 @@ def cmd_video(args: argparse.Namespace) -> int:
 
     res = video_from_run(args.run_dir, out=args.out, episodes=args.episodes, seed=args.seed,
                          checkpoint=args.checkpoint, mi_strip=args.mi_strip,
-                         width=args.width, height=args.height, fps=args.fps)
+                         width=args.width, height=args.height, fps=args.fps,
+                         trust_pickles=args.trust_pickles)
     print(f"video: {res.path}  ({len(res.successes)} episodes, success rate "
           f"{res.success_rate:.2f})")
     return 0

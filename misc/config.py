@@ -341,8 +341,8 @@ class TrainConfig:
     Steps are environment steps summed over all ``n_envs`` parallel envs; SB3 collects
     whole chunks (PPO: ``n_steps * n_envs``, off-policy: ``train_freq``), so a run may end
     a little past ``total_steps``. ``mi`` holds MISCReward keyword arguments (alpha, clip,
-    hidden, lr, ...); ``mi["cls"] = "module:Class"`` builds another IntrinsicReward
-    from the remaining keys instead (e.g. ``misc.rewards.base:ConstantReward``).
+    hidden, lr, ...); ``mi["cls"] = NAME`` builds another registered IntrinsicReward
+    (:mod:`misc.rewards.registry`, e.g. ``constant``) from the remaining keys instead.
     ``algo_kwargs`` go to make_offpolicy_model / make_ppo_model (SB3 names plus their
     extras such as ``net_arch``, ``action_l2``, ``random_eps``, ``mi_batch_episodes``).
     """
@@ -538,7 +538,12 @@ class TrainConfig:
         try:
             layout = getattr(env.unwrapped, "obs_layout", None)
             act_dim = int(env.action_space.shape[0]) if env.action_space.shape else None
-            if cfg.needs_intrinsic() and "cls" not in cfg.mi:
+            cls_name = (cfg.mi or {}).get("cls")
+            if cls_name is not None:
+                from misc.rewards.registry import canonical_name
+
+                cls_name = canonical_name(cls_name)  # a registered name, never a path
+            if cfg.needs_intrinsic() and cls_name in (None, "misc"):
                 if layout is None:
                     raise ValueError(_no_layout_message(cfg))
                 if cfg.objective is None:

@@ -70,7 +70,8 @@ def write_report(run_dir, video_episodes: int = 2, progress: bool = True,
     return {"plot": plot, "video": res.path}
 
 
-def run_demo(run_dir=None, progress: bool = True, report: bool = True) -> Dict[str, Path]:
+def run_demo(run_dir=None, progress: bool = True, report: bool = True,
+             restart: bool = False) -> Dict[str, Path]:
     """Train the demo, then (``report``) write its plot and video. Returns the paths."""
     from misc.train import train
 
@@ -78,7 +79,7 @@ def run_demo(run_dir=None, progress: bool = True, report: bool = True) -> Dict[s
     start = time.perf_counter()
     print(f"MISC demo: {cfg.algo} on {cfg.env_id}, intrinsic MI reward only, "
           f"{cfg.total_steps} steps -> {cfg.run_dir}")
-    out_dir = Path(train(cfg, progress=progress))
+    out_dir = Path(train(cfg, progress=progress, restart=restart))
     print(f"run directory: {out_dir}")
     paths = write_report(out_dir, progress=progress) if report else {}
     paths["run_dir"] = out_dir

@@ -286,7 +286,8 @@ def check_video_args(episodes: int = 1, seed: int = 0, width: Optional[int] = No
 def video_from_run(run_dir, out=None, episodes: int = 2, seed: int = 0,
                    checkpoint: str = "latest", mi_strip: bool = True,
                    width: Optional[int] = None, height: Optional[int] = None,
-                   fps: Optional[float] = None, progress: bool = False) -> VideoResult:
+                   fps: Optional[float] = None, progress: bool = False,
+                   trust_pickles: bool = False) -> VideoResult:
     """Record the deterministic policy of a run's checkpoint to ``out`` (default
     ``RUN_DIR/video.mp4``), with the run's own estimator drawing the MI strip when the
     run has one. Missing or corrupt checkpoints raise what :func:`misc.checkpoint.load_run`
@@ -295,7 +296,7 @@ def video_from_run(run_dir, out=None, episodes: int = 2, seed: int = 0,
 
     check_video_args(episodes=episodes, seed=seed, width=width, height=height, fps=fps)
     run_dir = Path(run_dir)
-    loaded = load_run(run_dir, which=checkpoint)
+    loaded = load_run(run_dir, which=checkpoint, trust_pickles=trust_pickles)
     out = Path(out) if out is not None else run_dir / "video.mp4"
     env = _make_render_env(loaded, width, height)
     try:

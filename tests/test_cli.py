@@ -91,10 +91,11 @@ def test_train_without_run_flags_runs_the_demo(monkeypatch):
 
     calls = []
     monkeypatch.setattr(misc.demo, "run_demo",
-                        lambda progress=True, report=True: calls.append((progress, report)))
+                        lambda progress=True, report=True, restart=False:
+                        calls.append((progress, report, restart)))
     assert main(["train"]) == 0
-    assert main(["train", "--no-progress", "--no-report"]) == 0
-    assert calls == [(True, True), (False, False)]
+    assert main(["train", "--no-progress", "--no-report", "--restart"]) == 0
+    assert calls == [(True, True, False), (False, False, True)]
     parser = build_parser()
     from misc.cli import is_demo
     assert not is_demo(parser.parse_args(["train", "--seed", "1"]))

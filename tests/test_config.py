@@ -117,5 +117,5 @@ def test_validate_checks_objective_names_against_the_layout():
     with pytest.raises(ValueError, match="needs an objective"):
         TrainConfig(env_id="TinyGoal-v0").validate()
     # a custom intrinsic class needs no objective; task runs need none either
-    TrainConfig(env_id="TinyGoal-v0", mi={"cls": "misc.rewards.base:ConstantReward"}).validate()
+    TrainConfig(env_id="TinyGoal-v0", mi={"cls": "constant"}).validate()
     TrainConfig(env_id="TinyGoal-v0", reward="task").validate()

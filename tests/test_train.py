@@ -65,7 +65,7 @@ def test_ppo_misc_run(tmp_path, env_id):
 
 def test_constant_reward_class_from_the_config(tmp_path):
     cfg = tiny_config(tmp_path / "c", env_id="TinyBox-v0", algo="ppo", objective=None,
-                      mi={"cls": "misc.rewards.base:ConstantReward", "value": 0.25})
+                      mi={"cls": "constant", "value": 0.25})
     out = train(cfg, progress=False)
     assert {float(x["mi_reward_mean"]) for x in rows(out)} == {0.25}
     assert load_run(out).intrinsic.value == 0.25
