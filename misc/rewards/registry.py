@@ -12,15 +12,109 @@ classes are still understood, any other path is an error.
 """
 from __future__ import annotations
 
-from typing import Dict, Type
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, Callable, Dict, FrozenSet, Mapping, Optional, Type
 
 from misc.rewards.base import ConstantReward, IntrinsicReward
 from misc.rewards.misc_reward import MISCReward
 
+#: what a reward may need from the run (RewardSpec.needs)
+NEEDS = ("objective", "actions", "skill", "goal")
+
+
+@dataclass(frozen=True)
+class BuildContext:
+    """What the trainer knows about the env when it builds an intrinsic reward: the flat
+    state layout (``obs_layout``), the action size, the objective spec of the run
+    (``"grip_pos:object_pos"``, None when not given), the seed and the torch device."""
+
+    layout: Any = None                  # bullet_envs.layout.ObsLayout or None
+    action_dim: Optional[int] = None
+    objective: Optional[str] = None
+    seed: int = 0
+    device: str = "cpu"
+    env_id: str = ""
+
+    @property
+    def obs_dim(self) -> Optional[int]:
+        return None if self.layout is None else int(self.layout.size)
+
+
+@dataclass(frozen=True)
+class RewardSpec:
+    """One intrinsic reward method: its registry ``name``, its class, a dataclass of its
+    settings (the defaults of the original method), what it ``needs`` from the run (a
+    subset of :data:`NEEDS`), ``build(ctx, settings) -> IntrinsicReward`` and a one-line
+    ``summary`` (for ``--help``). Saving and loading go through the reward's
+    ``state_dict`` / ``load_state_dict``, which must hold tensors and plain values only
+    (read back with ``torch.load(weights_only=True)``)."""
+
+    name: str
+    cls: Type[IntrinsicReward]
+    settings: Type
+    build: Callable[[BuildContext, Any], IntrinsicReward]
+    needs: FrozenSet[str] = field(default_factory=frozenset)
+    summary: str = ""
+
+    def make_settings(self, values: Optional[Mapping[str, Any]] = None):
+        """The settings dataclass from ``values`` (unknown keys: ValueError naming the
+        valid ones)."""
+        values = dict(values or {})
+        names = [f.name for f in dataclasses.fields(self.settings)]
+        unknown = sorted(set(values) - set(names))
+        if unknown:
+            raise ValueError(f"unknown settings {unknown} for intrinsic reward {self.name!r}; "
+                             f"valid: {', '.join(names)}")
+        return self.settings(**values)
+
+    def check_context(self, ctx: BuildContext) -> None:
+        """ValueError naming what this method needs and the run lacks."""
+        if "objective" in self.needs or "skill" in self.needs:
+            if ctx.layout is None:
+                raise ValueError(f"intrinsic reward {self.name!r} needs an env with named state "
+                                 f"slices (obs_layout); {ctx.env_id or 'this env'} has none")
+        if "actions" in self.needs and not ctx.action_dim:
+            raise ValueError(f"intrinsic reward {self.name!r} needs continuous actions; "
+                             f"{ctx.env_id or 'this env'} has none")
+        if "objective" in self.needs and not ctx.objective:
+            raise ValueError(f"intrinsic reward {self.name!r} needs an objective "
+                             "(--objective CONTROLLABLE:GOAL)")
+        if "skill" in self.needs and "skill" not in ctx.layout.names:
+            raise ValueError(f"intrinsic reward {self.name!r} needs a skill slot in the "
+                             f"observation (a 'skill' slice); {ctx.env_id or 'this env'} has "
+                             f"{', '.join(ctx.layout.names)}")
+
+    def make(self, ctx: BuildContext, values: Optional[Mapping[str, Any]] = None) -> IntrinsicReward:
+        self.check_context(ctx)
+        return self.build(ctx, self.make_settings(values))
+
+
 _REGISTRY: Dict[str, Type[IntrinsicReward]] = {"misc": MISCReward, "constant": ConstantReward}
+_SPECS: Dict[str, RewardSpec] = {}
 #: import paths that earlier versions wrote, for this package's own classes only
 _LEGACY_PATHS = {"misc.rewards.base:ConstantReward": "constant",
                  "misc.rewards.misc_reward:MISCReward": "misc"}
+
+
+def register_spec(spec: RewardSpec, replace: bool = False) -> RewardSpec:
+    """Add a method (``misc train --reward NAME`` once the trainer knows its mode)."""
+    register(spec.name, spec.cls, replace=replace)
+    _SPECS[spec.name] = spec
+    return spec
+
+
+def spec(name: str) -> RewardSpec:
+    """The RewardSpec of a registered method (ValueError listing those with one)."""
+    name = canonical_name(name)
+    if name not in _SPECS:
+        raise ValueError(f"intrinsic reward {name!r} has no method spec; methods: "
+                         f"{', '.join(sorted(_SPECS)) or 'none'}")
+    return _SPECS[name]
+
+
+def specs() -> Dict[str, RewardSpec]:
+    return dict(_SPECS)
 
 
 def register(name: str, cls: Type[IntrinsicReward], replace: bool = False) -> None:
@@ -66,4 +160,5 @@ def name_of(obj_or_cls) -> str:
                      f"{cls.__name__}) before training with it")
 
 
-__all__ = ["register", "names", "canonical_name", "get_reward_class", "name_of"]
+__all__ = ["register", "register_spec", "spec", "specs", "names", "canonical_name",
+           "get_reward_class", "name_of", "RewardSpec", "BuildContext", "NEEDS"]
