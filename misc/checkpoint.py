@@ -607,10 +607,17 @@ def _load_lean_run(run_dir: Path, ckpt: Path, state: Dict[str, Any], cfg, epath,
 
 
 def _template_for(cfg, layout, action_dim):
-    """A fresh intrinsic reward built from the config when it is not a MISCReward file
-    format (custom ``mi["cls"]``), else None (MISCReward.load rebuilds it)."""
+    """A fresh intrinsic reward built from the config when the saved one is not in
+    MISCReward's file format (a registered method, or ``mi["cls"]``), else None
+    (MISCReward.load rebuilds it)."""
+    from misc.modes import FRESH, get_mode
     from misc.rewards.registry import canonical_name
 
+    mode = get_mode(cfg.reward)
+    if mode.intrinsic == FRESH and mode.method != "misc":  # a registered method
+        from misc.train import make_intrinsic
+
+        return make_intrinsic(cfg, layout, action_dim)
     if (cfg.mi or {}).get("cls") is None or canonical_name(cfg.mi["cls"]) == "misc":
         return None
     from misc.train import make_intrinsic_from_config

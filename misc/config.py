@@ -35,9 +35,16 @@ from typing import Any, Dict, Optional, Union
 
 ALGOS = ("ddpg", "td3", "sac", "ppo")
 OFFPOLICY_ALGOS = ("ddpg", "td3", "sac")
-REWARDS = ("task", "misc", "misc-r", "misc-p", "misc-f", "misc-t")
+REWARDS = ("task", "misc", "misc-r", "misc-p", "misc-f", "misc-t")  # the table's (misc.modes)
 #: rewards that need a frozen estimator from ``estimator_from``
 FROZEN_ESTIMATOR_REWARDS = ("misc-r", "misc-p", "misc-t")
+
+
+def _reward_modes() -> tuple:
+    """Every reward mode: the table's and one per intrinsic reward method (misc.modes)."""
+    from misc.modes import mode_names
+
+    return mode_names()
 VEC_ENVS = ("dummy", "subproc")
 #: training engines: ``lean`` (misc.lean: the original's DDPG schedule in one process, fast)
 #: and ``sb3`` (misc.sb3 on stable-baselines3: every algorithm, HER, PPO)
@@ -125,10 +132,14 @@ class FieldRule:
     lo: Optional[float] = None
     hi: Optional[float] = None
     lo_open: bool = False
-    choices: tuple = ()
+    choices: Any = ()                 # a tuple, or a callable returning one
     optional: bool = False
     pattern: Optional[str] = None
     pattern_doc: str = ""
+
+    @property
+    def options(self) -> tuple:
+        return tuple(self.choices()) if callable(self.choices) else tuple(self.choices)
 
     def describe(self, null: bool = True) -> str:
         """``a positive integer``, ``true or false``, ``one of ddpg, td3, sac, ppo`` ...;
@@ -153,7 +164,7 @@ class FieldRule:
         elif self.kind == "bool":
             text = "true or false"
         elif self.kind == "choice":
-            text = f"one of {', '.join(map(str, self.choices))}"
+            text = f"one of {', '.join(map(str, self.options))}"
         elif self.kind == "mapping":
             text = "a mapping"
         elif self.pattern_doc:
@@ -194,7 +205,7 @@ class FieldRule:
             value = os.fspath(value)
         if not isinstance(value, str) or not value:
             return bad
-        if self.kind == "choice" and value not in self.choices:
+        if self.kind == "choice" and value not in self.options:
             return bad
         if self.pattern is not None and not re.fullmatch(self.pattern, value):
             return bad
@@ -217,7 +228,7 @@ def _float(lo=None, hi=None, lo_open=False, optional=False) -> FieldRule:
 FIELD_RULES: Dict[str, FieldRule] = {
     "env_id": FieldRule("str"),
     "algo": FieldRule("choice", choices=ALGOS),
-    "reward": FieldRule("choice", choices=REWARDS),
+    "reward": FieldRule("choice", choices=_reward_modes),
     "her": FieldRule("bool"),
     "objective": FieldRule("str", optional=True),
     "preset": FieldRule("choice", choices=tuple(PRESETS), optional=True),
@@ -258,7 +269,7 @@ def check_fields(values: Dict[str, Any], source: Optional[str] = None) -> None:
             continue
         if rule.kind == "choice" and isinstance(value, str):
             raise ValueError(f"{where}unknown {name} {value!r}; choose one of "
-                             f"{', '.join(rule.choices)}{' (or null)' if rule.optional else ''}")
+                             f"{', '.join(rule.options)}{' (or null)' if rule.optional else ''}")
         raise ValueError(f"{where}field {name!r}: {why}")
 
 
@@ -429,8 +440,9 @@ class TrainConfig:
         check_fields({name: getattr(self, name) for name in self.field_names()})
         if self.algo not in ALGOS:
             raise ValueError(f"unknown algo {self.algo!r}; choose one of {', '.join(ALGOS)}")
-        if self.reward not in REWARDS:
-            raise ValueError(f"unknown reward {self.reward!r}; choose one of {', '.join(REWARDS)}")
+        from misc.modes import get_mode
+
+        mode = get_mode(self.reward)  # ValueError listing the modes
         if self.preset is not None and self.preset not in PRESETS:
             raise ValueError(f"unknown preset {self.preset!r}; choose one of "
                              f"{', '.join(PRESETS)} (or none)")
@@ -451,13 +463,13 @@ class TrainConfig:
         if self.her and self.algo not in OFFPOLICY_ALGOS:
             raise ValueError(f"her=True needs an off-policy algo ({', '.join(OFFPOLICY_ALGOS)}), "
                              f"not {self.algo!r}")
-        if self.reward == "misc-p" and self.algo not in OFFPOLICY_ALGOS:
-            raise ValueError("reward 'misc-p' (episode priority replay) needs an off-policy algo")
-        if self.reward in FROZEN_ESTIMATOR_REWARDS and not self.estimator_from:
+        if mode.offpolicy_only and self.algo not in OFFPOLICY_ALGOS:
+            raise ValueError(f"reward {self.reward!r} ({mode.summary}) needs an off-policy algo")
+        if mode.source == "estimator_from" and not self.estimator_from:
             raise ValueError(f"reward {self.reward!r} needs estimator_from (the run dir of a "
                              "MISC run whose estimator is loaded and frozen)")
-        if self.reward == "misc-f" and not self.policy_from:
-            raise ValueError("reward 'misc-f' needs policy_from (the run dir of a MISC run)")
+        if mode.source == "policy_from" and not self.policy_from:
+            raise ValueError(f"reward {self.reward!r} needs policy_from (the run dir of a MISC run)")
 
     def resolve(self) -> "TrainConfig":
         """A copy with every ``None`` filled (preset, then defaults) and the choices checked.
@@ -488,14 +500,17 @@ class TrainConfig:
         for k, v in BASE_DEFAULTS.items():
             if getattr(cfg, k) is None:
                 setattr(cfg, k, v)
-        if cfg.objective is None and cfg.reward != "task":
+        from misc.modes import get_mode
+
+        mode = get_mode(cfg.reward)
+        if cfg.objective is None and mode.intrinsic != "none" and mode.method in (None, "misc"):
             cfg.objective = _default_objective(cfg.env_id)
         if cfg.w_task is None:
-            cfg.w_task = 0.0 if cfg.reward == "misc" else 1.0
+            cfg.w_task = mode.w_task
         if cfg.w_mi is None:
-            cfg.w_mi = 1.0 if cfg.reward in ("misc", "misc-r", "misc-t") else 0.0
+            cfg.w_mi = mode.w_intrinsic
         if cfg.zero_goals is None:
-            cfg.zero_goals = cfg.reward == "misc"
+            cfg.zero_goals = mode.zero_goals
         for name in ("run_dir", "estimator_from", "policy_from"):  # Path objects -> str
             if isinstance(getattr(cfg, name), os.PathLike):
                 setattr(cfg, name, os.fspath(getattr(cfg, name)))
@@ -512,14 +527,16 @@ class TrainConfig:
         cfg.algo_kwargs = _to_plain(cfg.algo_kwargs)
         cfg.mi = _to_plain(cfg.mi)
         cfg._check_choices()
-        if cfg.reward == "misc" and cfg.w_mi == 0:
-            raise ValueError("reward 'misc' with w_mi=0 trains on no reward at all")
+        if mode.trains_intrinsic and cfg.w_mi == 0 and cfg.w_task == 0:
+            raise ValueError(f"reward {cfg.reward!r} with w_mi=0 and w_task=0 trains on no "
+                             "reward at all")
         return cfg
 
     def needs_intrinsic(self) -> bool:
         """Whether the run builds an intrinsic reward (trained or frozen)."""
-        return self.reward in ("misc", "misc-r", "misc-p", "misc-t") or (
-            self.reward == "misc-f" and bool(self.w_mi))
+        from misc.modes import get_mode
+
+        return get_mode(self.reward).needs_intrinsic(self.w_mi or 0.0)
 
     def validate(self, make_env: bool = True) -> "TrainConfig":
         """Resolve, then (``make_env``) check that the device exists on this machine, make
@@ -543,7 +560,17 @@ class TrainConfig:
                 from misc.rewards.registry import canonical_name
 
                 cls_name = canonical_name(cls_name)  # a registered name, never a path
-            if cfg.needs_intrinsic() and cls_name in (None, "misc"):
+            from misc.modes import get_mode
+
+            method = get_mode(cfg.reward).method
+            if cfg.needs_intrinsic() and method not in (None, "misc"):
+                from misc.rewards.registry import BuildContext, spec
+
+                method_spec = spec(method)
+                method_spec.check_context(BuildContext(layout=layout, action_dim=act_dim,
+                                                       objective=cfg.objective, env_id=cfg.env_id))
+                method_spec.make_settings(cfg.mi)  # unknown settings name the valid ones
+            elif cfg.needs_intrinsic() and cls_name in (None, "misc"):
                 if layout is None:
                     raise ValueError(_no_layout_message(cfg))
                 if cfg.objective is None:

@@ -51,4 +51,15 @@ def target_clip(gamma: float, w_task: float, w_intrinsic: float, n_intrinsic_ter
     return hi - float(clip_return), hi
 
 
-__all__ = ["target_clip"]
+def unit_terms(intrinsic) -> bool:
+    """Whether each term of ``intrinsic`` is known to lie in [0, 1], as the bounds above
+    assume: MISC-style estimators (a ``clip`` attribute; callers check its value), rewards
+    with a ``reward_range`` inside [0, 1], or no intrinsic reward. Methods with unbounded
+    rewards (ICM's prediction error, empowerment's bound) are not clipped automatically."""
+    if intrinsic is None or hasattr(intrinsic, "clip"):
+        return True
+    rng = getattr(intrinsic, "reward_range", None)
+    return rng is not None and 0.0 <= float(rng[0]) and float(rng[1]) <= 1.0
+
+
+__all__ = ["target_clip", "unit_terms"]

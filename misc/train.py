@@ -232,9 +232,7 @@ def load_run_estimator(run_dir, cfg: TrainConfig, layout, action_dim) -> Intrins
                          f"{run_dir} is {src_mi.get('cls', state.get('intrinsic_class'))!r}; "
                          "a frozen estimator keeps its class: remove cls from mi or match it")
     wanted.pop("cls", None)
-    template = None
-    if cls_of(src_mi) != "misc":
-        template = make_intrinsic_from_config(src_cfg, layout, action_dim)
+    template = ck._template_for(src_cfg, layout, action_dim)
     try:
         est = ck.load_intrinsic(path, state.get("intrinsic_class"), layout, action_dim,
                                 template=template, device=device)
@@ -275,26 +273,37 @@ def load_run_estimator(run_dir, cfg: TrainConfig, layout, action_dim) -> Intrins
 
 
 def make_intrinsic(cfg: TrainConfig, layout, action_dim) -> Optional[IntrinsicReward]:
-    """The intrinsic reward of the variant (see the module docstring), or None."""
-    if cfg.reward == "task":
-        return None
-    if cfg.reward == "misc":
-        return make_intrinsic_from_config(cfg, layout, action_dim)
-    if cfg.reward in ("misc-r", "misc-p", "misc-t"):
+    """The intrinsic reward of the run's reward mode (:mod:`misc.modes`), or None: built
+    fresh (MISC from ``cfg.objective`` and ``cfg.mi``; another method from its RewardSpec
+    and ``cfg.mi``), or loaded frozen from the run the mode names (``estimator_from`` /
+    ``policy_from``)."""
+    from misc.modes import FRESH, FROM_RUN, get_mode
+
+    mode = get_mode(cfg.reward)
+    if mode.intrinsic == FRESH:
+        if mode.method == "misc":
+            return make_intrinsic_from_config(cfg, layout, action_dim)
+        from misc.rewards.registry import BuildContext, spec
+
+        ctx = BuildContext(layout=layout, action_dim=action_dim, objective=cfg.objective,
+                           seed=cfg.seed, device=_device(cfg), env_id=cfg.env_id)
+        return spec(mode.method).make(ctx, cfg.mi)
+    if mode.intrinsic == FROM_RUN:
+        source = getattr(cfg, mode.source)
         if cfg.reward == "misc-t":
-            src = ck.load_config(cfg.estimator_from)
+            src = ck.load_config(source)
             if src.env_id == cfg.env_id:
                 warnings.warn(f"misc-t with an estimator from the same task ({cfg.env_id}) "
                               "is misc-r")
-        return load_run_estimator(cfg.estimator_from, cfg, layout, action_dim)
-    if cfg.reward == "misc-f":
-        try:
-            return load_run_estimator(cfg.policy_from, cfg, layout, action_dim)
-        except FileNotFoundError:
-            if cfg.w_mi:
-                raise
-            return None
-    raise ValueError(f"unknown reward {cfg.reward!r}")
+        if mode.copy_policy:
+            try:
+                return load_run_estimator(source, cfg, layout, action_dim)
+            except FileNotFoundError:
+                if cfg.w_mi:
+                    raise
+                return None
+        return load_run_estimator(source, cfg, layout, action_dim)
+    return None
 
 
 # --------------------------------------------------------------------- callbacks
@@ -606,6 +615,8 @@ def train(cfg: TrainConfig, resume: bool = True, progress: bool = True, restart:
     but no checkpoint). ``trust_pickles``: admit the pickled files of checkpoints written
     by older versions (:mod:`misc.checkpoint`). A SIGTERM or SIGINT stops the run after the
     current step with a checkpoint (exit 143 / 130, via SystemExit)."""
+    from misc.modes import get_mode
+
     cfg = cfg.validate()
     set_torch_threads(cfg.torch_threads)
     if cfg.engine == "lean":
@@ -623,7 +634,7 @@ def train(cfg: TrainConfig, resume: bool = True, progress: bool = True, restart:
         if ckpt is None:
             venv = normalize(venv, cfg)
             model = build_model(cfg, venv, intrinsic)
-            if cfg.reward == "misc-f":
+            if get_mode(cfg.reward).copy_policy:
                 _copy_policy(model, cfg, venv)
         else:
             model, venv = _restore(cfg, ckpt, state, venv, intrinsic, trust_pickles)

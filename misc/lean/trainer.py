@@ -48,8 +48,10 @@ from misc.config import TrainConfig
 from misc.lean.buffer import EpisodeBuffer
 from misc.lean.ddpg import DDPG, explore
 from misc.lean.normalizer import Normalizer
+from misc.modes import get_mode
 from misc.lean.settings import LeanDDPGSettings
 from misc.returns import target_clip as auto_target_clip
+from misc.returns import unit_terms
 
 AGENT_FILE = "agent.pt"
 REPLAY_FILE = "replay_buffer.npz"
@@ -299,11 +301,12 @@ class LeanRun:
         self.device = _device(cfg)
         self.intrinsic = make_intrinsic(cfg, spec.layout, spec.act_dim)
         self.reward_intr, self.priority = model_intrinsics(cfg, self.intrinsic)
-        self.train_estimator = (cfg.reward == "misc" and self.intrinsic is not None
+        self.train_estimator = (get_mode(cfg.reward).trains_intrinsic and self.intrinsic is not None
                                 and not getattr(self.intrinsic, "frozen", False))
         n_terms = int(getattr(self.reward_intr, "n_goals", 1)) if self.reward_intr is not None else 0
         clip = None
-        if self.s.target_clip == "auto" and (spec.task_high is not None or not cfg.w_task):
+        if (self.s.target_clip == "auto" and (spec.task_high is not None or not cfg.w_task)
+                and unit_terms(self.reward_intr)):
             clip = auto_target_clip(self.s.gamma, cfg.w_task, cfg.w_mi if self.reward_intr else 0.0,
                                     n_terms, task_high=spec.task_high or 0.0)
         elif self.s.target_clip not in (None, "auto"):
@@ -626,7 +629,7 @@ def train(cfg: TrainConfig, resume: bool = True, progress: bool = True,
         run = LeanRun(cfg, progress)
         if ckpt is not None:
             run.restore(ckpt, state)
-        elif cfg.reward == "misc-f":
+        elif get_mode(cfg.reward).copy_policy:
             run.copy_policy_from(cfg.policy_from)
         cfg.to_yaml(run_dir / ck.CONFIG_FILE)
     except BaseException:

@@ -1,11 +1,23 @@
 """Intrinsic rewards behind one interface (:class:`IntrinsicReward`), named from a
-registry (:mod:`misc.rewards.registry`)."""
-from misc.rewards.base import ConstantReward, IntrinsicReward
-from misc.rewards.misc_reward import MISCReward
-from misc.rewards.registry import (BuildContext, RewardSpec, canonical_name, get_reward_class,
-                                   name_of, names, register, register_spec, spec, specs)
-from misc.rewards import methods  # noqa: F401,E402  (registers the method modules)
+registry (:mod:`misc.rewards.registry`). Attributes are imported on first use, so that
+``misc.rewards.methods`` (the list of methods) can be read without importing torch."""
+from __future__ import annotations
 
-__all__ = ["IntrinsicReward", "ConstantReward", "MISCReward", "register", "register_spec",
-           "spec", "specs", "names", "canonical_name", "get_reward_class", "name_of",
-           "RewardSpec", "BuildContext"]
+import importlib
+
+_EXPORTS = {
+    "IntrinsicReward": "misc.rewards.base", "ConstantReward": "misc.rewards.base",
+    "MISCReward": "misc.rewards.misc_reward",
+    **{name: "misc.rewards.registry" for name in (
+        "BuildContext", "RewardSpec", "canonical_name", "get_reward_class", "name_of", "names",
+        "register", "register_spec", "spec", "specs")},
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'misc.rewards' has no attribute {name!r}")
+    return getattr(importlib.import_module(module), name)

@@ -54,6 +54,10 @@ class ConstantReward(IntrinsicReward):
     def __init__(self, value: float = 1.0):
         self.value = float(value)
 
+    @property
+    def reward_range(self):
+        return (self.value, self.value)
+
     def reward(self, obs, next_obs, actions=None):
         return np.full(len(obs), self.value, dtype=np.float32)
 

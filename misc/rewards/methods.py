@@ -1,2 +1,24 @@
-"""Imports every method module so that each registers its RewardSpec (one line per
-method: adding a method is its module plus a line here)."""
+"""The intrinsic reward methods shipped with the package: registry name -> the module
+that defines it (and registers its RewardSpec when imported). Adding a method is its
+module plus one line here. Modules are imported when a method is first used, so listing
+the reward modes (``misc train --help``, config checks) stays free of heavy imports.
+"""
+from __future__ import annotations
+
+import importlib
+from typing import Dict
+
+METHODS: Dict[str, str] = {
+}
+
+
+def load(name: str) -> None:
+    """Import the module of method ``name`` (no-op for names not listed here)."""
+    module = METHODS.get(name)
+    if module is not None:
+        importlib.import_module(module)
+
+
+def load_all() -> None:
+    for name in METHODS:
+        load(name)

@@ -105,7 +105,11 @@ def register_spec(spec: RewardSpec, replace: bool = False) -> RewardSpec:
 
 
 def spec(name: str) -> RewardSpec:
-    """The RewardSpec of a registered method (ValueError listing those with one)."""
+    """The RewardSpec of a registered method (ValueError listing those with one). The
+    package's own methods (:mod:`misc.rewards.methods`) are imported on first use."""
+    from misc.rewards import methods
+
+    methods.load(name)
     name = canonical_name(name)
     if name not in _SPECS:
         raise ValueError(f"intrinsic reward {name!r} has no method spec; methods: "
@@ -114,6 +118,9 @@ def spec(name: str) -> RewardSpec:
 
 
 def specs() -> Dict[str, RewardSpec]:
+    from misc.rewards import methods
+
+    methods.load_all()
     return dict(_SPECS)
 
 
@@ -129,12 +136,18 @@ def register(name: str, cls: Type[IntrinsicReward], replace: bool = False) -> No
 
 
 def names():
-    return sorted(_REGISTRY)
+    from misc.rewards import methods
+
+    return sorted(set(_REGISTRY) | set(methods.METHODS))
 
 
 def canonical_name(name: str) -> str:
     """The registry name for ``name`` (a name or a legacy path of this package's classes);
     ValueError listing the registered names otherwise."""
+    from misc.rewards import methods
+
+    if isinstance(name, str) and name in methods.METHODS:
+        methods.load(name)
     if isinstance(name, str):
         name = _LEGACY_PATHS.get(name, name)
         if name in _REGISTRY:

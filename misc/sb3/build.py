@@ -22,7 +22,9 @@ def model_intrinsics(cfg, intrinsic):
     """``(reward_intrinsic, priority_estimator)`` handed to the model for ``cfg.reward``:
     misc-p uses the estimator for episode priorities only; with ``w_mi == 0`` (misc-f)
     the estimator is not part of the reward (the trainer still logs its MI)."""
-    if cfg.reward == "misc-p":
+    from misc.modes import get_mode
+
+    if get_mode(cfg.reward).priority_only:
         return None, intrinsic
     if cfg.w_mi == 0.0:
         return None, None

@@ -660,7 +660,9 @@ def make_offpolicy_model(algo: str, env, *, intrinsic: Optional[IntrinsicReward]
         from bullet_envs.fetch.base import FetchEnv
 
         unwrapped = _env_attr(env, "unwrapped")
-        if isinstance(unwrapped, FetchEnv) or not w_task:
+        from misc.returns import unit_terms
+
+        if (isinstance(unwrapped, FetchEnv) or not w_task) and unit_terms(intrinsic if w_mi else None):
             clip = auto_target_clip(gamma, w_task, w_mi, intrinsic)
         else:
             clip = None
