@@ -9,6 +9,7 @@ import importlib
 from typing import Dict
 
 METHODS: Dict[str, str] = {
+    "icm": "misc.rewards.icm",
 }
 
 

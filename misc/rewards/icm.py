@@ -1,0 +1,400 @@
+"""ICM: curiosity as the prediction error of a forward model in a learned feature space
+(Pathak et al. 2017, "Curiosity-driven exploration by self-supervised prediction").
+
+Networks (all MLPs on the flat state, restricted to the named slices of ``state``):
+
+* encoder ``phi(s)``: ``state_dim -> encoder_hidden -> feature_dim``, ELU after every
+  layer including the last (the original's convolutional head has an ELU after each of
+  its layers; its output, 3x3x32 = 288 features, gives ``feature_dim``'s default);
+* inverse model ``g(phi(s_t), phi(s_t+1)) -> a_t``: ``2 feature_dim -> inverse_hidden ->
+  action_dim``, ReLU hidden layers, linear output (a regression of the continuous action);
+* forward model ``f(phi(s_t), a_t) -> phi(s_t+1)``: ``feature_dim + action_dim ->
+  forward_hidden -> feature_dim``, ReLU hidden layers, linear output.
+
+Loss of one update, averaged over the transitions used::
+
+    (1 - beta) * L_inv + beta * L_fwd
+    L_inv = 0.5 * ||g(phi(s_t), phi(s_t+1)) - a_t||^2
+    L_fwd = 0.5 * ||f(sg[phi(s_t)], a_t) - sg[phi(s_t+1)]||^2        (sg: stop gradient)
+
+so the encoder learns only through the inverse loss (the features keep what the agent's
+action can explain and drop what it cannot), and the forward model learns to predict those
+features. Both squared norms are sums over dimensions (the original multiplies its mean
+over the 288 features by 288). The reward is the forward error itself::
+
+    r_t = eta * 0.5 * ||f(phi(s_t), a_t) - phi(s_t+1)||^2
+
+``eta`` defaults to the original's 0.01 (its ``PREDICTION_BETA``, set for pixel inputs;
+rescale for other tasks). Other defaults follow the original too: 256 hidden units in the
+inverse and forward models, Adam with learning rate 1e-3 (the original's 1e-4 times its
+prediction-LR scale 10), beta = 0.2. The encoder's 256-unit hidden layer stands in for the
+convolutional stack, which has no counterpart on state vectors (our choice).
+
+All inputs are flat, raw state vectors laid out as ``layout`` (numpy arrays or torch
+tensors of any float dtype; NaN/inf raise ValueError). This module also holds the small
+helpers the other state-based methods share (:func:`select_state`, :func:`checked`).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Dict, Optional, Sequence, Tuple, Union
+
+import numpy as np
+import torch
+from torch import nn
+
+from bullet_envs.layout import ObsLayout
+from misc.rewards.base import IntrinsicReward
+from misc.rewards.registry import BuildContext, RewardSpec, register_spec
+
+FORMAT = "icm-reward-v1"
+
+Index = Union[slice, torch.Tensor]
+
+
+# ---------------------------------------------------------------------- shared helpers
+def select_state(layout: ObsLayout, names: Optional[str], what: str = "state"
+                 ) -> Tuple[Optional[Tuple[str, ...]], Index, int]:
+    """Parse a ``'+'``-joined list of slice names of ``layout`` (``','`` is accepted as
+    well, as in objective specs); ``None`` means the whole flat state.
+
+    Returns ``(names or None, index, size)``: ``index`` is a slice when the named fields
+    are one contiguous range, else a LongTensor of positions. ValueError for a malformed
+    list, an unknown name (listing the valid ones) or a repeated one."""
+    if not isinstance(layout, ObsLayout):
+        raise ValueError(f"{what}: needs the env's obs_layout (a bullet_envs.layout.ObsLayout), "
+                         f"got {type(layout).__name__}")
+    if names is None:
+        return None, slice(0, layout.size), layout.size
+    if not isinstance(names, str):
+        raise ValueError(f"{what} must be a '+'-joined list of state names or None, got "
+                         f"{type(names).__name__} {names!r}")
+    parts = [p.strip() for p in names.replace(",", "+").split("+")]
+    if not parts or any(not p for p in parts):
+        raise ValueError(f"{what} {names!r}: empty state name; valid names: "
+                         f"{', '.join(layout.names)}")
+    unknown = [p for p in parts if p not in layout]
+    if unknown:
+        raise ValueError(f"{what} {names!r}: unknown state name(s) {', '.join(map(repr, unknown))}; "
+                         f"valid names: {', '.join(layout.names)}")
+    if len(set(parts)) != len(parts):
+        raise ValueError(f"{what} {names!r}: a state name is repeated")
+    idx = layout.indices(parts).astype(np.int64)
+    if np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx))):
+        return tuple(parts), slice(int(idx[0]), int(idx[0]) + len(idx)), len(idx)
+    return tuple(parts), torch.as_tensor(idx), len(idx)
+
+
+def take(x: torch.Tensor, index: Index) -> torch.Tensor:
+    """``x[..., index]`` for a slice or an index tensor (moved to ``x``'s device)."""
+    if isinstance(index, slice):
+        return x[..., index]
+    return x.index_select(-1, index.to(x.device))
+
+
+def checked(x, name: str, ndim: int, last: int, device) -> torch.Tensor:
+    """``x`` as a float32 tensor on ``device`` with ``ndim`` dimensions and last size
+    ``last``; ValueError for a missing input, a wrong shape, or NaN/inf entries."""
+    if x is None:
+        raise ValueError(f"{name} is required")
+    t = torch.as_tensor(x, dtype=torch.float32, device=device)
+    if t.dim() != ndim or t.shape[-1] != last:
+        want = {2: "(N, {})", 3: "(B, T, {})"}[ndim].format(last)
+        raise ValueError(f"{name}: expected shape {want}, got {tuple(t.shape)}")
+    if not bool(torch.isfinite(t.sum())) and not bool(torch.isfinite(t).all()):
+        raise ValueError(f"{name} contains NaN or inf")
+    return t
+
+
+def positive_int(value, name: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or int(value) <= 0:
+        raise ValueError(f"{name} must be a positive int, got {value!r}")
+    return int(value)
+
+
+def widths(value, name: str) -> Tuple[int, ...]:
+    """A non-empty list of positive layer widths."""
+    if isinstance(value, (int, np.integer)) and not isinstance(value, bool):
+        value = (value,)
+    if not isinstance(value, (list, tuple)) or not value:
+        raise ValueError(f"{name} must be a non-empty list of positive widths, got {value!r}")
+    return tuple(positive_int(v, f"{name} entry") for v in value)
+
+
+def finite_float(value, name: str, low: Optional[float] = None, high: Optional[float] = None,
+                 low_open: bool = False) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {value!r}") from None
+    if not math.isfinite(v) or (low is not None and (v <= low if low_open else v < low)) \
+            or (high is not None and v > high):
+        rng = f"{'(' if low_open else '['}{low}, {high if high is not None else 'inf'}]"
+        raise ValueError(f"{name} must be finite and in {rng}, got {value!r}")
+    return v
+
+
+def mlp(sizes: Sequence[int], activation=nn.ReLU, last_activation: bool = False) -> nn.Sequential:
+    layers = []
+    for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
+        layers.append(nn.Linear(a, b))
+        if i < len(sizes) - 2 or last_activation:
+            layers.append(activation())
+    return nn.Sequential(*layers)
+
+
+def default_chunk(device: torch.device, chunk_size: Optional[int]) -> int:
+    if chunk_size is None:
+        return 2048 if device.type == "cpu" else 1 << 18
+    return positive_int(chunk_size, "chunk_size")
+
+
+def restore_generator(gen: torch.Generator, state, fallback_seed: int) -> None:
+    try:
+        gen.set_state(state)
+    except (RuntimeError, TypeError, ValueError):
+        # e.g. a CPU generator state loaded onto CUDA: reproducible, not the same stream
+        gen.manual_seed(fallback_seed)
+
+
+def check_saved(state, fmt: str, mine: Dict[str, Any], what: str) -> None:
+    """ValueError unless ``state`` is a state dict of format ``fmt`` whose sizes equal
+    ``mine`` (naming each difference)."""
+    if not isinstance(state, dict) or state.get("format") != fmt:
+        got = state.get("format") if isinstance(state, dict) else type(state).__name__
+        raise ValueError(f"not a {what} state (expected format {fmt!r}, got {got!r})")
+    norm = lambda v: [norm(x) for x in v] if isinstance(v, (list, tuple)) else v  # noqa: E731
+    diffs = [f"{k}: saved {state.get(k)!r}, this one {v!r}" for k, v in mine.items()
+             if norm(state.get(k)) != norm(v)]
+    if diffs:
+        raise ValueError(f"saved {what} does not fit this one: " + "; ".join(diffs))
+
+
+# -------------------------------------------------------------------------------- ICM
+class ICMReward(IntrinsicReward):
+    """ICM intrinsic reward (module docstring).
+
+    Args:
+        layout: the flat state's :class:`ObsLayout` (``env.unwrapped.obs_layout``).
+        action_dim: size of the (continuous) action vector.
+        state: ``'+'``-joined slice names the encoder sees (e.g. ``"grip_pos+object_pos"``);
+            ``None``: the whole flat state.
+        feature_dim, encoder_hidden, inverse_hidden, forward_hidden: network sizes.
+        lr: Adam learning rate of all three networks.
+        beta: weight of the forward loss (the inverse loss has ``1 - beta``).
+        eta: reward scale.
+        batch_size: transitions per update: ``None`` uses every transition of the given
+            trajectories; an int draws that many without replacement (all when fewer).
+        seed: network initialisation and minibatch draws (global RNG untouched).
+        device: torch device. chunk_size: rows per network pass in :meth:`reward`.
+    """
+
+    SETTINGS = ("state", "feature_dim", "encoder_hidden", "inverse_hidden", "forward_hidden",
+                "lr", "beta", "eta", "batch_size", "seed")
+
+    def __init__(self, layout: ObsLayout, action_dim: int, state: Optional[str] = None,
+                 feature_dim: int = 288, encoder_hidden: Sequence[int] = (256,),
+                 inverse_hidden: Sequence[int] = (256,), forward_hidden: Sequence[int] = (256,),
+                 lr: float = 1e-3, beta: float = 0.2, eta: float = 0.01,
+                 batch_size: Optional[int] = None, seed: int = 0, device="cpu",
+                 chunk_size: Optional[int] = None):
+        self.state_names, self._index, self.state_dim = select_state(layout, state, "ICM state")
+        self.layout = layout
+        self.obs_dim = layout.size
+        self.action_dim = positive_int(action_dim, "ICM action_dim")
+        self.state = None if self.state_names is None else "+".join(self.state_names)
+        self.feature_dim = positive_int(feature_dim, "ICM feature_dim")
+        self.encoder_hidden = widths(encoder_hidden, "ICM encoder_hidden")
+        self.inverse_hidden = widths(inverse_hidden, "ICM inverse_hidden")
+        self.forward_hidden = widths(forward_hidden, "ICM forward_hidden")
+        self.lr = finite_float(lr, "ICM lr", 0.0, low_open=True)
+        self.beta = finite_float(beta, "ICM beta", 0.0, 1.0)
+        self.eta = finite_float(eta, "ICM eta", 0.0)
+        self.batch_size = None if batch_size is None else positive_int(batch_size, "ICM batch_size")
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+            raise ValueError(f"ICM seed must be an int, got {seed!r}")
+        self.seed = int(seed)
+        self.device = torch.device(device)
+        self.chunk_size = default_chunk(self.device, chunk_size)
+        self.frozen = False
+        self.n_updates = 0
+
+        F, A = self.feature_dim, self.action_dim
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(self.seed)
+            self.encoder = mlp((self.state_dim, *self.encoder_hidden, F), nn.ELU,
+                               last_activation=True)
+            self.inverse = mlp((2 * F, *self.inverse_hidden, A))
+            self.forward_model = mlp((F + A, *self.forward_hidden, F))
+        self.nets = nn.ModuleDict({"encoder": self.encoder, "inverse": self.inverse,
+                                   "forward_model": self.forward_model}).to(self.device)
+        self.optimizer = torch.optim.Adam(self.nets.parameters(), lr=self.lr)
+        self._gen = torch.Generator(device=self.device)
+        self._gen.manual_seed(self.seed)
+
+    def settings(self) -> Dict[str, Any]:
+        return {k: getattr(self, k) for k in self.SETTINGS}
+
+    # ----------------------------------------------------------------------- inputs
+    def _transitions(self, obs, next_obs, actions):
+        o = checked(obs, "obs", 2, self.obs_dim, self.device)
+        o1 = checked(next_obs, "next_obs", 2, self.obs_dim, self.device)
+        if actions is None:
+            raise ValueError("ICM needs the actions of the transitions (actions=None)")
+        a = checked(actions, "actions", 2, self.action_dim, self.device)
+        if not o.shape[0] == o1.shape[0] == a.shape[0]:
+            raise ValueError(f"obs, next_obs and actions have different lengths: "
+                             f"{o.shape[0]}, {o1.shape[0]}, {a.shape[0]}")
+        return o, o1, a
+
+    def _trajectories(self, trajectories, traj_actions):
+        tr = checked(trajectories, "trajectories", 3, self.obs_dim, self.device)
+        if traj_actions is None:
+            raise ValueError("ICM needs the actions of the trajectories (traj_actions=None)")
+        acts = checked(traj_actions, "traj_actions", 3, self.action_dim, self.device)
+        if tr.shape[1] < 2 or acts.shape[:2] != (tr.shape[0], tr.shape[1] - 1):
+            raise ValueError(f"trajectories must be (B, T+1, {self.obs_dim}) with T >= 1 and "
+                             f"traj_actions (B, T, {self.action_dim}); got {tuple(tr.shape)} "
+                             f"and {tuple(acts.shape)}")
+        d = self.obs_dim
+        return (tr[:, :-1].reshape(-1, d), tr[:, 1:].reshape(-1, d),
+                acts.reshape(-1, self.action_dim))
+
+    # -------------------------------------------------------------------- the model
+    def _errors(self, o, o1, a):
+        """(phi(s), phi(s'), inverse prediction, forward prediction)."""
+        phi = self.encoder(take(o, self._index))
+        phi1 = self.encoder(take(o1, self._index))
+        a_hat = self.inverse(torch.cat([phi, phi1], dim=-1))
+        f = self.forward_model(torch.cat([phi.detach(), a], dim=-1))
+        return phi, phi1, a_hat, f
+
+    def forward_error(self, obs, next_obs, actions) -> np.ndarray:
+        """``0.5 ||f(phi(s), a) - phi(s')||^2`` per transition (the reward without eta)."""
+        o, o1, a = self._transitions(obs, next_obs, actions)
+        return self._forward_error_t(o, o1, a).cpu().numpy()
+
+    def _forward_error_t(self, o, o1, a) -> torch.Tensor:
+        out = torch.empty(o.shape[0], dtype=torch.float32, device=self.device)
+        with torch.inference_mode():
+            for start in range(0, o.shape[0], self.chunk_size):
+                sl = slice(start, start + self.chunk_size)
+                phi = self.encoder(take(o[sl], self._index))
+                phi1 = self.encoder(take(o1[sl], self._index))
+                f = self.forward_model(torch.cat([phi, a[sl]], dim=-1))
+                out[sl] = 0.5 * (f - phi1).pow(2).sum(dim=-1)
+        return out
+
+    def reward(self, obs, next_obs, actions=None) -> np.ndarray:
+        """``eta * 0.5 ||f(phi(s_t), a_t) - phi(s_t+1)||^2``, shape (N,), float32; no
+        gradient, no change of state."""
+        o, o1, a = self._transitions(obs, next_obs, actions)
+        return self._forward_error_t(o, o1, a).mul_(self.eta).cpu().numpy()
+
+    def _losses(self, o, o1, a):
+        _, phi1, a_hat, f = self._errors(o, o1, a)
+        inv = 0.5 * (a_hat - a).pow(2).sum(dim=-1).mean()
+        fwd_each = 0.5 * (f - phi1.detach()).pow(2).sum(dim=-1)
+        fwd = fwd_each.mean()
+        loss = (1.0 - self.beta) * inv + self.beta * fwd
+        return loss, inv, fwd
+
+    def update(self, trajectories, traj_actions=None) -> Dict[str, float]:
+        """One Adam step on ``(1 - beta) L_inv + beta L_fwd`` over the transitions of
+        ``trajectories (B, T+1, obs_dim)`` with ``traj_actions (B, T, act_dim)`` (all of
+        them, or ``batch_size`` drawn without replacement).
+
+        Returns ``{"icm_loss", "icm_inverse_loss", "icm_forward_loss", "icm_reward"}``
+        on the transitions used, before the step (``icm_reward`` = ``eta * icm_forward_loss``,
+        the mean reward). A frozen ICM makes no step and draws nothing: the same figures
+        on all the transitions."""
+        o, o1, a = self._trajectories(trajectories, traj_actions)
+        if self.frozen:
+            with torch.no_grad():
+                loss, inv, fwd = self._losses(o, o1, a)
+            return self._stats(loss, inv, fwd)
+        n = o.shape[0]
+        if self.batch_size is not None and self.batch_size < n:
+            pick = torch.randperm(n, generator=self._gen, device=self.device)[:self.batch_size]
+            o, o1, a = o[pick], o1[pick], a[pick]
+        loss, inv, fwd = self._losses(o, o1, a)
+        if not bool(torch.isfinite(loss)):
+            raise FloatingPointError(f"ICM loss is not finite ({float(loss)}); lower lr?")
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        self.n_updates += 1
+        return self._stats(loss, inv, fwd)
+
+    def _stats(self, loss, inv, fwd) -> Dict[str, float]:
+        fwd = float(fwd.detach())
+        return {"icm_loss": float(loss.detach()), "icm_inverse_loss": float(inv.detach()),
+                "icm_forward_loss": fwd, "icm_reward": self.eta * fwd}
+
+    # ------------------------------------------------------------------ persistence
+    def _sizes(self) -> Dict[str, Any]:
+        return {"obs_dim": self.obs_dim, "action_dim": self.action_dim, "state": self.state,
+                "state_dim": self.state_dim, "feature_dim": self.feature_dim,
+                "encoder_hidden": list(self.encoder_hidden),
+                "inverse_hidden": list(self.inverse_hidden),
+                "forward_hidden": list(self.forward_hidden)}
+
+    def state_dict(self) -> Dict[str, Any]:
+        """Weights, optimiser, minibatch generator, update count, sizes and settings
+        (tensors and plain values only)."""
+        return {"format": FORMAT, **self._sizes(),
+                "lr": self.lr, "beta": self.beta, "eta": self.eta,
+                "batch_size": self.batch_size, "seed": self.seed,
+                "nets": {k: {n: t.detach().cpu().clone() for n, t in m.state_dict().items()}
+                         for k, m in self.nets.items()},
+                "optimizer": self.optimizer.state_dict(),
+                "generator": self._gen.get_state(),
+                "n_updates": self.n_updates}
+
+    def load_state_dict(self, state: Dict[str, Any]) -> None:
+        """Restore from :meth:`state_dict`; the sizes must match (ValueError naming what
+        differs). This object's lr, beta, eta, batch size and frozen flag are kept."""
+        check_saved(state, FORMAT, self._sizes(), "ICM reward")
+        for k, m in self.nets.items():
+            m.load_state_dict(state["nets"][k])
+        self.optimizer.load_state_dict(state["optimizer"])
+        for group in self.optimizer.param_groups:
+            group["lr"] = self.lr
+        self.n_updates = int(state["n_updates"])
+        restore_generator(self._gen, state["generator"], self.seed + self.n_updates)
+
+
+@dataclass
+class ICMSettings:
+    """Settings of ``--reward icm`` (defaults: the original's, see :mod:`misc.rewards.icm`).
+    ``seed``/``device`` ``None``: the run's."""
+
+    state: Optional[str] = None
+    feature_dim: int = 288
+    encoder_hidden: Tuple[int, ...] = (256,)
+    inverse_hidden: Tuple[int, ...] = (256,)
+    forward_hidden: Tuple[int, ...] = (256,)
+    lr: float = 1e-3
+    beta: float = 0.2
+    eta: float = 0.01
+    batch_size: Optional[int] = None
+    seed: Optional[int] = None
+    device: Optional[str] = None
+
+
+def build_icm(ctx: BuildContext, s: ICMSettings) -> ICMReward:
+    if ctx.layout is None:
+        raise ValueError(f"intrinsic reward 'icm' needs an env with a flat state layout "
+                         f"(obs_layout); {ctx.env_id or 'this env'} has none")
+    return ICMReward(ctx.layout, ctx.action_dim, state=s.state, feature_dim=s.feature_dim,
+                     encoder_hidden=s.encoder_hidden, inverse_hidden=s.inverse_hidden,
+                     forward_hidden=s.forward_hidden, lr=s.lr, beta=s.beta, eta=s.eta,
+                     batch_size=s.batch_size, seed=ctx.seed if s.seed is None else s.seed,
+                     device=ctx.device if s.device is None else s.device)
+
+
+SPEC = register_spec(RewardSpec(
+    name="icm", cls=ICMReward, settings=ICMSettings, build=build_icm,
+    needs=frozenset({"actions"}),
+    summary="ICM (Pathak et al. 2017): eta/2 * forward-model error in inverse-model features"))
