@@ -35,9 +35,8 @@ import os
 import pickle
 import shutil
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Dict, List, Optional, Union
+from typing import Any, Dict, List, Optional, Union
 
 import numpy as np
 
@@ -512,119 +511,6 @@ def load_model(ckpt: Path, state: Dict[str, Any], cfg, venv, intrinsic=None,
     return model
 
 
-@dataclass
-class LoadedRun:
-    """A run loaded for inference: ``predict(obs)`` on raw single-env observations."""
-
-    run_dir: Path
-    checkpoint: Path
-    state: Dict[str, Any]
-    config: Any
-    model: Any
-    intrinsic: Any = None
-    normalizer: Any = None
-    env_kwargs: Dict[str, Any] = field(default_factory=dict)
-
-    @property
-    def step(self) -> int:
-        return int(self.state["step"])
-
-    def predict(self, obs) -> np.ndarray:
-        """Deterministic action for one raw observation of ``make_env()``'s env."""
-        if self.normalizer is not None:
-            obs = self.normalizer.normalize_obs(obs)
-        action, _ = self.model.predict(obs, deterministic=True)
-        return action
-
-    def make_env(self, render_mode: Optional[str] = None, **env_kwargs):
-        """A single env with the training wrappers (zero goals, observation clipping,
-        Monitor); ``env_kwargs`` go to ``gym.make``."""
-        from misc.train import make_env
-
-        return make_env(self.config, render_mode=render_mode, **env_kwargs)
-
-    def policy(self) -> Callable[[Any], np.ndarray]:
-        return self.predict
-
-
-def load_run(run_dir: Union[str, Path], which: Union[str, int] = "latest",
-             device: str = "cpu", trust_pickles: bool = False) -> LoadedRun:
-    """Load config, model, intrinsic reward and normaliser of a run's checkpoint, without
-    unpickling anything (see the module docstring; ``trust_pickles`` admits the pickled
-    files of older versions).
-
-    Raises FileNotFoundError (missing run dir, config, checkpoint or checkpoint file)
-    or ValueError (a corrupt or unsafe file, an estimator that does not fit the env)."""
-    run_dir = Path(run_dir)
-    cfg = load_config(run_dir)
-    ckpt = find_checkpoint(run_dir, which)
-    state = read_state(ckpt)
-    intrinsic = None
-    epath = _file(ckpt, state, "estimator")
-    if state.get("engine") == "lean":
-        return _load_lean_run(run_dir, ckpt, state, cfg, epath, device, trust_pickles)
-    if epath is not None:
-        from misc.train import probe_env
-
-        layout, _, action_dim = probe_env(cfg)
-        intrinsic = load_intrinsic(epath, state.get("intrinsic_class"), layout, action_dim,
-                                   template=_template_for(cfg, layout, action_dim),
-                                   trust_pickles=trust_pickles)
-        intrinsic.freeze()
-    normalizer = None
-    npath = _file(ckpt, state, "normalizer")
-    if npath is not None:
-        normalizer = load_normalizer(npath, trust_pickles=trust_pickles)
-    from stable_baselines3.common.vec_env import DummyVecEnv
-
-    from misc.train import make_env
-
-    venv = DummyVecEnv([lambda: make_env(cfg, monitor=False)])  # the spaces (and HER's env)
-    try:
-        model = load_model(ckpt, state, cfg, venv, intrinsic, device=device)
-    finally:
-        if not cfg.her:
-            venv.close()
-    return LoadedRun(run_dir=run_dir, checkpoint=ckpt, state=state, config=cfg, model=model,
-                     intrinsic=intrinsic, normalizer=normalizer)
-
-
-def _load_lean_run(run_dir: Path, ckpt: Path, state: Dict[str, Any], cfg, epath,
-                   device: str, trust_pickles: bool = False) -> LoadedRun:
-    """A lean-engine run: the policy object normalises its own inputs."""
-    from misc.lean.trainer import EnvSpec, load_policy
-
-    intrinsic = None
-    if epath is not None:
-        spec = EnvSpec(cfg.env_id)
-        intrinsic = load_intrinsic(epath, state.get("intrinsic_class"), spec.layout, spec.act_dim,
-                                   template=_template_for(cfg, spec.layout, spec.act_dim),
-                                   trust_pickles=trust_pickles)
-        intrinsic.freeze()
-    policy = load_policy(cfg, _file(ckpt, state, "model"), device=device)
-    return LoadedRun(run_dir=run_dir, checkpoint=ckpt, state=state, config=cfg, model=policy,
-                     intrinsic=intrinsic, normalizer=None)
-
-
-def _template_for(cfg, layout, action_dim):
-    """A fresh intrinsic reward built from the config when the saved one is not in
-    MISCReward's file format (a registered method, or ``mi["cls"]``), else None
-    (MISCReward.load rebuilds it)."""
-    from misc.modes import FRESH, get_mode
-    from misc.rewards.registry import canonical_name
-
-    mode = get_mode(cfg.reward)
-    if mode.intrinsic == FRESH and mode.method != "misc":  # a registered method
-        from misc.train import make_intrinsic
-
-        return make_intrinsic(cfg, layout, action_dim)
-    if (cfg.mi or {}).get("cls") is None or canonical_name(cfg.mi["cls"]) == "misc":
-        return None
-    from misc.train import make_intrinsic_from_config
-
-    return make_intrinsic_from_config(cfg, layout, action_dim)
-
-
-__all__ = ["LoadedRun", "load_run", "save_checkpoint", "find_checkpoint", "latest_checkpoint",
-           "list_checkpoints", "read_state", "load_intrinsic", "load_normalizer", "load_model",
+__all__ = ["save_checkpoint", "find_checkpoint", "latest_checkpoint", "list_checkpoints",
+           "read_state", "load_config", "load_intrinsic", "load_normalizer", "load_model",
            "save_normalizer", "UnsafeFileError"]

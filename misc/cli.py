@@ -397,7 +397,7 @@ def _check_out_file(path, flag: str) -> None:
 
 def cmd_eval(args: argparse.Namespace) -> int:
     _check_run_dir_arg(args.run_dir)
-    from misc.checkpoint import load_run
+    from misc.runs import load_run
     from misc.evaluate import evaluate
 
     loaded = load_run(args.run_dir, which=args.checkpoint, trust_pickles=args.trust_pickles)

@@ -30,9 +30,10 @@ import shutil
 import signal
 import sys
 from pathlib import Path
-from typing import Optional
+from typing import Any, Dict, Optional, Tuple
 
 from misc import checkpoint as ck
+from misc.config import TrainConfig
 
 LOCK_FILE = ".lock"
 
@@ -232,6 +233,54 @@ def open_run_dir(run_dir, restart: bool = False) -> RunDirHandle:
     return handle
 
 
+# ------------------------------------------------------------------------------ resume
+#: fields that may differ between a run's stored config and the config resuming it
+RESUMABLE_CHANGES = ("total_steps", "eval_every", "eval_episodes", "checkpoint_every",
+                     "keep_checkpoints", "save_replay_buffer", "replay_buffer_max_mb", "device",
+                     "run_dir", "vec_env", "torch_threads")
+
+
+def _check_resumable(stored: TrainConfig, cfg: TrainConfig, run_dir: Path) -> None:
+    a, b = stored.to_dict(), cfg.to_dict()
+    diffs = [k for k in a if k not in RESUMABLE_CHANGES and a[k] != b.get(k)]
+    if diffs:
+        detail = "; ".join(f"{k}: stored {a[k]!r}, given {b.get(k)!r}" for k in diffs)
+        raise ValueError(f"run directory {run_dir} holds a different run ({detail}); "
+                         "use another run_dir or pass the stored config")
+
+
+def resume_point(cfg: TrainConfig, resume: bool, engine: str) -> Tuple[Optional[Path], Dict[str, Any]]:
+    """``(latest checkpoint, its state)`` of ``cfg.run_dir``, or ``(None, {})`` for a fresh
+    run. RunDirError when there is one and ``resume`` is False; ValueError when the
+    directory holds another run (:func:`_check_resumable`) or another engine's checkpoint."""
+    run_dir = Path(cfg.run_dir)
+    ckpt = ck.latest_checkpoint(run_dir) if run_dir.is_dir() else None
+    if ckpt is None:
+        return None, {}
+    if not resume:
+        raise RunDirError(f"run directory {run_dir} already holds checkpoint "
+                          f"{ckpt.name}; resume it or choose another run_dir")
+    _check_resumable(ck.load_config(run_dir), cfg, run_dir)
+    state = ck.read_state(ckpt)
+    if state.get("engine", "sb3") != engine:
+        raise ValueError(f"run directory {run_dir} holds a checkpoint of another engine "
+                         f"({state.get('engine', 'sb3')})")
+    return ckpt, state
+
+
+def start_run(cfg: TrainConfig, resume: bool, restart: bool, engine: str):
+    """Open ``cfg.run_dir`` for training (:func:`misc.rundir.open_run_dir`: lock, clean-up,
+    refuse-rather-than-wipe) and find the resume point. Returns ``(handle, ckpt, state)``;
+    the caller closes the handle (``abandon()`` when its set-up fails)."""
+    handle = open_run_dir(cfg.run_dir, restart=restart)
+    try:
+        ckpt, state = resume_point(cfg, resume, engine)
+    except BaseException:
+        handle.abandon() if handle.created else handle.close()
+        raise
+    return handle, ckpt, state
+
+
 # ------------------------------------------------------------------------------ signals
 class GracefulStop:
     """Within ``with GracefulStop() as stop:`` the first SIGTERM or SIGINT sets
@@ -274,5 +323,5 @@ class GracefulStop:
         self._old = {}
 
 
-__all__ = ["open_run_dir", "RunDirHandle", "RunDirError", "RunDirLocked", "RunLock",
+__all__ = ["open_run_dir", "start_run", "resume_point", "RESUMABLE_CHANGES", "RunDirHandle", "RunDirError", "RunDirLocked", "RunLock",
            "clean_leftovers", "check_run_dir_path", "GracefulStop"]

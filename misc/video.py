@@ -292,7 +292,7 @@ def video_from_run(run_dir, out=None, episodes: int = 2, seed: int = 0,
     ``RUN_DIR/video.mp4``), with the run's own estimator drawing the MI strip when the
     run has one. Missing or corrupt checkpoints raise what :func:`misc.checkpoint.load_run`
     raises (FileNotFoundError / ValueError)."""
-    from misc.checkpoint import load_run
+    from misc.runs import load_run
 
     check_video_args(episodes=episodes, seed=seed, width=width, height=height, fps=fps)
     run_dir = Path(run_dir)

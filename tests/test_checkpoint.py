@@ -9,9 +9,10 @@ import pytest
 
 import tiny_goal_env  # noqa: F401
 from misc import checkpoint as ck
-from misc.checkpoint import load_run
+from misc.runs import load_run
 from misc.evaluate import evaluate
-from misc.train import load_run_estimator, train
+from misc.intrinsic import load_run_estimator
+from misc.train import train
 from tiny_goal_env import tiny_config
 
 

@@ -72,7 +72,7 @@ def test_yaml_round_trip(tmp_path):
 @pytest.mark.parametrize("field, value, needle", [
     ("env_id", "bullet_envs/FetchPushh-v0", "bullet_envs/FetchPush-v0"),
     ("algo", "dqn", "ddpg, td3, sac, ppo"),
-    ("reward", "icm", "misc-r"),
+    ("reward", "curiosity", "misc-r"),
     ("preset", "fast", "paper, demo"),
     ("vec_env", "ray", "dummy, subproc"),
     ("n_envs", 0, "positive"),

@@ -24,7 +24,7 @@ import pytest
 import torch
 
 from misc import checkpoint as ck
-from misc.checkpoint import load_run
+from misc.runs import load_run
 from misc.rundir import RunDirError, RunDirLocked, RunLock, clean_leftovers
 from misc.train import train
 

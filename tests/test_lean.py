@@ -12,6 +12,7 @@ import torch
 import tiny_goal_env  # noqa: F401  (registers TinyGoal-v0)
 from misc import checkpoint as ck
 from misc.config import TrainConfig
+from misc.runs import load_run
 from misc.lean.buffer import EpisodeBuffer
 from misc.lean.ddpg import DDPG, explore
 from misc.lean.normalizer import Normalizer
@@ -248,7 +249,7 @@ def test_lean_run_directory_resume_and_loading(tmp_path):
     stored = TrainConfig.from_yaml(out / "config.yaml")
     assert stored.engine == "lean" and stored.algo_kwargs["gradient_steps"] == 4
     assert stored.algo_kwargs["target_clip"] == "auto" and stored.torch_threads == 1
-    loaded = ck.load_run(out)
+    loaded = load_run(out)
     env = loaded.make_env()
     obs, _ = env.reset(seed=0)
     a = loaded.predict(obs)

@@ -12,6 +12,7 @@ import pytest
 
 from misc.config import TrainConfig
 from misc.modes import MODES, get_mode, mode_names
+from misc.runs import load_run
 from misc.rewards.base import IntrinsicReward
 from misc.rewards.registry import BuildContext, RewardSpec, register_spec, spec
 
@@ -89,7 +90,7 @@ def test_registered_method_trains_and_resumes(tmp_path, engine):
     cfg = tiny_config(tmp_path / "run", engine=engine, reward="toy_bonus", objective=None,
                       mi={"scale": 2.0}, total_steps=100, checkpoint_every=60)
     train(cfg, progress=False)
-    loaded = ck.load_run(tmp_path / "run")
+    loaded = load_run(tmp_path / "run")
     assert isinstance(loaded.intrinsic, ToyBonus) and loaded.intrinsic.scale == 2.0
     assert loaded.intrinsic.updates > 0  # trained online, state saved and loaded back
     train(cfg.replace(total_steps=160), progress=False)

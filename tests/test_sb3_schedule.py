@@ -291,7 +291,7 @@ def test_floored_normalizer_saves_and_loads(tmp_path):
 
 def test_train_normalize_uses_the_floor():
     from misc.config import TrainConfig
-    from misc.train import make_vec_env, normalize
+    from misc.envs import make_vec_env, normalize
 
     cfg = TrainConfig(env_id="TestScheduleFlat-v0", algo="ddpg", reward="task", n_envs=1).resolve()
     v = normalize(make_vec_env(cfg), cfg)
@@ -327,7 +327,7 @@ def test_terminal_observation_is_stored_raw():
     """JumpEnv's last state (obj ~100) is clipped by VecNormalize (clip 5); the replay buffer
     still holds it exactly (train's env stack: make_vec_env + normalize)."""
     from misc.config import TrainConfig
-    from misc.train import make_vec_env, normalize
+    from misc.envs import make_vec_env, normalize
 
     cfg = TrainConfig(env_id="TestScheduleJump-v0", algo="ddpg", reward="task", n_envs=2).resolve()
     v = normalize(make_vec_env(cfg), cfg)
@@ -349,7 +349,7 @@ def test_terminal_observation_stored_raw_on_fetch_pick_and_place():
     """The case that motivated it: FetchPickAndPlace's near-constant object position, with
     the trainer's env stack and HER."""
     from misc.config import TrainConfig
-    from misc.train import make_vec_env, normalize
+    from misc.envs import make_vec_env, normalize
 
     try:
         import bullet_envs  # noqa: F401
@@ -413,7 +413,8 @@ def misc_source(tmp_path):
 
 
 def _load(tmp_path, source, reward="misc-r", **mi):
-    from misc.train import make_intrinsic, probe_env
+    from misc.envs import probe_env
+    from misc.intrinsic import make_intrinsic
     from tiny_goal_env import tiny_config
 
     cfg = tiny_config(tmp_path / "new", reward=reward, estimator_from=str(source), mi=mi).validate()

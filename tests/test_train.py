@@ -15,9 +15,10 @@ import torch as th
 
 import tiny_goal_env
 from misc import checkpoint as ck
-from misc.checkpoint import load_run
+from misc.runs import load_run
 from misc.config import TrainConfig
-from misc.train import EVAL_COLUMNS, RunCallback, train
+from misc.metrics import EVAL_COLUMNS
+from misc.train import RunCallback, train
 from tiny_goal_env import tiny_config
 
 TESTS = Path(__file__).resolve().parent
@@ -305,7 +306,8 @@ def test_demo_preset_finishes(tmp_path):
 
 def test_recorded_episodes_are_whole(tmp_path):
     from misc.sb3.build import build_model
-    from misc.train import _Run, make_vec_env, normalize
+    from misc.envs import make_vec_env, normalize
+    from misc.train import _Run
 
     cfg = tiny_config(tmp_path / "rec", total_steps=60, eval_every=0,
                       checkpoint_every=0).validate()

@@ -238,7 +238,7 @@ def load_agent_state(path) -> Dict[str, Any]:
 
 class LeanPolicy:
     """The deterministic policy of a lean run for one raw observation of the run's env
-    (``misc.train.make_env``: goals already zeroed when the run hid them)."""
+    (``misc.envs.make_env``: goals already zeroed when the run hid them)."""
 
     def __init__(self, spec: EnvSpec, s: LeanDDPGSettings, state: Dict[str, Any], zero_goals: bool,
                  device: str = "cpu"):
@@ -282,7 +282,7 @@ def object_path_length(traj: np.ndarray, layout) -> float:
 
 
 def reward_stats(intrinsic, traj: np.ndarray, acts: np.ndarray) -> Dict[str, float]:
-    from misc.train import mi_stats
+    from misc.metrics import mi_stats
 
     return mi_stats(intrinsic, (traj, acts))
 
@@ -292,7 +292,7 @@ class LeanRun:
     """State and steps of one lean run (see the module docstring)."""
 
     def __init__(self, cfg: TrainConfig, progress: bool = True):
-        from misc.train import make_intrinsic  # the shared variant logic
+        from misc.intrinsic import make_intrinsic  # the shared variant logic
         from misc.sb3.build import model_intrinsics
 
         self.cfg = cfg
@@ -617,7 +617,8 @@ def train(cfg: TrainConfig, resume: bool = True, progress: bool = True,
     docstring. Returns the run directory. A SIGTERM or SIGINT stops it after the current
     cycle with a checkpoint (SystemExit 143 / 130)."""
     from misc.rundir import GracefulStop
-    from misc.train import EvalCSV, eval_rows_kept, start_run
+    from misc.metrics import EvalCSV, eval_rows_kept
+    from misc.rundir import start_run
 
     check_supported(cfg)
     handle, ckpt, state = start_run(cfg, resume, restart, engine="lean")

@@ -1,0 +1,174 @@
+"""Building a run's intrinsic reward: fresh (MISC from its objective, or a registered
+method from its RewardSpec) or loaded, frozen, from another run's checkpoint."""
+from __future__ import annotations
+
+import warnings
+from typing import Optional
+
+from misc import checkpoint as ck
+from misc.config import TrainConfig
+from misc.rewards.base import IntrinsicReward
+
+
+def _device(cfg: TrainConfig) -> str:
+    if cfg.device != "auto":
+        return cfg.device
+    import torch
+
+    return "cuda" if torch.cuda.is_available() else "cpu"
+
+
+def make_intrinsic_from_config(cfg: TrainConfig, layout, action_dim) -> IntrinsicReward:
+    """A fresh intrinsic reward from ``cfg.mi``: MISCReward(objective, **mi) by default;
+    ``mi["cls"] = NAME`` builds the registered class ``NAME`` (:mod:`misc.rewards.registry`,
+    e.g. ``constant``) from the remaining keys instead."""
+    from misc.rewards.registry import canonical_name, get_reward_class
+
+    mi = dict(cfg.mi or {})
+    cls_name = mi.pop("cls", None)
+    if cls_name is not None and canonical_name(cls_name) != "misc":
+        cls = get_reward_class(cls_name)
+        try:
+            return cls(**mi)
+        except TypeError as e:
+            raise ValueError(f"mi settings {sorted(mi)} do not fit intrinsic reward "
+                             f"{canonical_name(cls_name)!r}: {e}") from None
+    from misc.objective import Objective
+    from misc.rewards.misc_reward import MISCReward
+
+    if layout is None:
+        raise ValueError(f"env {cfg.env_id} has no obs_layout: MISC needs named state slices")
+    if cfg.objective is None:
+        raise ValueError(f"reward {cfg.reward!r} needs an objective for {cfg.env_id}")
+    objective = Objective.parse(cfg.objective, layout, action_dim=action_dim)
+    if "clip" in mi and mi["clip"] is not None:
+        mi["clip"] = tuple(mi["clip"])
+    if "hidden" in mi:
+        mi["hidden"] = tuple(mi["hidden"])
+    mi.setdefault("seed", cfg.seed)
+    mi.setdefault("device", _device(cfg))
+    return MISCReward(objective, **mi)
+
+
+def load_run_estimator(run_dir, cfg: TrainConfig, layout, action_dim) -> IntrinsicReward:
+    """The estimator of another run's latest checkpoint, frozen, bound to this env's
+    layout. ValueError when its objective does not fit (MISC-t across tasks).
+
+    A frozen estimator keeps the settings it was trained with: every key of this run's
+    ``cfg.mi`` must equal the source estimator's value (MISCReward: ``alpha``, ``clip``,
+    ``hidden``, ``lr``, ``bias_correction``, ``ema_rate``, ``seed``, ``activation``; other
+    classes: their attribute, else the source config's ``mi``; ``cls`` the source's
+    class), else ValueError naming the key, both values and the source run. Keys left out
+    take the source's values. ``device`` and ``chunk_size`` say where and in what pieces
+    this run evaluates it, and are applied."""
+    src_cfg = ck.load_config(run_dir)
+    ckpt = ck.find_checkpoint(run_dir, "latest")
+    state = ck.read_state(ckpt)
+    path = ck._file(ckpt, state, "estimator")
+    if path is None:
+        raise FileNotFoundError(f"run {run_dir} has no estimator in {ckpt} (was it a MISC run?)")
+    wanted = dict(cfg.mi or {})
+    src_mi = dict(src_cfg.mi or {})
+    device = wanted.pop("device", None)
+    device = _device(cfg) if device in (None, "auto") else device
+    chunk_size = wanted.pop("chunk_size", None)
+    from misc.rewards.registry import canonical_name
+
+    def cls_of(mi):
+        return canonical_name(mi["cls"]) if mi.get("cls") is not None else "misc"
+
+    if "cls" in wanted and cls_of(wanted) != cls_of(src_mi):
+        raise ValueError(f"mi.cls of this run is {wanted.get('cls')!r} but the estimator of "
+                         f"{run_dir} is {src_mi.get('cls', state.get('intrinsic_class'))!r}; "
+                         "a frozen estimator keeps its class: remove cls from mi or match it")
+    wanted.pop("cls", None)
+    template = template_for(src_cfg, layout, action_dim)
+    try:
+        est = ck.load_intrinsic(path, state.get("intrinsic_class"), layout, action_dim,
+                                template=template, device=device)
+    except ValueError as e:
+        raise ValueError(f"estimator of {run_dir} does not fit {cfg.env_id}: {e}") from None
+    obj = getattr(est, "objective", None)
+    if obj is not None and cfg.objective is not None and obj.spec != cfg.objective:
+        raise ValueError(f"objective {cfg.objective!r} of this run differs from the loaded "
+                         f"estimator's {obj.spec!r} ({run_dir}); set objective to match")
+
+    if hasattr(est, "settings"):
+        have = est.settings()
+    else:
+        have = {k: getattr(est, k, src_mi.get(k)) for k in wanted
+                if hasattr(est, k) or k in src_mi}
+
+    def same(a, b) -> bool:
+        if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+            return len(a) == len(b) and all(same(x, y) for x, y in zip(a, b))
+        if isinstance(a, (int, float)) and isinstance(b, (int, float)):
+            return float(a) == float(b)
+        return a == b
+
+    for key, value in wanted.items():
+        if key not in have:
+            raise ValueError(f"mi.{key} of this run is not a setting of the estimator of "
+                             f"{run_dir} ({type(est).__name__}: {', '.join(have) or 'none'})")
+        if not same(value, have[key]):
+            raise ValueError(f"mi.{key} = {value!r} of this run differs from the estimator of "
+                             f"{run_dir} ({key} = {have[key]!r}); a frozen estimator keeps its "
+                             f"settings: remove {key} from mi or set it to {have[key]!r}")
+    if chunk_size is not None:
+        if not hasattr(est, "chunk_size") or int(chunk_size) <= 0:
+            raise ValueError(f"mi.chunk_size = {chunk_size!r}: needs a positive int and an "
+                             f"estimator with chunk_size ({type(est).__name__})")
+        est.chunk_size = int(chunk_size)
+    return est.freeze()
+
+
+def make_intrinsic(cfg: TrainConfig, layout, action_dim) -> Optional[IntrinsicReward]:
+    """The intrinsic reward of the run's reward mode (:mod:`misc.modes`), or None: built
+    fresh (MISC from ``cfg.objective`` and ``cfg.mi``; another method from its RewardSpec
+    and ``cfg.mi``), or loaded frozen from the run the mode names (``estimator_from`` /
+    ``policy_from``)."""
+    from misc.modes import FRESH, FROM_RUN, get_mode
+
+    mode = get_mode(cfg.reward)
+    if mode.intrinsic == FRESH:
+        if mode.method == "misc":
+            return make_intrinsic_from_config(cfg, layout, action_dim)
+        from misc.rewards.registry import BuildContext, spec
+
+        ctx = BuildContext(layout=layout, action_dim=action_dim, objective=cfg.objective,
+                           seed=cfg.seed, device=_device(cfg), env_id=cfg.env_id)
+        return spec(mode.method).make(ctx, cfg.mi)
+    if mode.intrinsic == FROM_RUN:
+        source = getattr(cfg, mode.source)
+        if cfg.reward == "misc-t":
+            src = ck.load_config(source)
+            if src.env_id == cfg.env_id:
+                warnings.warn(f"misc-t with an estimator from the same task ({cfg.env_id}) "
+                              "is misc-r")
+        if mode.copy_policy:
+            try:
+                return load_run_estimator(source, cfg, layout, action_dim)
+            except FileNotFoundError:
+                if cfg.w_mi:
+                    raise
+                return None
+        return load_run_estimator(source, cfg, layout, action_dim)
+    return None
+
+
+def template_for(cfg, layout, action_dim):
+    """A fresh intrinsic reward built from the config when the saved one is not in
+    MISCReward's file format (a registered method, or ``mi["cls"]``), else None
+    (MISCReward.load rebuilds it)."""
+    from misc.modes import FRESH, get_mode
+    from misc.rewards.registry import canonical_name
+
+    mode = get_mode(cfg.reward)
+    if mode.intrinsic == FRESH and mode.method != "misc":  # a registered method
+        return make_intrinsic(cfg, layout, action_dim)
+    if (cfg.mi or {}).get("cls") is None or canonical_name(cfg.mi["cls"]) == "misc":
+        return None
+    return make_intrinsic_from_config(cfg, layout, action_dim)
+
+
+__all__ = ["make_intrinsic", "make_intrinsic_from_config", "load_run_estimator", "template_for"]

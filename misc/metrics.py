@@ -1,0 +1,135 @@
+"""What a run records: the recent training episodes (for MI statistics), the MI
+statistics of an evaluation, and ``eval.csv`` (one flushed row per evaluation)."""
+from __future__ import annotations
+
+import csv
+import math
+import os
+from collections import deque
+from pathlib import Path
+from typing import Any, Dict, List, Optional, Tuple
+
+import numpy as np
+
+from misc.rewards.base import IntrinsicReward
+from misc.sb3.onpolicy import raw_step_states
+
+EVAL_COLUMNS = ("step", "episodes", "success_rate", "mean_task_reward", "mi_estimate",
+                "mi_reward_mean", "mi_reward_std", "mi_reward_max", "wall_time",
+                # lean engine only (empty for sb3 runs): object path length per training
+                # episode, and the same and the MI reward of uniformly random episodes
+                "object_motion", "random_object_motion", "random_mi_reward_mean")
+#: fields that may differ between a run's stored config and the config resuming it
+
+
+class EpisodeRecorder:
+    """Raw flat states and env actions of the most recent completed training episodes
+    (``maxlen`` of them), fed from an SB3 callback's ``locals`` each step."""
+
+    def __init__(self, n_envs: int, obs_key: Optional[str], maxlen: int = 32):
+        self.n_envs, self.obs_key = n_envs, obs_key
+        self.episodes: deque = deque(maxlen=maxlen)
+        self.count = 0
+        self._states: List[List[np.ndarray]] = [[] for _ in range(n_envs)]
+        self._acts: List[List[np.ndarray]] = [[] for _ in range(n_envs)]
+        self._last: Optional[np.ndarray] = None
+
+    def reset_tracking(self, model=None) -> None:
+        """Forget episodes in progress; with ``model``, start from its current raw obs."""
+        self._states = [[] for _ in range(self.n_envs)]
+        self._acts = [[] for _ in range(self.n_envs)]
+        self._last = None
+        if model is not None:
+            vn = model.get_vec_normalize_env()
+            obs = vn.get_original_obs() if vn is not None else model._last_obs
+            if obs is not None:
+                from misc.sb3.onpolicy import _flat
+
+                self._last = _flat(obs, self.obs_key).reshape(self.n_envs, -1).copy()
+
+    def step(self, model, loc: Dict[str, Any]) -> None:
+        dones = np.asarray(loc["dones"], dtype=bool)
+        vn = model.get_vec_normalize_env()
+        raw_new, raw_next = raw_step_states(vn, loc["new_obs"], dones, loc["infos"],
+                                            self.obs_key, self.n_envs)
+        acts = loc.get("clipped_actions", loc.get("actions"))
+        acts = np.array(acts, dtype=np.float32).reshape(self.n_envs, -1)  # a copy
+        if self._last is not None:
+            for e in range(self.n_envs):
+                self._states[e].append(self._last[e])
+                self._acts[e].append(acts[e])
+                if dones[e]:
+                    self.episodes.append((np.stack(self._states[e] + [raw_next[e]]),
+                                          np.stack(self._acts[e])))
+                    self._states[e], self._acts[e] = [], []
+        self.count += int(dones.sum())
+        self._last = raw_new
+
+    def batch(self) -> Optional[Tuple[np.ndarray, np.ndarray]]:
+        """The recent episodes of the most common length: (B, T+1, D), (B, T, A)."""
+        if not self.episodes:
+            return None
+        lengths = [len(a) for _, a in self.episodes]
+        T = max(set(lengths), key=lengths.count)
+        eps = [e for e in self.episodes if len(e[1]) == T]
+        return np.stack([e[0] for e in eps]), np.stack([e[1] for e in eps])
+
+
+def mi_stats(intrinsic: Optional[IntrinsicReward], batch) -> Dict[str, float]:
+    """MI estimate and MI-reward mean/std/max over a batch of recorded episodes."""
+    nan = float("nan")
+    out = {"mi_estimate": nan, "mi_reward_mean": nan, "mi_reward_std": nan,
+           "mi_reward_max": nan}
+    if intrinsic is None or batch is None:
+        return out
+    traj, acts = batch
+    D, A = traj.shape[-1], acts.shape[-1]
+    if hasattr(intrinsic, "mi_estimate"):
+        out["mi_estimate"] = float(intrinsic.mi_estimate(traj, acts))
+    r = np.asarray(intrinsic.reward(traj[:, :-1].reshape(-1, D), traj[:, 1:].reshape(-1, D),
+                                    acts.reshape(-1, A)), dtype=np.float64)
+    out.update(mi_reward_mean=float(r.mean()), mi_reward_std=float(r.std()),
+               mi_reward_max=float(r.max()))
+    return out
+
+
+class EvalCSV:
+    """eval.csv with the columns of :data:`EVAL_COLUMNS`, one flushed row at a time."""
+
+    def __init__(self, path: Path, keep_upto: Optional[int] = None):
+        self.path = Path(path)
+        rows: List[Dict[str, str]] = []
+        if self.path.is_file() and keep_upto is not None:
+            with open(self.path, newline="") as f:
+                for row in csv.DictReader(f):
+                    try:
+                        if int(float(row["step"])) <= keep_upto:
+                            rows.append(row)
+                    except (KeyError, ValueError):
+                        continue
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        with open(tmp, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=EVAL_COLUMNS, extrasaction="ignore")
+            w.writeheader()
+            w.writerows(rows)
+        os.replace(tmp, self.path)
+        self.rows = len(rows)
+
+    def append(self, row: Dict[str, Any]) -> None:
+        with open(self.path, "a", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=EVAL_COLUMNS, extrasaction="ignore")
+            w.writerow({k: ("" if isinstance(v, float) and math.isnan(v) else v)
+                        for k, v in row.items()})
+            f.flush()
+        self.rows += 1
+
+
+def eval_rows_kept(state: Dict[str, Any]) -> Optional[int]:
+    """The last eval.csv step a resume keeps: the checkpoint's last evaluation (rows written
+    after the checkpoint are redone), None for a fresh run."""
+    if not state:
+        return None
+    return int(state.get("last_eval_step", state.get("step", 0)))
+
+
+__all__ = ["EVAL_COLUMNS", "EpisodeRecorder", "mi_stats", "EvalCSV", "eval_rows_kept"]

@@ -1,0 +1,106 @@
+"""A run directory loaded for inference (``misc eval``, ``misc video``, ``--policy-from``):
+config, policy, intrinsic reward and normaliser of one checkpoint, read without running
+any code from the directory (:mod:`misc.checkpoint`)."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Dict, Optional, Union
+
+import numpy as np
+
+from misc.checkpoint import (_file, find_checkpoint, load_config, load_intrinsic, load_model,
+                             load_normalizer, read_state)
+from misc.envs import make_env, probe_env
+from misc.intrinsic import template_for
+
+
+@dataclass
+class LoadedRun:
+    """A run loaded for inference: ``predict(obs)`` on raw single-env observations."""
+
+    run_dir: Path
+    checkpoint: Path
+    state: Dict[str, Any]
+    config: Any
+    model: Any
+    intrinsic: Any = None
+    normalizer: Any = None
+    env_kwargs: Dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def step(self) -> int:
+        return int(self.state["step"])
+
+    def predict(self, obs) -> np.ndarray:
+        """Deterministic action for one raw observation of ``make_env()``'s env."""
+        if self.normalizer is not None:
+            obs = self.normalizer.normalize_obs(obs)
+        action, _ = self.model.predict(obs, deterministic=True)
+        return action
+
+    def make_env(self, render_mode: Optional[str] = None, **env_kwargs):
+        """A single env with the training wrappers (zero goals, observation clipping,
+        Monitor); ``env_kwargs`` go to ``gym.make``."""
+        return make_env(self.config, render_mode=render_mode, **env_kwargs)
+
+    def policy(self) -> Callable[[Any], np.ndarray]:
+        return self.predict
+
+
+def load_run(run_dir: Union[str, Path], which: Union[str, int] = "latest",
+             device: str = "cpu", trust_pickles: bool = False) -> LoadedRun:
+    """Load config, model, intrinsic reward and normaliser of a run's checkpoint, without
+    unpickling anything (see the module docstring; ``trust_pickles`` admits the pickled
+    files of older versions).
+
+    Raises FileNotFoundError (missing run dir, config, checkpoint or checkpoint file)
+    or ValueError (a corrupt or unsafe file, an estimator that does not fit the env)."""
+    run_dir = Path(run_dir)
+    cfg = load_config(run_dir)
+    ckpt = find_checkpoint(run_dir, which)
+    state = read_state(ckpt)
+    intrinsic = None
+    epath = _file(ckpt, state, "estimator")
+    if state.get("engine") == "lean":
+        return _load_lean_run(run_dir, ckpt, state, cfg, epath, device, trust_pickles)
+    if epath is not None:
+        layout, _, action_dim = probe_env(cfg)
+        intrinsic = load_intrinsic(epath, state.get("intrinsic_class"), layout, action_dim,
+                                   template=template_for(cfg, layout, action_dim),
+                                   trust_pickles=trust_pickles)
+        intrinsic.freeze()
+    normalizer = None
+    npath = _file(ckpt, state, "normalizer")
+    if npath is not None:
+        normalizer = load_normalizer(npath, trust_pickles=trust_pickles)
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    venv = DummyVecEnv([lambda: make_env(cfg, monitor=False)])  # the spaces (and HER's env)
+    try:
+        model = load_model(ckpt, state, cfg, venv, intrinsic, device=device)
+    finally:
+        if not cfg.her:
+            venv.close()
+    return LoadedRun(run_dir=run_dir, checkpoint=ckpt, state=state, config=cfg, model=model,
+                     intrinsic=intrinsic, normalizer=normalizer)
+
+
+def _load_lean_run(run_dir: Path, ckpt: Path, state: Dict[str, Any], cfg, epath,
+                   device: str, trust_pickles: bool = False) -> LoadedRun:
+    """A lean-engine run: the policy object normalises its own inputs."""
+    from misc.lean.trainer import EnvSpec, load_policy
+
+    intrinsic = None
+    if epath is not None:
+        spec = EnvSpec(cfg.env_id)
+        intrinsic = load_intrinsic(epath, state.get("intrinsic_class"), spec.layout, spec.act_dim,
+                                   template=template_for(cfg, spec.layout, spec.act_dim),
+                                   trust_pickles=trust_pickles)
+        intrinsic.freeze()
+    policy = load_policy(cfg, _file(ckpt, state, "model"), device=device)
+    return LoadedRun(run_dir=run_dir, checkpoint=ckpt, state=state, config=cfg, model=policy,
+                     intrinsic=intrinsic, normalizer=None)
+
+
+__all__ = ["LoadedRun", "load_run"]
