@@ -10,6 +10,7 @@ from typing import Dict
 
 METHODS: Dict[str, str] = {
     "icm": "misc.rewards.icm",
+    "empowerment": "misc.rewards.empowerment",
 }
 
 
