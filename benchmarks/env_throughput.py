@@ -131,7 +131,8 @@ def main(argv=None) -> int:
     rows, skipped = [], []
     for env_id in our_ids(args.ids):
         try:
-            make = (lambda i=env_id: gym.make(i))
+            def make(i=env_id):
+                return gym.make(i)
             make().close()
         except (ImportError, AttributeError, gym.error.Error) as exc:
             skipped.append((env_id, f"{type(exc).__name__}: {exc}".splitlines()[0][:100]))

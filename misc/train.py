@@ -48,7 +48,7 @@ from misc.envs import make_env, make_vec_env, normalize, probe_env
 from misc.evaluate import evaluate
 from misc.intrinsic import _device, make_intrinsic
 from misc.rundir import start_run
-from misc.metrics import EVAL_COLUMNS, EpisodeRecorder, EvalCSV, eval_rows_kept, mi_stats
+from misc.metrics import EpisodeRecorder, EvalCSV, eval_rows_kept, mi_stats
 from misc.sb3.build import build_model, model_intrinsics
 
 EVAL_SEED_BASE = 1_000_000

@@ -64,7 +64,6 @@ import warnings
 from copy import deepcopy
 from typing import Any, Dict, Optional, Tuple
 
-import gymnasium as gym
 import numpy as np
 import torch as th
 from gymnasium import spaces
