@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import copy
-import warnings
 from typing import Optional
 
 from stable_baselines3.common.base_class import BaseAlgorithm
@@ -52,38 +51,11 @@ def build_model(cfg, venv, intrinsic: Optional[IntrinsicReward],
         return make_ppo_model(venv, intrinsic=reward_intrinsic, w_task=cfg.w_task,
                               w_mi=cfg.w_mi, seed=cfg.seed, tensorboard_log=tensorboard_log,
                               **kw)
-    try:
-        from misc.sb3.offpolicy import make_offpolicy_model
-    except ImportError as e:
-        return _sb3_fallback(cfg, venv, reward_intrinsic, priority, tensorboard_log, kw, e)
+    from misc.sb3.offpolicy import make_offpolicy_model
+
     return make_offpolicy_model(cfg.algo, venv, intrinsic=reward_intrinsic, w_task=cfg.w_task,
                                 w_mi=cfg.w_mi, her=cfg.her, priority_reward=priority,
                                 seed=cfg.seed, tensorboard_log=tensorboard_log, **kw)
-
-
-def _sb3_fallback(cfg, venv, intrinsic, priority, tensorboard_log, kw, err):
-    """Plain SB3 DDPG/TD3/SAC while misc.sb3.offpolicy is missing (task reward only)."""
-    if intrinsic is not None or priority is not None or cfg.w_task != 1.0:
-        raise ImportError(f"{cfg.algo} with reward {cfg.reward!r} needs "
-                          f"misc.sb3.offpolicy ({err})") from err
-    warnings.warn("misc.sb3.offpolicy not available: using plain SB3 " + cfg.algo)
-    from gymnasium import spaces
-    from stable_baselines3 import DDPG, SAC, TD3, HerReplayBuffer
-
-    from misc.sb3.onpolicy import resolve_policy_kwargs
-
-    cls = {"ddpg": DDPG, "td3": TD3, "sac": SAC}[cfg.algo]
-    for k in ("action_l2", "random_eps", "noise_std", "mi_updates_per_step",
-              "mi_batch_episodes"):
-        kw.pop(k, None)
-    kw["policy_kwargs"] = resolve_policy_kwargs(kw.get("policy_kwargs"))
-    dict_obs = isinstance(venv.observation_space, spaces.Dict)
-    policy = kw.pop("policy", None) or ("MultiInputPolicy" if dict_obs else "MlpPolicy")
-    if cfg.her:
-        kw["replay_buffer_class"] = HerReplayBuffer
-        kw.setdefault("replay_buffer_kwargs", {"n_sampled_goal": 4,
-                                               "goal_selection_strategy": "future"})
-    return cls(policy, venv, seed=cfg.seed, tensorboard_log=tensorboard_log, **kw)
 
 
 __all__ = ["build_model", "model_intrinsics"]
