@@ -64,6 +64,19 @@ def test_reward_is_eta_times_half_squared_forward_error():
     np.testing.assert_allclose(icm.forward_error(o, o1, a) * 0.5, got, rtol=1e-6)
 
 
+def test_update_figures_match_the_rewards():
+    """The full-batch update encodes each state once; its forward loss is the mean of
+    the per-transition forward errors that reward() computes pair by pair."""
+    rng = np.random.default_rng(0)
+    tr, acts = toy_episodes(rng)
+    icm = ICMReward(LAYOUT, 2, eta=0.3, **SMALL)
+    icm.update(tr, acts)
+    err = icm.forward_error(*flat(tr, acts))
+    stats = icm.freeze().update(tr, acts)
+    assert stats["icm_forward_loss"] == pytest.approx(float(err.mean()), rel=1e-5)
+    assert stats["icm_reward"] == pytest.approx(0.3 * float(err.mean()), rel=1e-5)
+
+
 def test_forward_loss_does_not_shape_the_encoder():
     rng = np.random.default_rng(0)
     tr, acts = toy_episodes(rng)

@@ -257,18 +257,22 @@ class ICMReward(IntrinsicReward):
             raise ValueError(f"trajectories must be (B, T+1, {self.obs_dim}) with T >= 1 and "
                              f"traj_actions (B, T, {self.action_dim}); got {tuple(tr.shape)} "
                              f"and {tuple(acts.shape)}")
-        d = self.obs_dim
-        return (tr[:, :-1].reshape(-1, d), tr[:, 1:].reshape(-1, d),
-                acts.reshape(-1, self.action_dim))
+        return tr, acts
 
     # -------------------------------------------------------------------- the model
-    def _errors(self, o, o1, a):
-        """(phi(s), phi(s'), inverse prediction, forward prediction)."""
-        phi = self.encoder(take(o, self._index))
-        phi1 = self.encoder(take(o1, self._index))
-        a_hat = self.inverse(torch.cat([phi, phi1], dim=-1))
-        f = self.forward_model(torch.cat([phi.detach(), a], dim=-1))
-        return phi, phi1, a_hat, f
+    def _features(self, tr, acts, pick=None):
+        """``(phi(s_t), phi(s_t+1), a_t)`` of the transitions of ``tr``/``acts`` (all,
+        or the flat transition indices ``pick``). All transitions: each state is encoded
+        once (s_t+1 of one transition is s_t of the next)."""
+        b, t1, d = tr.shape
+        a = acts.reshape(-1, self.action_dim)
+        if pick is None:
+            phi_all = self.encoder(take(tr, self._index))
+            phi, phi1 = phi_all[:, :-1], phi_all[:, 1:]
+            return phi.reshape(-1, self.feature_dim), phi1.reshape(-1, self.feature_dim), a
+        o = tr[:, :-1].reshape(-1, d)[pick]
+        o1 = tr[:, 1:].reshape(-1, d)[pick]
+        return self.encoder(take(o, self._index)), self.encoder(take(o1, self._index)), a[pick]
 
     def forward_error(self, obs, next_obs, actions) -> np.ndarray:
         """``0.5 ||f(phi(s), a) - phi(s')||^2`` per transition (the reward without eta)."""
@@ -292,11 +296,11 @@ class ICMReward(IntrinsicReward):
         o, o1, a = self._transitions(obs, next_obs, actions)
         return self._forward_error_t(o, o1, a).mul_(self.eta).cpu().numpy()
 
-    def _losses(self, o, o1, a):
-        _, phi1, a_hat, f = self._errors(o, o1, a)
+    def _losses(self, phi, phi1, a):
+        a_hat = self.inverse(torch.cat([phi, phi1], dim=-1))
+        f = self.forward_model(torch.cat([phi.detach(), a], dim=-1))
         inv = 0.5 * (a_hat - a).pow(2).sum(dim=-1).mean()
-        fwd_each = 0.5 * (f - phi1.detach()).pow(2).sum(dim=-1)
-        fwd = fwd_each.mean()
+        fwd = 0.5 * (f - phi1.detach()).pow(2).sum(dim=-1).mean()
         loss = (1.0 - self.beta) * inv + self.beta * fwd
         return loss, inv, fwd
 
@@ -309,16 +313,16 @@ class ICMReward(IntrinsicReward):
         on the transitions used, before the step (``icm_reward`` = ``eta * icm_forward_loss``,
         the mean reward). A frozen ICM makes no step and draws nothing: the same figures
         on all the transitions."""
-        o, o1, a = self._trajectories(trajectories, traj_actions)
+        tr, acts = self._trajectories(trajectories, traj_actions)
         if self.frozen:
             with torch.no_grad():
-                loss, inv, fwd = self._losses(o, o1, a)
+                loss, inv, fwd = self._losses(*self._features(tr, acts))
             return self._stats(loss, inv, fwd)
-        n = o.shape[0]
+        n = acts.shape[0] * acts.shape[1]
+        pick = None
         if self.batch_size is not None and self.batch_size < n:
             pick = torch.randperm(n, generator=self._gen, device=self.device)[:self.batch_size]
-            o, o1, a = o[pick], o1[pick], a[pick]
-        loss, inv, fwd = self._losses(o, o1, a)
+        loss, inv, fwd = self._losses(*self._features(tr, acts, pick))
         if not bool(torch.isfinite(loss)):
             raise FloatingPointError(f"ICM loss is not finite ({float(loss)}); lower lr?")
         self.optimizer.zero_grad(set_to_none=True)
