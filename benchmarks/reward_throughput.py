@@ -7,6 +7,11 @@ surrogate.
 2. Per state, as the trajectory length T grows (B = states // T trajectories): the
    whole-trajectory bound forward (no grad), forward + backward (what ``update`` costs),
    and the pair surrogate forward on the same number of transitions.
+3. Per method at the paper's FetchPush sizes (flat state 25, actions 4): labelling a
+   batch of ``--label-n`` transitions (``reward``, 256 as in the paper's DDPG batches) and
+   one ``update`` on ``--episodes`` episodes of ``--steps`` steps (256 x 50 for MISC; the
+   same batch, every transition, for the others), each method with its default settings
+   (``--methods`` picks which).
 
 Prints the results (a markdown table and the command line that produced them) to stdout;
 writes them to the tracked ``docs/results/reward_throughput.md`` only with ``--write``
@@ -33,7 +38,7 @@ import torch
 from bullet_envs.layout import ObsLayout
 from misc.mine import StatisticsNetwork, dv_bound, pair_mi, within_permutations
 from misc.objective import Objective
-from misc.rewards import MISCReward
+from misc.rewards import BuildContext, MISCReward, spec
 
 FETCH = ObsLayout((("grip_pos", 3), ("object_pos", 3), ("object_rel_pos", 3),
                    ("gripper_state", 2), ("object_rot", 3), ("object_velp", 3),
@@ -105,6 +110,44 @@ def bench_lengths(lengths, states, seed=0):
     return rows
 
 
+#: part 3: label -> (registry name, settings, what the row says)
+METHODS = {
+    "misc": (None, {}, "MISC, grip_pos:object_pos, 1x128 ReLU"),
+    "icm": ("icm", {}, "ICM, whole state, features 288, 256-unit nets"),
+    "empowerment": ("empowerment", {"state": "object_pos"},
+                    "empowerment I(A; object_pos), state rewards (16 samples), 2x128 nets"),
+    "empowerment-transition": ("empowerment", {"state": "object_pos",
+                                               "reward_mode": "transition"},
+                               "empowerment I(A; object_pos), transition rewards"),
+}
+
+
+def bench_methods(methods, label_n, episodes, steps, seed=0):
+    """(label, description, label seconds best, update seconds best, update repeats)."""
+    rng = np.random.default_rng(seed)
+    tr = np.cumsum(rng.normal(scale=0.01, size=(episodes, steps + 1, 25)), axis=1)
+    tr = (tr + rng.normal(size=(1, 1, 25))).astype(np.float32)
+    acts = rng.uniform(-1, 1, size=(episodes, steps, 4)).astype(np.float32)
+    obs = tr[:, :-1].reshape(-1, 25)[:label_n]
+    nxt = tr[:, 1:].reshape(-1, 25)[:label_n]
+    a = acts.reshape(-1, 4)[:label_n]
+    ctx = BuildContext(layout=FETCH, action_dim=4, objective="grip_pos:object_pos", seed=seed)
+    rows = []
+    for label in methods:
+        name, settings, text = METHODS[label]
+        if name is None:
+            est = MISCReward(Objective.parse("grip_pos:object_pos", FETCH), seed=seed)
+        else:
+            est = spec(name).make(ctx, settings)
+        lab, _ = timeit(lambda: est.reward(obs, nxt, a), 20)
+        upd_repeats = 3
+        upd, _ = timeit(lambda: est.update(tr, acts), upd_repeats)
+        rows.append((label, text, lab, upd, upd_repeats))
+        print(f"{label:>24}: label {len(obs)} transitions {lab * 1e3:9.3f} ms   update "
+              f"{episodes}x{steps} {upd * 1e3:9.1f} ms", flush=True)
+    return rows
+
+
 def cpu_name():
     try:
         for line in open("/proc/cpuinfo"):
@@ -122,6 +165,11 @@ def main(argv=None):
     p.add_argument("--sizes", type=int, nargs="+", default=[256, 4096, 65536, 1 << 20])
     p.add_argument("--lengths", type=int, nargs="+", default=[2, 10, 50, 200, 1000])
     p.add_argument("--states", type=int, default=1 << 16, help="states per timing in part 2")
+    p.add_argument("--methods", nargs="*", default=list(METHODS), choices=list(METHODS),
+                   help="methods of part 3 (none: skip it)")
+    p.add_argument("--label-n", type=int, default=256, help="transitions labelled in part 3")
+    p.add_argument("--episodes", type=int, default=256, help="episodes per update in part 3")
+    p.add_argument("--steps", type=int, default=50, help="steps per episode in part 3")
     dest = p.add_mutually_exclusive_group()
     dest.add_argument("--write", action="store_true",
                       help=f"also write the results to {RESULTS.relative_to(ROOT)} (tracked)")
@@ -132,6 +180,10 @@ def main(argv=None):
     args = p.parse_args(argv)
     if min(args.sizes) <= 0 or min(args.lengths) <= 0 or args.states <= 0:
         p.error("--sizes, --lengths and --states must be positive")
+    if min(args.label_n, args.episodes, args.steps) <= 0:
+        p.error("--label-n, --episodes and --steps must be positive")
+    if args.label_n > args.episodes * args.steps:
+        p.error("--label-n must be at most --episodes x --steps")
     if args.threads is not None and args.threads <= 0:
         p.error("--threads must be positive")
     out = RESULTS if args.write else args.out
@@ -142,6 +194,7 @@ def main(argv=None):
     reward_rows = bench_reward(args.sizes)
     chunk = reward_rows.pop()
     length_rows = bench_lengths(args.lengths, args.states)
+    method_rows = bench_methods(args.methods, args.label_n, args.episodes, args.steps)
 
     script = Path(__file__).resolve()
     script = script.relative_to(ROOT) if script.is_relative_to(ROOT) else script
@@ -178,6 +231,22 @@ def main(argv=None):
     ]
     for T, B, f, fb, pr in length_rows:
         lines.append(f"| {T} | {B} | {f * 1e9:.1f} | {fb * 1e9:.1f} | {pr * 1e9:.1f} | {pr / f:.2f} |")
+    if method_rows:
+        lines += [
+            "",
+            f"## Label and update cost per method (FetchPush sizes: state 25, actions 4)",
+            "",
+            f"Label: `reward` on {args.label_n} transitions (best of 20). Update: one `update` "
+            f"on {args.episodes} episodes x {args.steps} steps, every transition "
+            f"(best of {method_rows[0][4]}). Default settings of each method.",
+            "",
+            "| method | settings | label ms | M transitions/s | update ms | update us/transition |",
+            "|---|---|---:|---:|---:|---:|",
+        ]
+        n_upd = args.episodes * args.steps
+        for label, text_, lab, upd, _ in method_rows:
+            lines.append(f"| {label} | {text_} | {lab * 1e3:.3f} | {args.label_n / lab / 1e6:.3f} | "
+                         f"{upd * 1e3:.1f} | {upd / n_upd * 1e6:.2f} |")
     text = "\n".join(lines) + "\n"
     print()
     print(text, end="")
