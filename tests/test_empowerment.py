@@ -166,6 +166,22 @@ def test_reward_is_pure_and_frozen_does_not_learn():
     assert torch.equal(gen, est._gen.get_state())
 
 
+def test_bound_trains_source_and_inverse_only_and_nll_the_model_only():
+    est, tr, a, o, o1, fa = small_run(context="other+pos")         # non-contiguous, residual
+    assert est._residual is not None and est._residual.tolist() == [2, 3]
+    tr_t, a_t = torch.as_tensor(tr), torch.as_tensor(a)
+    o_t, o1_t = tr_t[:, :-1].reshape(-1, 4), tr_t[:, 1:].reshape(-1, 4)
+    _, nll, bound = est._losses(o_t, o1_t, a_t.reshape(-1, 2), est._eval_gen())
+    (-bound).backward()
+    assert all(p.grad is None for p in est.model.parameters())
+    assert all(p.grad is not None for p in est.source_net.parameters())
+    assert all(p.grad is not None for p in est.inverse.parameters())
+    est.nets.zero_grad(set_to_none=True)
+    nll.backward()
+    assert all(p.grad is not None for p in est.model.parameters())
+    assert all(p.grad is None for p in est.source_net.parameters())
+
+
 def test_tanh_transition_value_is_finite_on_the_box_edge():
     est, tr, a, o, o1, fa = small_run(reward_mode="transition")
     edge = np.sign(fa).astype(np.float32)                       # saturated actions +-1

@@ -193,8 +193,13 @@ class EmpowermentReward(IntrinsicReward):
         g_pos = np.arange(self.obs_dim)[self._g_index] if isinstance(self._g_index, slice) \
             else self._g_index.numpy()
         where = {int(p): i for i, p in enumerate(c_pos)}
-        self._residual = (torch.as_tensor([where[int(p)] for p in g_pos], dtype=torch.long)
+        self._residual = (torch.as_tensor([where[int(p)] for p in g_pos], dtype=torch.long,
+                                          device=self.device)
                           if all(int(p) in where for p in g_pos) else None)
+        if isinstance(self._c_index, torch.Tensor):
+            self._c_index = self._c_index.to(self.device)
+        if isinstance(self._g_index, torch.Tensor):
+            self._g_index = self._g_index.to(self.device)
 
         C, G, A, H = self.context_dim, self.state_dim, self.action_dim, self.hidden
         with torch.random.fork_rng(devices=[]):
@@ -236,7 +241,7 @@ class EmpowermentReward(IntrinsicReward):
         out = self.model(x) if params is None else functional_call(self.model, params, (x,))
         mean, s = out.chunk(2, dim=-1)
         if self._residual is not None:
-            mean = mean + c.index_select(-1, self._residual.to(c.device))
+            mean = mean + c.index_select(-1, self._residual)
         return mean, _soft_clamp(s, math.log(self.min_std), MODEL_LOG_STD_MAX)
 
     def _inverse(self, c, g):

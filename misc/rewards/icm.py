@@ -217,6 +217,8 @@ class ICMReward(IntrinsicReward):
         self.seed = int(seed)
         self.device = torch.device(device)
         self.chunk_size = default_chunk(self.device, chunk_size)
+        if isinstance(self._index, torch.Tensor):
+            self._index = self._index.to(self.device)
         self.frozen = False
         self.n_updates = 0
 
