@@ -234,7 +234,7 @@ def main(argv=None):
     if method_rows:
         lines += [
             "",
-            f"## Label and update cost per method (FetchPush sizes: state 25, actions 4)",
+            "## Label and update cost per method (FetchPush sizes: state 25, actions 4)",
             "",
             f"Label: `reward` on {args.label_n} transitions (best of 20). Update: one `update` "
             f"on {args.episodes} episodes x {args.steps} steps, every transition "
