@@ -13,7 +13,6 @@ import argparse
 import sys
 
 import gymnasium as gym
-import numpy as np
 
 import bullet_envs
 from bullet_envs.video import record_rollout

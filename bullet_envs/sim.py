@@ -12,7 +12,6 @@ to be copied or pickled, since a copy would share (and on deletion disconnect) t
 """
 from __future__ import annotations
 
-import os
 import pkgutil
 from pathlib import Path
 from typing import Optional, Sequence

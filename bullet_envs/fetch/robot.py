@@ -18,7 +18,6 @@ from __future__ import annotations
 import math
 from typing import Optional, Sequence, Tuple
 
-import numpy as np
 import pybullet
 
 from bullet_envs.sim import BulletSim

@@ -17,7 +17,7 @@ than 0.5 m below the floor's top. Only the open arena lets anything get there.
 from __future__ import annotations
 
 import math
-from typing import Optional, Sequence, Tuple, Union
+from typing import Optional, Sequence, Tuple
 
 import gymnasium as gym
 import numpy as np
@@ -30,8 +30,7 @@ from bullet_envs.playground.robot import CONTROLS, ROBOT, Pioneer, load_pd_plugi
 from bullet_envs.playground.scene import (BALL, DISTRACTIONS, FELL_OFF_DEPTH, FLOOR_HALF,
                                           PLACEMENTS, load_arena, load_ball,
                                           load_distraction, sample_position)
-from bullet_envs.playground.task import (ON_SUCCESS, REWARD_TYPES, TASK, facing_error,
-                                         planar_distance)
+from bullet_envs.playground.task import ON_SUCCESS, REWARD_TYPES, TASK, facing_error
 from bullet_envs.sim import BulletSim, SimEnvMixin
 
 ENV_STEP = 0.1            # seconds per env step
@@ -200,7 +199,6 @@ class PlayGroundEnv(SimEnvMixin, gym.Env):
         super().reset(seed=seed)
         if options:
             raise ValueError(f"reset options are not supported, got {sorted(options)}")
-        cid = self._cid
         # Rebuild the world: PyBullet keeps contact caches whose order depends on history,
         # so only a fresh world makes seeded rollouts bit-identical (costs ~5 ms).
         self._build_world()

@@ -38,7 +38,6 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from typing import Tuple
 
-import numpy as np
 import pybullet
 
 from bullet_envs.sim import asset_path
