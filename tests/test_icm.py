@@ -45,7 +45,7 @@ def test_repeated_transitions_decay_and_novel_ones_score_higher():
     ntr, nacts = toy_episodes(np.random.default_rng(1), scale=3.0)
     novel = icm.reward(*flat(ntr, nacts))
     assert repeated.mean() < 0.05 * first          # measured about 0.01x after 200 steps
-    assert novel.mean() > 10 * repeated.mean()     # measured about 500x
+    assert novel.mean() > 10 * repeated.mean()     # measured about 40x
     assert np.median(novel) > np.max(repeated)
 
 
