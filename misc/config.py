@@ -34,7 +34,7 @@ from pathlib import Path
 from typing import Any, Dict, Optional, Union
 
 ALGOS = ("ddpg", "td3", "sac", "ppo")
-OFFPOLICY_ALGOS = ("ddpg", "td3", "sac")
+from misc.presets import OFFPOLICY_ALGOS  # noqa: E402
 REWARDS = ("task", "misc", "misc-r", "misc-p", "misc-f", "misc-t")  # the table's (misc.modes)
 #: rewards that need a frozen estimator from ``estimator_from``
 FROZEN_ESTIMATOR_REWARDS = ("misc-r", "misc-p", "misc-t")
@@ -60,51 +60,7 @@ DEFAULT_OBJECTIVES = (
     ("bullet_envs/PlayGround", "robot_pos:ball_pos"),
 )
 
-#: Presets. ``fields`` sets TrainConfig fields (only where the user left them None),
-#: ``by_algo[algo]`` adds algorithm-specific fields; ``algo_kwargs`` the string
-#: ``"paper"`` stands for the paper's dict of that algorithm (PAPER_DDPG / PAPER_SAC of
-#: misc.sb3.offpolicy, PAPER_PPO of misc.sb3.onpolicy), looked up when resolving;
-#: ``("paper", {...})`` is that dict updated with the overrides.
-PRESETS: Dict[str, Dict[str, Any]] = {
-    "paper": {
-        "doc": "the paper's set-up: DDPG/SAC manipulation, the original schedule (32 envs = "
-               "16 workers x 2, one episode each then 40 gradient steps and one target "
-               "update; 50 epochs of 80,000 steps = 4 M steps, evaluated every epoch on 100 "
-               "episodes), or PPO navigation (3 envs, 500 iterations of 1024 steps)",
-        "fields": {"n_envs": 32, "eval_every": 80_000, "eval_episodes": 100,
-                   "checkpoint_every": 400_000, "total_steps": 4_000_000},
-        "by_algo": {
-            "ddpg": {"algo_kwargs": "paper"},
-            "td3": {"algo_kwargs": "paper"},
-            "sac": {"algo_kwargs": "paper"},
-            "ppo": {"algo_kwargs": "paper", "n_envs": 3, "total_steps": 500 * 1024 * 3,
-                    "eval_every": 10 * 1024 * 3, "eval_episodes": 10,
-                    "checkpoint_every": 50 * 1024 * 3},
-        },
-    },
-    "demo": {
-        "doc": "a short MISC run (FetchPush by default) that finishes in a few minutes on "
-               "2 cores: the paper's schedule (32 envs, 40 gradient steps and one target "
-               "update per 1,600 env steps) for 3 epochs (240k steps), evaluated every 40k",
-        "fields": {"n_envs": 32, "total_steps": 240_000, "eval_every": 40_000,
-                   "eval_episodes": 20, "checkpoint_every": 80_000},
-        "by_algo": {
-            algo: {"algo_kwargs": ("paper", {"buffer_size": 300_000})}
-            for algo in OFFPOLICY_ALGOS
-        } | {"ppo": {"n_envs": 2, "total_steps": 12_000, "eval_every": 4_000,
-                     "algo_kwargs": {"net_arch": [64, 64], "n_steps": 500, "batch_size": 250,
-                                     "n_epochs": 5}}},
-    },
-}
-
-#: defaults used when neither the user nor the preset set a field
-BASE_DEFAULTS: Dict[str, Any] = {
-    "total_steps": 100_000,
-    "n_envs": 1,
-    "eval_every": 10_000,
-    "eval_episodes": 10,
-    "checkpoint_every": 50_000,
-}
+from misc.presets import BASE_DEFAULTS, PRESETS  # noqa: E402  (one home for presets)
 
 
 #: the largest seed: numpy's legacy seeding takes seeds below 2**32 and a run adds its step
@@ -308,21 +264,9 @@ def _default_objective(env_id: str) -> Optional[str]:
 
 
 def _paper_algo_kwargs(algo: str, engine: str = "sb3") -> Dict[str, Any]:
-    if engine == "lean":
-        from misc.lean.settings import PAPER_LEAN_DDPG
+    from misc.presets import paper_algo_kwargs
 
-        return _to_plain(copy.deepcopy(PAPER_LEAN_DDPG))
-    if algo == "ppo":
-        from misc.sb3.onpolicy import PAPER_PPO
-
-        return _to_plain(copy.deepcopy(PAPER_PPO))
-    try:
-        from misc.sb3 import offpolicy
-    except ImportError as e:  # pragma: no cover - until misc.sb3.offpolicy lands
-        raise ImportError(f"preset 'paper' for {algo} needs misc.sb3.offpolicy "
-                          f"(PAPER_DDPG / PAPER_SAC): {e}") from e
-    src = offpolicy.PAPER_SAC if algo == "sac" else offpolicy.PAPER_DDPG
-    return _to_plain(copy.deepcopy(dict(src)))
+    return _to_plain(paper_algo_kwargs(algo, engine))
 
 
 def _to_plain(value):

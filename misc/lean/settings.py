@@ -9,27 +9,31 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, Dict, List, Optional, Union
 
+from misc.presets import PAPER_LEAN_DDPG
+
+_P = PAPER_LEAN_DDPG
+
 
 @dataclass
 class LeanDDPGSettings:
-    learning_rate: float = 1e-3        # Adam, actor and critic
-    buffer_size: int = 1_000_000       # transitions (stored as whole episodes)
-    batch_size: int = 256              # transitions per gradient step (original: 16 x 256 averaged)
-    tau: float = 0.05                  # target update rate (polyak = 1 - tau = 0.95)
-    gamma: float = 0.98
-    gradient_steps: int = 40           # per cycle (one episode per env), then ONE target update
-    net_arch: List[int] = field(default_factory=lambda: [256, 256, 256])
-    action_l2: float = 1.0             # actor loss += action_l2 * mean(pi^2)
-    random_eps: float = 0.3            # probability of a uniform random action
-    noise: float = 0.2                 # std of the Gaussian action noise
-    mi_updates_per_step: float = 1.0   # estimator steps per gradient step (misc)
-    mi_batch_episodes: int = 256       # whole episodes per estimator step
+    learning_rate: float = _P["learning_rate"]            # Adam, actor and critic
+    buffer_size: int = _P["buffer_size"]                  # transitions (stored as whole episodes)
+    batch_size: int = _P["batch_size"]                    # transitions per gradient step (original: 16 x 256 averaged)
+    tau: float = _P["tau"]                                # target update rate (polyak = 1 - tau = 0.95)
+    gamma: float = _P["gamma"]
+    gradient_steps: int = _P["gradient_steps"]            # per cycle (one episode per env), then ONE target update
+    net_arch: List[int] = field(default_factory=lambda: list(_P["net_arch"]))
+    action_l2: float = _P["action_l2"]                    # actor loss += action_l2 * mean(pi^2)
+    random_eps: float = _P["random_eps"]                  # probability of a uniform random action
+    noise: float = _P["noise"]                            # std of the Gaussian action noise
+    mi_updates_per_step: float = _P["mi_updates_per_step"]  # estimator steps per gradient step (misc)
+    mi_batch_episodes: int = _P["mi_batch_episodes"]      # whole episodes per estimator step
     # Bellman target clip: "auto" (misc.returns; on Fetch envs and intrinsic-only runs, where
     # the reward range is known), None, or [lo, hi]
-    target_clip: Union[str, None, List[float]] = "auto"
-    obs_clip: float = 200.0            # raw observations clipped to [-obs_clip, obs_clip]
-    norm_eps: float = 0.01             # std floor of the normaliser
-    learning_starts: int = 0           # env steps before the first gradient step
+    target_clip: Union[str, None, List[float]] = _P["target_clip"]
+    obs_clip: float = _P["obs_clip"]                      # raw observations clipped to [-obs_clip, obs_clip]
+    norm_eps: float = _P["norm_eps"]                      # std floor of the normaliser
+    learning_starts: int = _P["learning_starts"]          # env steps before the first gradient step
 
     @classmethod
     def keys(cls):
@@ -79,8 +83,5 @@ class LeanDDPGSettings:
     def to_dict(self) -> Dict[str, Any]:
         return dataclasses.asdict(self)
 
-
-#: The paper's settings (the defaults), as a plain dict for presets.
-PAPER_LEAN_DDPG: Dict[str, Any] = LeanDDPGSettings().to_dict()
 
 __all__ = ["LeanDDPGSettings", "PAPER_LEAN_DDPG"]

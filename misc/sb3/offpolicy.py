@@ -87,27 +87,7 @@ from misc.sb3.buffers import (
 __all__ = ["MISCTD3", "MISCDDPG", "MISCSAC", "make_offpolicy_model", "auto_target_clip", "PAPER_DDPG",
            "PAPER_SAC", "ALGOS"]
 
-# The paper's manipulation set-up (spec/misc.md): 3x256 ReLU nets, Adam 1e-3, polyak 0.95
-# (SB3 tau = 1 - 0.95), gamma 0.98, batch 256, buffer 1e6, action L2 1.0, random actions
-# with probability 0.3 else deterministic + N(0, 0.2), 2 episodes then 40 gradient steps.
-# learning_starts = 2 Fetch episodes: SB3 needs data before the first update (the
-# original had no warm-up; SB3's warm-up actions are uniform random, close to the 0.3 mix).
-_PAPER_COMMON: Dict[str, Any] = dict(
-    learning_rate=1e-3,
-    buffer_size=1_000_000,
-    learning_starts=100,
-    batch_size=256,
-    tau=0.05,
-    gamma=0.98,
-    train_freq=(2, "episode"),
-    gradient_steps=40,
-    net_arch=[256, 256, 256],
-    mi_updates_per_step=1.0,
-    mi_batch_episodes=256,
-    target_clip="auto",  # the original's Bellman target clip (misc.returns)
-)
-PAPER_DDPG: Dict[str, Any] = dict(_PAPER_COMMON, action_l2=1.0, random_eps=0.3, noise=0.2)
-PAPER_SAC: Dict[str, Any] = dict(_PAPER_COMMON, ent_coef="auto")
+from misc.presets import PAPER_DDPG, PAPER_SAC  # noqa: E402,F401  (the paper's settings)
 
 
 class _MISCMixin:

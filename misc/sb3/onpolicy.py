@@ -41,20 +41,7 @@ from stable_baselines3.common.vec_env import VecEnvWrapper
 
 from misc.rewards.base import IntrinsicReward
 
-#: The navigation PPO set-up of the paper (spec/playground.md). ``batch_size`` is clamped
-#: to ``n_steps * n_envs`` by :func:`make_ppo_model`; ``activation_fn`` is a name.
-PAPER_PPO: Dict[str, Any] = {
-    "learning_rate": 3e-4,
-    "n_steps": 1024,
-    "batch_size": 4096,
-    "n_epochs": 20,
-    "gamma": 0.99,
-    "gae_lambda": 0.95,
-    "ent_coef": 5e-3,
-    "max_grad_norm": 0.5,
-    "clip_range": 0.2,
-    "policy_kwargs": {"net_arch": {"pi": [128, 64], "vf": [128, 64]}, "activation_fn": "tanh"},
-}
+from misc.presets import PAPER_PPO  # noqa: E402,F401  (the paper's settings)
 
 ACTIVATIONS = {"tanh": th.nn.Tanh, "relu": th.nn.ReLU, "elu": th.nn.ELU,
                "leaky_relu": th.nn.LeakyReLU, "gelu": th.nn.GELU}

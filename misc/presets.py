@@ -1,0 +1,142 @@
+"""Every preset and every paper setting in one place.
+
+- :data:`PRESETS`: named sets of TrainConfig fields (``--preset paper``, ``--preset demo``);
+- :data:`BASE_DEFAULTS`: what a field is when neither the user nor a preset set it;
+- the paper's algorithm settings per engine and algorithm: :data:`PAPER_LEAN_DDPG` (the
+  defaults of :class:`misc.lean.settings.LeanDDPGSettings`), :data:`PAPER_DDPG`,
+  :data:`PAPER_SAC` (SB3 off-policy) and :data:`PAPER_PPO` (SB3 PPO, navigation);
+  :func:`paper_algo_kwargs` picks one.
+
+This module imports nothing from the package, so every other module can read it.
+"""
+from __future__ import annotations
+
+import copy
+from typing import Any, Dict
+
+OFFPOLICY_ALGOS = ("ddpg", "td3", "sac")
+
+#: The paper's manipulation set-up for the lean engine (the original baselines-HER DDPG
+#: without relabelling): Adam 1e-3 for actor and critic, buffer 1e6 transitions (whole
+#: episodes), batch 256 (the original averaged 16 workers x 256), polyak 0.95, gamma 0.98,
+#: 40 gradient steps per cycle then one target update, 3x256 ReLU nets, action L2 1.0,
+#: 30% uniform random actions else deterministic + N(0, 0.2), one estimator step on 256
+#: whole episodes per gradient step, the original's Bellman target clip ("auto",
+#: misc.returns), raw observations clipped to +-200, normaliser std floor 0.01.
+PAPER_LEAN_DDPG: Dict[str, Any] = {
+    "learning_rate": 1e-3,
+    "buffer_size": 1_000_000,
+    "batch_size": 256,
+    "tau": 0.05,
+    "gamma": 0.98,
+    "gradient_steps": 40,
+    "net_arch": [256, 256, 256],
+    "action_l2": 1.0,
+    "random_eps": 0.3,
+    "noise": 0.2,
+    "mi_updates_per_step": 1.0,
+    "mi_batch_episodes": 256,
+    "target_clip": "auto",
+    "obs_clip": 200.0,
+    "norm_eps": 0.01,
+    "learning_starts": 0,
+}
+
+# The paper's manipulation set-up (spec/misc.md): 3x256 ReLU nets, Adam 1e-3, polyak 0.95
+# (SB3 tau = 1 - 0.95), gamma 0.98, batch 256, buffer 1e6, action L2 1.0, random actions
+# with probability 0.3 else deterministic + N(0, 0.2), 2 episodes then 40 gradient steps.
+# learning_starts = 2 Fetch episodes: SB3 needs data before the first update (the
+# original had no warm-up; SB3's warm-up actions are uniform random, close to the 0.3 mix).
+_PAPER_COMMON: Dict[str, Any] = dict(
+    learning_rate=1e-3,
+    buffer_size=1_000_000,
+    learning_starts=100,
+    batch_size=256,
+    tau=0.05,
+    gamma=0.98,
+    train_freq=(2, "episode"),
+    gradient_steps=40,
+    net_arch=[256, 256, 256],
+    mi_updates_per_step=1.0,
+    mi_batch_episodes=256,
+    target_clip="auto",  # the original's Bellman target clip (misc.returns)
+)
+PAPER_DDPG: Dict[str, Any] = dict(_PAPER_COMMON, action_l2=1.0, random_eps=0.3, noise=0.2)
+PAPER_SAC: Dict[str, Any] = dict(_PAPER_COMMON, ent_coef="auto")
+
+#: The navigation PPO set-up of the paper (spec/playground.md). ``batch_size`` is clamped
+#: to ``n_steps * n_envs`` by :func:`make_ppo_model`; ``activation_fn`` is a name.
+PAPER_PPO: Dict[str, Any] = {
+    "learning_rate": 3e-4,
+    "n_steps": 1024,
+    "batch_size": 4096,
+    "n_epochs": 20,
+    "gamma": 0.99,
+    "gae_lambda": 0.95,
+    "ent_coef": 5e-3,
+    "max_grad_norm": 0.5,
+    "clip_range": 0.2,
+    "policy_kwargs": {"net_arch": {"pi": [128, 64], "vf": [128, 64]}, "activation_fn": "tanh"},
+}
+
+
+#: Presets. ``fields`` sets TrainConfig fields (only where the user left them None),
+#: ``by_algo[algo]`` adds algorithm-specific fields; ``algo_kwargs`` the string
+#: ``"paper"`` stands for the paper's dict of that algorithm (PAPER_DDPG / PAPER_SAC of
+#: misc.sb3.offpolicy, PAPER_PPO of misc.sb3.onpolicy), looked up when resolving;
+#: ``("paper", {...})`` is that dict updated with the overrides.
+PRESETS: Dict[str, Dict[str, Any]] = {
+    "paper": {
+        "doc": "the paper's set-up: DDPG/SAC manipulation, the original schedule (32 envs = "
+               "16 workers x 2, one episode each then 40 gradient steps and one target "
+               "update; 50 epochs of 80,000 steps = 4 M steps, evaluated every epoch on 100 "
+               "episodes), or PPO navigation (3 envs, 500 iterations of 1024 steps)",
+        "fields": {"n_envs": 32, "eval_every": 80_000, "eval_episodes": 100,
+                   "checkpoint_every": 400_000, "total_steps": 4_000_000},
+        "by_algo": {
+            "ddpg": {"algo_kwargs": "paper"},
+            "td3": {"algo_kwargs": "paper"},
+            "sac": {"algo_kwargs": "paper"},
+            "ppo": {"algo_kwargs": "paper", "n_envs": 3, "total_steps": 500 * 1024 * 3,
+                    "eval_every": 10 * 1024 * 3, "eval_episodes": 10,
+                    "checkpoint_every": 50 * 1024 * 3},
+        },
+    },
+    "demo": {
+        "doc": "a short MISC run (FetchPush by default) that finishes in a few minutes on "
+               "2 cores: the paper's schedule (32 envs, 40 gradient steps and one target "
+               "update per 1,600 env steps) for 3 epochs (240k steps), evaluated every 40k",
+        "fields": {"n_envs": 32, "total_steps": 240_000, "eval_every": 40_000,
+                   "eval_episodes": 20, "checkpoint_every": 80_000},
+        "by_algo": {
+            algo: {"algo_kwargs": ("paper", {"buffer_size": 300_000})}
+            for algo in OFFPOLICY_ALGOS
+        } | {"ppo": {"n_envs": 2, "total_steps": 12_000, "eval_every": 4_000,
+                     "algo_kwargs": {"net_arch": [64, 64], "n_steps": 500, "batch_size": 250,
+                                     "n_epochs": 5}}},
+    },
+}
+
+#: defaults used when neither the user nor the preset set a field
+BASE_DEFAULTS: Dict[str, Any] = {
+    "total_steps": 100_000,
+    "n_envs": 1,
+    "eval_every": 10_000,
+    "eval_episodes": 10,
+    "checkpoint_every": 50_000,
+}
+
+
+
+
+def paper_algo_kwargs(algo: str, engine: str = "sb3") -> Dict[str, Any]:
+    """A copy of the paper's settings of ``algo`` on ``engine``."""
+    if engine == "lean":
+        return copy.deepcopy(PAPER_LEAN_DDPG)
+    if algo == "ppo":
+        return copy.deepcopy(PAPER_PPO)
+    return copy.deepcopy(dict(PAPER_SAC if algo == "sac" else PAPER_DDPG))
+
+
+__all__ = ["PRESETS", "BASE_DEFAULTS", "PAPER_LEAN_DDPG", "PAPER_DDPG", "PAPER_SAC", "PAPER_PPO",
+           "paper_algo_kwargs"]
