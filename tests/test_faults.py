@@ -443,3 +443,26 @@ def test_config_and_state_cannot_name_code_to_import(run_copy, tmp_path):
         lambda: train(tiny_config(tmp_path / "r", mi={"cls": "os:system"}), progress=False),
         marker, "registry")
     assert not (tmp_path / "r").exists()
+
+
+def _make_push():
+    import gymnasium as gym
+
+    import bullet_envs  # noqa: F401  (registers the ids in the worker)
+
+    return gym.make("bullet_envs/FetchPush-v0")
+
+
+def test_subproc_fetch_envs_get_the_auto_target_clip():
+    # envs refuse to be pickled, so nothing may ask a SubprocVecEnv worker for the env itself
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    from misc.presets import PAPER_DDPG
+    from misc.sb3.offpolicy import make_offpolicy_model
+
+    venv = SubprocVecEnv([_make_push for _ in range(2)])
+    try:
+        model = make_offpolicy_model("ddpg", venv, **{**PAPER_DDPG, "buffer_size": 1000})
+        assert model.target_clip == pytest.approx((-50.0, 0.0))
+    finally:
+        venv.close()

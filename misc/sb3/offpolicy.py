@@ -534,6 +534,21 @@ def _env_attr(env, name: str):
         return None
 
 
+def _is_fetch(env) -> bool:
+    """Whether the (first) env is one of bullet_envs' Fetch envs, from its registered entry
+    point: the env object itself cannot come back from a SubprocVecEnv worker (envs refuse
+    to be pickled), its EnvSpec can."""
+    spec = _env_attr(env, "spec")
+    entry = getattr(spec, "entry_point", None)
+    if isinstance(entry, str):
+        return entry.startswith("bullet_envs.fetch")
+    if not isinstance(env, VecEnv):
+        from bullet_envs.fetch.base import FetchEnv
+
+        return isinstance(getattr(env, "unwrapped", None), FetchEnv)
+    return False
+
+
 def _max_episode_steps(env) -> Optional[int]:
     spec = _env_attr(env, "spec")
     steps = getattr(spec, "max_episode_steps", None)
@@ -636,12 +651,9 @@ def make_offpolicy_model(algo: str, env, *, intrinsic: Optional[IntrinsicReward]
         gamma = kw["gamma"] if "gamma" in kw else _default_gamma(cls)
         # the bounds need the task reward's best value: known for the Fetch envs (-1/0 and
         # -distance: 0); elsewhere (e.g. PlayGround's 0/1) only intrinsic-only runs clip
-        from bullet_envs.fetch.base import FetchEnv
-
-        unwrapped = _env_attr(env, "unwrapped")
         from misc.returns import unit_terms
 
-        if (isinstance(unwrapped, FetchEnv) or not w_task) and unit_terms(intrinsic if w_mi else None):
+        if (_is_fetch(env) or not w_task) and unit_terms(intrinsic if w_mi else None):
             clip = auto_target_clip(gamma, w_task, w_mi, intrinsic)
         else:
             clip = None
