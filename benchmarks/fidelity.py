@@ -1,0 +1,514 @@
+"""Fidelity: how closely the PyBullet Fetch envs behave like Gymnasium-Robotics' Fetch-v4.
+
+Needs the ``bench`` extra (gymnasium-robotics with mujoco 3.3). Agreement is measured
+against the MuJoCo original three ways, plus speed:
+
+1. **Controllers tuned on Fetch-v4.** The scripted controllers below were written and
+   tuned on ``Fetch{Reach,Push,PickAndPlace,Slide}-v4`` only (their constants, e.g. the
+   Slide strike table, are Fetch-v4 measurements). They run unchanged on ours, on the
+   same seeds; success is ``info["is_success"]`` at the last of 50 steps.
+2. **Open-loop replay.** The action sequences the controllers produced on Fetch-v4
+   (seed s) are replayed on ours from the same seed, and on Fetch-v4 itself with Gaussian
+   action noise of 0.01 (1% of the action range's half-width) as the yardstick of how
+   sensitive the task is. Errors are distances (m) to the recorded Fetch-v4 run: at the
+   last step, and the mean over the 50 steps, for the object and the grip.
+3. **Slide strikes.** The puck is put at rest in front of a corner of the closed fingers
+   and struck: action ``s`` along a direction for 4 steps, then still. Puck travel after
+   50 steps, ours against Fetch-v4, over a set of (speed, direction) pairs.
+4. **Throughput.** Env steps/s of ours and Fetch-v4, random actions
+   (``benchmarks/env_throughput.py``'s measurement).
+
+Prints the figures and the command that produced them; writes them to the tracked
+``docs/results/fidelity.md`` only with ``--write`` (or to ``--out PATH``).
+
+    OMP_NUM_THREADS=1 python benchmarks/fidelity.py
+    OMP_NUM_THREADS=1 python benchmarks/fidelity.py --episodes 200 --replays 50 --write
+"""
+from __future__ import annotations
+
+import argparse
+import datetime
+import importlib.util
+import math
+import os
+import platform
+import shlex
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+import bullet_envs  # noqa: F401  (registers the ids)
+
+TASKS = ("Reach", "Push", "PickAndPlace", "Slide")
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "docs/results/fidelity.md"
+STEPS = 50
+DT = 0.04
+NOISE = 0.01           # action noise of the Fetch-v4 self-replay
+TARGETS = {            # issue 8: replay median final object error (m)
+    "Push": 0.03, "PickAndPlace": 0.01, "Slide": 0.10}
+
+
+# ==========================================================================
+# Controllers, written and tuned on Fetch-v4 only. They read the Fetch-v4
+# observation layout: grip 0:3, object 3:6, object - grip 6:9, fingers 9:11,
+# object velocity relative to the grip (x dt) 14:17, grip velocity (x dt) 20:23.
+# ==========================================================================
+def _toward(grip, target, gain=10.0):
+    """Proportional move to ``target`` (gain: action per metre), scaled into [-1, 1]."""
+    v = gain * (np.asarray(target, dtype=np.float64) - grip)
+    m = float(np.abs(v).max())
+    return v / m if m > 1.0 else v
+
+
+def _action(move, fingers):
+    a = np.zeros(4, dtype=np.float32)
+    a[:3] = move
+    a[3] = fingers
+    return a
+
+
+class Controller:
+    """A policy ``obs -> action`` with per-episode state (``reset()`` before each)."""
+
+    def reset(self):
+        pass
+
+    def __call__(self, obs):
+        raise NotImplementedError
+
+
+class ReachV4(Controller):
+    """Straight to the goal."""
+
+    def __call__(self, obs):
+        return _action(_toward(obs["observation"][:3], obs["desired_goal"], 12.0), 0.0)
+
+
+class PushV4(Controller):
+    """Travel over the cube to a spot ``STANDOFF`` behind it (on the goal-cube line),
+    lower the fingers to the cube's centre height, then drive the grip to ``AIM``
+    short of the goal, steering out any sideways offset."""
+
+    STANDOFF = 0.065   # grip behind the cube centre when lowering, m
+    HOVER = 0.07       # grip above the cube centre while travelling, m
+    AIM = 0.035        # grip stops this far short of the goal, m
+
+    def __call__(self, obs):
+        o = obs["observation"]
+        grip, obj, goal = o[:3], o[3:6], obs["desired_goal"]
+        d = goal[:2] - obj[:2]
+        dist = math.hypot(d[0], d[1])
+        if dist < 0.01:
+            return _action(np.zeros(3), 0.0)
+        u = d / dist
+        n = np.array([-u[1], u[0]])
+        rel = grip[:2] - obj[:2]
+        along, lateral = float(rel @ u), float(rel @ n)
+        if grip[2] < obj[2] + 0.02 and along < -0.02 and abs(lateral) < 0.02:
+            move = _toward(grip, [*(goal[:2] - u * self.AIM), obj[2]])
+            move[:2] -= 15.0 * lateral * n
+            m = float(np.abs(move).max())
+            return _action(move / m if m > 1.0 else move, 0.0)
+        spot = obj[:2] - u * self.STANDOFF
+        if math.dist(grip[:2], spot) < 0.012:
+            return _action(_toward(grip, [*spot, obj[2]]), 0.0)
+        hover = obj[2] + self.HOVER
+        if grip[2] < hover - 0.01 and math.dist(grip[:2], obj[:2]) < 0.1:
+            return _action(_toward(grip, [*grip[:2], hover]), 0.0)   # rise clear first
+        return _action(_toward(grip, [*spot, hover]), 0.0)
+
+
+class PickAndPlaceV4(Controller):
+    """Open above the cube, descend to its centre, close, carry it to the goal (lifting
+    it 3 cm first when the goal is on the table)."""
+
+    def __call__(self, obs):
+        o = obs["observation"]
+        grip, obj, rel, goal = o[:3], o[3:6], o[6:9], obs["desired_goal"]
+        width = o[9] + o[10]
+        xy = math.hypot(rel[0], rel[1])
+        if xy < 0.02 and abs(rel[2]) < 0.02 and 0.03 < width < 0.054:   # holding it
+            target = np.array(goal, dtype=np.float64)
+            if math.dist(obj[:2], goal[:2]) > 0.03 and obj[2] < goal[2] + 0.03:
+                target[2] = max(goal[2], obj[2] + 0.03)
+            return _action(_toward(obj, target), -1.0)
+        if xy < 0.01 and abs(rel[2]) < 0.01:
+            return _action(np.zeros(3), -1.0)                          # close
+        if xy < 0.01:
+            return _action(_toward(grip, obj), 1.0)                    # descend, open
+        target = obj.copy()
+        target[2] = obj[2] + 0.06
+        if grip[2] < obj[2] + 0.04 and xy < 0.05:
+            target[:2] = grip[:2]                                      # rise clear first
+        return _action(_toward(grip, target), 1.0)
+
+
+PUCK_RADIUS = 0.025
+FINGER_PAD = (0.0135, 0.0149)   # closed fingers from above, half extents x, y (Fetch-v4 MJCF)
+
+
+class SlideV4(Controller):
+    """Line a vertical edge of the closed fingers up ``GAP`` behind the puck on the
+    puck-goal line (an edge pushes through the puck's centre, a flat face along its own
+    normal), then strike: action ``s`` along the line for ``STRIKE_STEPS`` steps, then
+    hold still. ``s`` comes from the puck travel per strike measured on Fetch-v4
+    (``S``/``TRAVEL``, medians over 250 strikes); ``DEFLECT`` corrects the aim for the
+    puck's measured pull towards the fingers' diagonal."""
+
+    GAP = 0.02
+    STRIKE_STEPS = 4
+    S = (0.287, 0.363, 0.438, 0.512, 0.588, 0.662, 0.738, 0.812, 0.887, 0.962)
+    TRAVEL = (0.124, 0.167, 0.174, 0.217, 0.305, 0.405, 0.488, 0.611, 0.729, 0.808)
+    DEFLECT = 0.18
+
+    def __init__(self, speed=None):
+        self.speed = speed   # fixed strike action (calibration), else from the table
+        self.reset()
+
+    def reset(self):
+        self.strike = None   # (direction, action, steps left) once committed
+
+    def __call__(self, obs):
+        if self.strike is not None:
+            u, s, left = self.strike
+            if left > 0:
+                self.strike = (u, s, left - 1)
+                return _action([s * u[0], s * u[1], 0.0], 0.0)
+            return _action(np.zeros(3), 0.0)
+        o = obs["observation"]
+        grip, obj, goal = o[:3], o[3:6], obs["desired_goal"]
+        d = goal[:2] - obj[:2]
+        dist = math.hypot(d[0], d[1])
+        phi = math.atan2(d[1], d[0])
+        phi -= self.DEFLECT * math.sin(4.0 * phi)
+        u = np.array([math.cos(phi), math.sin(phi)])
+        n = np.array([-u[1], u[0]])
+        corner = np.array([math.copysign(FINGER_PAD[0], u[0]),
+                           math.copysign(FINGER_PAD[1], u[1])])
+        spot = obj[:2] - u * (PUCK_RADIUS + self.GAP) - corner
+        err = grip[:2] - spot
+        if grip[2] < obj[2] + 0.012 and abs(err @ n) < 0.0015 and abs(err @ u) < 0.004:
+            s = self.speed if self.speed is not None else float(
+                np.interp(dist, self.TRAVEL, self.S))
+            self.strike = (u, s, self.STRIKE_STEPS)
+            return self(obs)
+        if math.dist(grip[:2], spot) < 0.008:
+            return _action(_toward(grip, [*spot, obj[2]]), 0.0)
+        hover = obj[2] + 0.05
+        if grip[2] < hover - 0.015:
+            return _action(_toward(grip, [*grip[:2], hover]), 0.0)    # rise clear first
+        return _action(_toward(grip, [*spot, hover]), 0.0)
+
+
+CONTROLLERS = {"Reach": ReachV4, "Push": PushV4, "PickAndPlace": PickAndPlaceV4,
+               "Slide": SlideV4}
+
+
+# ==========================================================================
+# Env access: the same few operations on both simulators.
+# ==========================================================================
+def load_fetch_v4():
+    """Import gymnasium_robotics and register its envs (ImportError if missing)."""
+    import gymnasium_robotics
+
+    gym.register_envs(gymnasium_robotics)
+    return gymnasium_robotics
+
+
+def make(task, sim):
+    """A Fetch env with its 50-step TimeLimit: ``sim`` is "ours" or "v4"."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return gym.make(f"bullet_envs/Fetch{task}-v0" if sim == "ours" else f"Fetch{task}-v4")
+
+
+def place_object(env, sim, xyz):
+    """Put the object at rest at ``xyz`` (upright) and return the new observation."""
+    u = env.unwrapped
+    if sim == "ours":
+        u.sim.p.resetBasePositionAndOrientation(u.object, list(xyz), [0, 0, 0, 1])
+        u.sim.p.resetBaseVelocity(u.object, [0, 0, 0], [0, 0, 0])
+        return u._get_obs()[0]
+    import mujoco
+
+    qpos = u._utils.get_joint_qpos(u.model, u.data, "object0:joint").copy()
+    qpos[:3], qpos[3:] = xyz, (1.0, 0.0, 0.0, 0.0)
+    u._utils.set_joint_qpos(u.model, u.data, "object0:joint", qpos)
+    u._utils.set_joint_qvel(u.model, u.data, "object0:joint", np.zeros(6))
+    mujoco.mj_forward(u.model, u.data)
+    return u._get_obs()
+
+
+def _trace(obs, task):
+    o = obs["observation"]
+    return o[:3].copy(), (o[3:6].copy() if task != "Reach" else None)
+
+
+def run_episode(env, task, seed, policy=None, actions=None):
+    """One 50-step episode from ``reset(seed)``, driven by ``policy`` or by the fixed
+    ``actions`` (50, 4). Returns (actions, grip (51, 3), object (51, 3) or None, success)."""
+    obs, _ = env.reset(seed=seed)
+    if policy is not None:
+        policy.reset()
+    grips, objs, acts = [], [], []
+    g, ob = _trace(obs, task)
+    grips.append(g)
+    objs.append(ob)
+    info = {}
+    for t in range(STEPS):
+        a = policy(obs) if policy is not None else actions[t]
+        acts.append(np.asarray(a, dtype=np.float64))
+        obs, _, _, _, info = env.step(a)
+        g, ob = _trace(obs, task)
+        grips.append(g)
+        objs.append(ob)
+    objs = None if task == "Reach" else np.array(objs)
+    return np.array(acts), np.array(grips), objs, float(info["is_success"])
+
+
+# ==========================================================================
+# The measurements.
+# ==========================================================================
+def controllers_and_replay(task, episodes, replays, seed0=0, log=print):
+    """Success of the Fetch-v4-tuned controller on both sims (seeds seed0..), and the
+    replay errors of the first ``replays`` Fetch-v4 action sequences."""
+    v4, ours = make(task, "v4"), make(task, "ours")
+    rng = np.random.default_rng(12345)
+    wins = {"v4": [], "ours": []}
+    err = {k: {"obj_final": [], "obj_mean": [], "grip_final": [], "grip_mean": []}
+           for k in ("ours", "v4+noise")}
+    t0 = time.perf_counter()
+    for k in range(episodes):
+        seed = seed0 + k
+        acts, grip, obj, win = run_episode(v4, task, seed, CONTROLLERS[task]())
+        wins["v4"].append(win)
+        wins["ours"].append(run_episode(ours, task, seed, CONTROLLERS[task]())[3])
+        if k >= replays:
+            continue
+        noisy = np.clip(acts + rng.normal(0.0, NOISE, acts.shape), -1.0, 1.0)
+        for name, env, a in (("ours", ours, acts), ("v4+noise", v4, noisy)):
+            _, g2, o2, _ = run_episode(env, task, seed, actions=a)
+            eg = np.linalg.norm(g2 - grip, axis=1)
+            err[name]["grip_final"].append(eg[-1])
+            err[name]["grip_mean"].append(eg.mean())
+            if obj is not None:
+                eo = np.linalg.norm(o2 - obj, axis=1)
+                err[name]["obj_final"].append(eo[-1])
+                err[name]["obj_mean"].append(eo.mean())
+    v4.close()
+    ours.close()
+    log(f"  {task}: {episodes} episodes, {time.perf_counter() - t0:.0f} s")
+    return ({k: float(np.mean(v)) for k, v in wins.items()},
+            {k: {m: np.array(v) for m, v in d.items()} for k, d in err.items()})
+
+
+def strike_travel(sim, strikes, steps=STEPS):
+    """Puck travel (m) of each strike of :func:`strike_set` on ``sim``."""
+    env = make("Slide", sim)
+    out = []
+    for k, (s, phi) in enumerate(strike_set(strikes)):
+        obs, _ = env.reset(seed=k)
+        grip = obs["observation"][:3]
+        u = np.array([math.cos(phi), math.sin(phi)])
+        corner = np.array([math.copysign(FINGER_PAD[0], u[0]),
+                           math.copysign(FINGER_PAD[1], u[1])])
+        start = grip[:2] + corner + u * (PUCK_RADIUS + SlideV4.GAP)
+        height = env.unwrapped.height_offset if sim == "v4" else env.unwrapped.task.height_offset
+        place_object(env, sim, (start[0], start[1], height))
+        for t in range(steps):
+            a = np.zeros(4) if t >= SlideV4.STRIKE_STEPS else np.array([s * u[0], s * u[1], 0, 0])
+            obs = env.step(a)[0]
+        out.append(float(np.linalg.norm(obs["observation"][3:5] - start)))
+    env.close()
+    return np.array(out)
+
+
+def strike_set(n):
+    """``n`` (action, direction) pairs on a fixed grid-like sequence: actions 0.3..1.0,
+    directions -0.6..0.6 rad (a golden-ratio walk, so that any prefix is spread out)."""
+    g = (math.sqrt(5.0) - 1.0) / 2.0
+    return [(0.3 + 0.7 * ((k * g) % 1.0), -0.6 + 1.2 * ((k * g * g + 0.5) % 1.0))
+            for k in range(n)]
+
+
+def throughput(steps, repeats):
+    """{task: (ours steps/s, Fetch-v4 steps/s)} with env_throughput.py's measure()."""
+    spec = importlib.util.spec_from_file_location(
+        "env_throughput", ROOT / "benchmarks" / "env_throughput.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    out = {}
+    for task in TASKS:
+        ours = mod.measure(lambda: make(task, "ours"), steps, 1, repeats)[0]
+        v4 = mod.measure(lambda: make(task, "v4"), steps, 1, repeats)[0]
+        out[task] = (ours, v4)
+    return out
+
+
+# ==========================================================================
+# Report.
+# ==========================================================================
+def _cm(x):
+    return f"{100.0 * x:.1f}"
+
+
+def _pct(x, q):
+    return float(np.percentile(x, q)) if len(x) else float("nan")
+
+
+def report(args, argv, success, errors, travel, speed, elapsed):
+    env_vars = " ".join(f"{k}={shlex.quote(os.environ[k])}"
+                        for k in ("OMP_NUM_THREADS",) if k in os.environ)
+    command = (env_vars + " " if env_vars else "") + "python " + shlex.join(
+        ["benchmarks/fidelity.py"] + argv)
+    from importlib import metadata
+
+    versions = []
+    for dist in ("pybullet", "mujoco", "gymnasium", "gymnasium-robotics"):
+        try:
+            versions.append(f"{dist} {metadata.version(dist)}")
+        except metadata.PackageNotFoundError:
+            pass
+    met = []
+    lines = ["# Fidelity to Fetch-v4", "",
+             f"Command: `{command}`", "",
+             "Versions: " + ", ".join(versions) + ".", "",
+             f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
+             f"Python {platform.python_version()}, {datetime.date.today().isoformat()}; "
+             f"{elapsed:.0f} s in all.", ""]
+    if success:
+        lines += [f"## Controllers tuned on Fetch-v4, run unchanged on ours "
+                  f"({args.episodes} seeded episodes each)", "",
+                  "| task | Fetch-v4 | ours | difference | target (within 5 points) |",
+                  "|---|---:|---:|---:|---|"]
+        for task, s in success.items():
+            diff = 100.0 * (s["ours"] - s["v4"])
+            ok = abs(diff) <= 5.0
+            met.append((f"{task} controller", ok))
+            lines.append(f"| {task} | {100 * s['v4']:.1f}% | {100 * s['ours']:.1f}% | "
+                         f"{diff:+.1f} | {'met' if ok else 'not met'} |")
+        lines.append("")
+    if errors:
+        lines += [f"## Open-loop replay of Fetch-v4 action sequences "
+                  f"({args.replays} per task)", "",
+                  "Distances (cm) to the recorded Fetch-v4 run: median (90th percentile). "
+                  f"\"v4 + noise\": Fetch-v4 replaying the same actions with N(0, {NOISE}) "
+                  "noise added.", "",
+                  "| task | replayed on | object, final | object, mean over episode | "
+                  "grip, final | grip, mean over episode | target (median final object) |",
+                  "|---|---|---:|---:|---:|---:|---|"]
+        for task, e in errors.items():
+            for name in ("ours", "v4+noise"):
+                d = e[name]
+                cells = []
+                for m in ("obj_final", "obj_mean", "grip_final", "grip_mean"):
+                    x = d[m]
+                    cells.append(f"{_cm(_pct(x, 50))} ({_cm(_pct(x, 90))})" if len(x) else "-")
+                target = "-"
+                if name == "ours" and task in TARGETS:
+                    ok = _pct(d["obj_final"], 50) <= TARGETS[task]
+                    met.append((f"{task} replay", ok))
+                    target = f"<= {_cm(TARGETS[task])}: {'met' if ok else 'not met'}"
+                label = "ours" if name == "ours" else "v4 + noise"
+                lines.append(f"| {task} | {label} | " + " | ".join(cells) + f" | {target} |")
+        lines.append("")
+    if travel is not None:
+        v4t, ourt = travel
+        ratio = float(np.median(ourt) / np.median(v4t))
+        per = ourt / np.maximum(v4t, 1e-6)
+        ok = abs(ratio - 1.0) <= 0.10
+        met.append(("Slide travel", ok))
+        lines += [f"## Slide strikes ({len(v4t)} strikes: action 0.3-1.0 for "
+                  f"{SlideV4.STRIKE_STEPS} steps, direction -0.6..0.6 rad)", "",
+                  "| | Fetch-v4 | ours |", "|---|---:|---:|",
+                  f"| puck travel, median | {_cm(np.median(v4t))} cm | {_cm(np.median(ourt))} cm |",
+                  f"| puck travel, 10th-90th percentile | {_cm(_pct(v4t, 10))}-{_cm(_pct(v4t, 90))} cm"
+                  f" | {_cm(_pct(ourt, 10))}-{_cm(_pct(ourt, 90))} cm |", "",
+                  f"Median travel ours / Fetch-v4: {ratio:.3f} (target 0.9-1.1: "
+                  f"{'met' if ok else 'not met'}); per strike, ours / Fetch-v4: median "
+                  f"{np.median(per):.2f}, 10th-90th percentile {_pct(per, 10):.2f}-"
+                  f"{_pct(per, 90):.2f}.", ""]
+    if speed:
+        lines += [f"## Env throughput (random actions, best of {args.repeats} windows of "
+                  f"{args.steps} steps)", "",
+                  "| task | ours steps/s | Fetch-v4 steps/s | ratio | target (>= 3x) |",
+                  "|---|---:|---:|---:|---|"]
+        for task, (o, v) in speed.items():
+            ok = o >= 3.0 * v
+            met.append((f"{task} throughput", ok))
+            lines.append(f"| {task} | {o:,.0f} | {v:,.0f} | {o / v:.1f}x | "
+                         f"{'met' if ok else 'not met'} |")
+        lines.append("")
+    n_met = sum(ok for _, ok in met)
+    lines += [f"Targets met: {n_met} of {len(met)}"
+              + ("" if n_met == len(met) else
+                 " (not met: " + ", ".join(k for k, ok in met if not ok) + ")") + "."]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--tasks", nargs="*", default=list(TASKS), choices=TASKS)
+    ap.add_argument("--episodes", type=int, default=200,
+                    help="seeded controller episodes per task and sim")
+    ap.add_argument("--replays", type=int, default=50,
+                    help="Fetch-v4 action sequences replayed per task")
+    ap.add_argument("--strikes", type=int, default=60, help="Slide strikes (0: skip)")
+    ap.add_argument("--steps", type=int, default=2000,
+                    help="timed steps per throughput window (0: skip throughput)")
+    ap.add_argument("--repeats", type=int, default=3, help="throughput windows (best kept)")
+    dest = ap.add_mutually_exclusive_group()
+    dest.add_argument("--write", action="store_true",
+                      help=f"also write the results to {RESULTS.relative_to(ROOT)} (tracked)")
+    dest.add_argument("--out", type=Path, default=None, metavar="PATH",
+                      help="also write the results to PATH")
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = ap.parse_args(argv)
+    if args.episodes < 1 or args.replays < 0 or args.strikes < 0 or args.steps < 0 \
+            or args.repeats < 1:
+        ap.error("--episodes and --repeats must be positive; --replays, --strikes and "
+                 "--steps at least 0")
+    try:
+        load_fetch_v4()
+    except ImportError:
+        ap.error("needs the bench extra: pip install 'gymnasium-robotics>=1.4' "
+                 "'mujoco>=3.3,<3.4'")
+    args.replays = min(args.replays, args.episodes)
+    out = RESULTS if args.write else args.out
+    t0 = time.perf_counter()
+    success, errors = {}, {}
+    print("controllers and replay:", flush=True)
+    for task in args.tasks:
+        success[task], errors[task] = controllers_and_replay(task, args.episodes, args.replays)
+        print(f"    success Fetch-v4 {100 * success[task]['v4']:.1f}%, ours "
+              f"{100 * success[task]['ours']:.1f}%", flush=True)
+    travel = None
+    if args.strikes and "Slide" in args.tasks:
+        print("slide strikes:", flush=True)
+        travel = (strike_travel("v4", args.strikes), strike_travel("ours", args.strikes))
+    speed = {}
+    if args.steps:
+        print("throughput:", flush=True)
+        speed = {t: v for t, v in throughput(args.steps, args.repeats).items()
+                 if t in args.tasks}
+    text = report(args, argv, success, errors if args.replays else {}, travel, speed,
+                  time.perf_counter() - t0)
+    print()
+    print(text, end="")
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(text)
+        print(f"\nwrote {out}")
+    else:
+        print(f"\n(not written; add --write to update {RESULTS.relative_to(ROOT)})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
