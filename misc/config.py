@@ -513,7 +513,9 @@ class TrainConfig:
                 method_spec = spec(method)
                 method_spec.check_context(BuildContext(layout=layout, action_dim=act_dim,
                                                        objective=cfg.objective, env_id=cfg.env_id))
-                method_spec.make_settings(cfg.mi)  # unknown settings name the valid ones
+                # every setting of the method is recorded (config.yaml); unknown ones are
+                # an error naming the valid ones
+                cfg.mi = _to_plain(dataclasses.asdict(method_spec.make_settings(cfg.mi)))
             elif cfg.needs_intrinsic() and cls_name in (None, "misc"):
                 if layout is None:
                     raise ValueError(_no_layout_message(cfg))

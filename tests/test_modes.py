@@ -109,3 +109,13 @@ def test_listing_the_modes_imports_no_torch():
             "import misc.config; print('torch' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_resolved_method_settings_are_recorded():
+    cfg = TrainConfig(env_id="TinyGoal-v0", reward="toy_bonus", mi={"scale": 2.0}).validate()
+    assert cfg.mi == {"scale": 2.0, "state": "object_pos"}
+
+
+def test_shipped_methods_are_modes():
+    for name in ("icm", "empowerment"):
+        assert name in mode_names() and spec(name).name == name

@@ -441,7 +441,10 @@ class EmpowermentSettings:
     power: Optional[float] = None
     reward_mode: str = "state"
     n_samples: int = 16
-    batch_size: Optional[int] = None
+    # transitions per update step when trained by a run: a minibatch like the policy's
+    # (256), drawn from the estimator batch of whole episodes; every transition of that
+    # batch (12,800 at the paper's schedule) would make a cycle many times slower than MISC's
+    batch_size: Optional[int] = 256
     min_std: float = 1e-3
     scale: float = 1.0
     seed: Optional[int] = None

@@ -384,7 +384,10 @@ class ICMSettings:
     lr: float = 1e-3
     beta: float = 0.2
     eta: float = 0.01
-    batch_size: Optional[int] = None
+    # transitions per update step when trained by a run: a minibatch like the policy's
+    # (256), drawn from the estimator batch of whole episodes; every transition of that
+    # batch (12,800 at the paper's schedule) would make a cycle many times slower than MISC's
+    batch_size: Optional[int] = 256
     seed: Optional[int] = None
     device: Optional[str] = None
 
