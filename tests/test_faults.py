@@ -466,3 +466,27 @@ def test_subproc_fetch_envs_get_the_auto_target_clip():
         assert model.target_clip == pytest.approx((-50.0, 0.0))
     finally:
         venv.close()
+
+
+@pytest.mark.parametrize("where", ["collect", "train_cycle"])
+def test_kill_during_collection_or_an_update_then_resume(tmp_path, monkeypatch, where):
+    from misc.lean.trainer import LeanRun
+
+    cfg = tiny_config(tmp_path / "run", engine="lean", total_steps=300, checkpoint_every=100,
+                      eval_every=100)
+    real = getattr(LeanRun, where)
+    calls = []
+
+    def die_on_the_12th(self, *a, **kw):
+        calls.append(1)
+        if len(calls) == 12:  # cycle 12 of 20-step cycles: past the step-200 checkpoint
+            raise Killed
+        return real(self, *a, **kw)
+
+    monkeypatch.setattr(LeanRun, where, die_on_the_12th)
+    with pytest.raises(Killed):
+        train(cfg, progress=False)
+    monkeypatch.undo()
+    train(cfg, progress=False)
+    steps = eval_steps(tmp_path / "run")
+    assert steps == [100, 200, 300]
