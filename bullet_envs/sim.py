@@ -127,7 +127,9 @@ class BulletSim:
         kwargs = dict(viewMatrix=view_matrix, projectionMatrix=projection_matrix,
                       renderer=renderer, shadow=int(shadow),
                       flags=pybullet.ER_NO_SEGMENTATION_MASK)
-        if self.uses_egl and not self._egl_rendered:  # it reports its GL driver on first use
+        if self.uses_egl:
+            # the EGL plugin reports its GL driver from C, on the second frame as well as the
+            # first ("ven = Mesa/X.org"); silencing every EGL frame costs a few syscalls
             with quiet_output():
                 _, _, rgba, _, _ = self.p.getCameraImage(int(width), int(height), **kwargs)
             self._egl_rendered = True

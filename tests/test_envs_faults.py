@@ -276,7 +276,7 @@ def test_no_pybullet_banner_on_stdout_or_stderr():
             "import gymnasium, bullet_envs\n"
             "for i in bullet_envs.ALL_IDS:  # the Fetch envs load the EGL plugin if it loads\n"
             "    e = gymnasium.make(i, render_mode='rgb_array'); e.reset(seed=0)\n"
-            "    e.step(e.action_space.sample()); e.render(); e.close()\n"
+            "    e.step(e.action_space.sample()); e.render(); e.render(); e.close()\n"
             "print('after')\n")
     res = _run(code)
     assert res.returncode == 0, res.stderr
