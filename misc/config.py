@@ -449,6 +449,12 @@ class TrainConfig:
         mode = get_mode(cfg.reward)
         if cfg.objective is None and mode.intrinsic != "none" and mode.method in (None, "misc"):
             cfg.objective = _default_objective(cfg.env_id)
+        if mode.intrinsic == "fresh" and mode.method == "misc" and (
+                cfg.mi.get("cls") in (None, "misc", "misc.rewards.misc_reward:MISCReward")):
+            # every estimator setting is recorded in config.yaml (the paper's by default)
+            from misc.presets import PAPER_MISC
+
+            cfg.mi = {**copy.deepcopy(PAPER_MISC), "seed": cfg.seed, **cfg.mi}
         if cfg.w_task is None:
             cfg.w_task = mode.w_task
         if cfg.w_mi is None:

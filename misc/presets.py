@@ -16,6 +16,21 @@ from typing import Any, Dict
 
 OFFPOLICY_ALGOS = ("ddpg", "td3", "sac")
 
+#: The MISC estimator's settings (the defaults of misc.rewards.misc_reward.MISCReward and
+#: what a fresh MISC run records in config.yaml's ``mi``): the MI reward is
+#: clip(alpha * transition MI, 0, 1) with alpha 5000, MINE's statistics network has one
+#: hidden layer of 128 ReLU units, Adam 1e-3, the moving-average bias correction is off,
+#: its rate 0.01.
+PAPER_MISC: Dict[str, Any] = {
+    "alpha": 5000.0,
+    "clip": [0.0, 1.0],
+    "hidden": [128],
+    "lr": 1e-3,
+    "bias_correction": False,
+    "ema_rate": 0.01,
+    "activation": "relu",
+}
+
 #: The paper's manipulation set-up for the lean engine (the original baselines-HER DDPG
 #: without relabelling): Adam 1e-3 for actor and critic, buffer 1e6 transitions (whole
 #: episodes), batch 256 (the original averaged 16 workers x 256), polyak 0.95, gamma 0.98,
@@ -138,5 +153,5 @@ def paper_algo_kwargs(algo: str, engine: str = "sb3") -> Dict[str, Any]:
     return copy.deepcopy(dict(PAPER_SAC if algo == "sac" else PAPER_DDPG))
 
 
-__all__ = ["PRESETS", "BASE_DEFAULTS", "PAPER_LEAN_DDPG", "PAPER_DDPG", "PAPER_SAC", "PAPER_PPO",
+__all__ = ["PRESETS", "BASE_DEFAULTS", "PAPER_MISC", "PAPER_LEAN_DDPG", "PAPER_DDPG", "PAPER_SAC", "PAPER_PPO",
            "paper_algo_kwargs"]

@@ -241,6 +241,10 @@ RESUMABLE_CHANGES = ("total_steps", "eval_every", "eval_episodes", "checkpoint_e
 
 
 def _check_resumable(stored: TrainConfig, cfg: TrainConfig, run_dir: Path) -> None:
+    try:  # what the stored config resolves to today (older versions recorded less)
+        stored = stored.resolve()
+    except ValueError:
+        pass
     a, b = stored.to_dict(), cfg.to_dict()
     diffs = [k for k in a if k not in RESUMABLE_CHANGES and a[k] != b.get(k)]
     if diffs:

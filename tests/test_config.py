@@ -35,7 +35,11 @@ def test_presets_fill_only_what_the_user_left_open():
                        mi={"alpha": 10.0}).resolve()
     assert mine.total_steps == 123 and mine.algo_kwargs["batch_size"] == 7
     assert mine.algo_kwargs["buffer_size"] == 300_000
-    assert mine.mi == {"alpha": 10.0}
+    assert mine.mi["alpha"] == 10.0  # the user's, the rest of the estimator's settings recorded
+    from misc.presets import PAPER_MISC
+
+    assert {k: v for k, v in mine.mi.items() if k not in ("alpha", "seed")} == \
+        {k: v for k, v in PAPER_MISC.items() if k != "alpha"}
     assert mine.n_envs == demo.n_envs
 
 

@@ -490,3 +490,18 @@ def test_kill_during_collection_or_an_update_then_resume(tmp_path, monkeypatch, 
     train(cfg, progress=False)
     steps = eval_steps(tmp_path / "run")
     assert steps == [100, 200, 300]
+
+
+def test_resume_a_run_whose_config_recorded_less(tmp_path):
+    # older versions stored mi: {} for MISC runs; today the estimator's settings are recorded
+    import yaml
+
+    cfg = tiny_config(tmp_path / "run", total_steps=100, mi={})
+    train(cfg, progress=False)
+    path = tmp_path / "run" / ck.CONFIG_FILE
+    stored = yaml.safe_load(path.read_text())
+    assert stored["mi"]["alpha"] == 5000.0 and stored["mi"]["seed"] == 0
+    stored["mi"] = {}
+    path.write_text(yaml.safe_dump(stored, sort_keys=False))
+    train(cfg.replace(total_steps=200), progress=False)
+    assert eval_steps(tmp_path / "run") == [100, 200]

@@ -48,6 +48,7 @@ from bullet_envs.layout import ObsLayout
 from misc.mine import (StatisticsNetwork, dv_backward, dv_terms, fused_supported, pair_mi,
                        within_permutations)
 from misc.objective import Objective
+from misc.presets import PAPER_MISC
 from misc.rewards.base import IntrinsicReward
 
 FORMAT = "misc-reward-v1"
@@ -78,11 +79,13 @@ class MISCReward(IntrinsicReward):
             GPU. Also bounds peak memory for very large batches.
     """
 
-    def __init__(self, objective: Objective, alpha: float = 5000.0,
-                 clip: Optional[Tuple[float, float]] = (0.0, 1.0),
-                 hidden: Sequence[int] = (128,), lr: float = 1e-3,
-                 bias_correction: bool = False, ema_rate: float = 0.01,
-                 device="cpu", seed: int = 0, activation: str = "relu",
+    def __init__(self, objective: Objective, alpha: float = PAPER_MISC["alpha"],
+                 clip: Optional[Tuple[float, float]] = tuple(PAPER_MISC["clip"]),
+                 hidden: Sequence[int] = tuple(PAPER_MISC["hidden"]),
+                 lr: float = PAPER_MISC["lr"],
+                 bias_correction: bool = PAPER_MISC["bias_correction"],
+                 ema_rate: float = PAPER_MISC["ema_rate"],
+                 device="cpu", seed: int = 0, activation: str = PAPER_MISC["activation"],
                  chunk_size: Optional[int] = None):
         if not isinstance(objective, Objective):
             raise TypeError(f"objective must be a misc.objective.Objective, got "

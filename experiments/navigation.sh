@@ -1,0 +1,26 @@
+#!/usr/bin/env bash
+# The paper's navigation comparison: PPO on bullet_envs/PlayGround-v0 with one intrinsic
+# reward only (MISC, ICM or empowerment); the task reward (1 when the robot reaches the
+# ball) is only evaluated. Same budget for every run; seeds interleaved so that a partial
+# sweep still has every method.
+#   STEPS=150000 SEEDS="0 1 2" bash experiments/navigation.sh
+# Env: RUNS (default runs/navigation), STEPS (default 150000), SEEDS (default "0 1 2").
+set -euo pipefail
+RUNS=${RUNS:-runs/navigation}
+STEPS=${STEPS:-150000}
+SEEDS=${SEEDS:-0 1 2}
+export OMP_NUM_THREADS=1
+mkdir -p "$RUNS"
+# empowerment on the goal state only, I(A; S^g), as in the paper's comparison
+cat > "$RUNS/empowerment.yaml" <<YAML
+mi: {state: ball_pos}
+YAML
+for seed in $SEEDS; do
+  for method in misc icm empowerment; do
+    extra=()
+    if [[ $method == empowerment ]]; then extra+=(--config "$RUNS/empowerment.yaml"); fi
+    misc train --env bullet_envs/PlayGround-v0 --algo ppo --preset paper --reward "$method" \
+        --seed "$seed" --steps "$STEPS" --eval-every 15360 --eval-episodes 10 \
+        --run-dir "$RUNS/nav-$method-s$seed" --no-progress --no-report "${extra[@]}"
+  done
+done
