@@ -21,10 +21,21 @@ Two files share one set of gripper numbers so that they stay consistent:
     and two prismatic fingers 0..0.05 m. It carries collision shapes only (plus a
     hidden speck as visual) because the arm model above draws the gripper.
 
-Gripper numbers (metres): finger boxes of half-size 0.0385 (along the approach axis,
-i.e. vertical) x 0.007 (along the slide axis) x 0.0135; the grip site sits 0.0135 above
-the fingertips, so a gripper resting on the table has its grip site 0.0135 above the
-table top, as Fetch-v4's Push/Slide set-up does (z = 0.4136).
+Gripper numbers (metres), from Fetch-v4's MJCF (gymnasium-robotics
+``envs/assets/fetch/robot.xml``, read with the gripper pointing down):
+
+* fingers: boxes of half-size 0.0385 (along the approach axis, i.e. vertical) x 0.007
+  (along the slide axis) x 0.0135; each finger body sits 0.0159 off the axis with its box
+  0.008 back towards it, so the box centres are 0.0079 off the axis at q = 0 (inner faces
+  0.0018 apart); the box centres are 0.02 above the grip site (``robot0:grip`` is 0.02
+  in front of the finger bodies), so the fingertips are 0.0185 below it;
+* palm: ``robot0:gripper_link`` is a mesh whose convex hull (what MuJoCo collides) spans
+  x -0.040..0.039, y -0.063..0.063 and 0.052..0.174 above the grip site; a box of that
+  extent stands in for it;
+* masses: the gripper link is 1.5175 kg in Fetch-v4; its fingers are 4 kg each there,
+  but they ride on a slide joint with armature 100 and damping 1000 inside an arm held by
+  a stiff weld, which a free-floating PyBullet gripper cannot copy, so their mass here is
+  chosen for the solver (see ``FINGER_MASS``).
 """
 from __future__ import annotations
 
@@ -38,13 +49,15 @@ DARK = "0.22 0.23 0.25 1"
 
 # ---------------------------------------------------------------- gripper numbers
 FINGER_HALF = (0.0385, 0.007, 0.0135)   # (approach, slide, width) half extents
-FINGER_Y0 = 0.0075                      # finger box centre offset from the axis at q = 0
+FINGER_Y0 = round(0.0159 - 0.008, 6)    # finger box centre offset from the axis at q = 0
 FINGER_TRAVEL = 0.05                    # joint range 0 .. 0.05 m per finger
-TIP_TO_SITE = 0.0135                    # grip site height above the fingertips
-PALM_HALF = (0.035, 0.07, 0.03)         # (approach, slide, width) half extents of the palm
+TIP_TO_SITE = round(0.0385 - 0.02, 6)  # grip site height above the fingertips (0.0185)
+PALM_HALF = (0.061, 0.063, 0.0395)      # (approach, slide, width) half extents of the palm
+PALM_BOTTOM = 0.052                     # palm bottom above the grip site
+PALM_X = -0.0005                        # palm centre along the width axis (world x)
 FINGER_MASS = 1.0                       # heavy enough that 20 solver iterations hold a
                                         # 2 kg cube (finger/cube mass ratio)
-PALM_MASS = 1.2
+PALM_MASS = 1.5175
 ARM_SCALE = 1.3                        # upper arm and forearm length / the real Fetch's
 ELBOW_LIMIT = 2.6                       # elbow flex range +-, rad (real Fetch: 2.251)
 
@@ -146,10 +159,12 @@ def fetch_urdf() -> str:
         (_cyl(0.04, 0.06, "0.03 0 0", ry), GREY)], mass=0.8))
     out.append(_joint("wrist_roll_joint", "continuous", "wrist_flex_link", "wrist_roll_link",
                       "0.1385 0 0", "1 0 0", effort=7.36, velocity=2.268))
-    # Gripper: palm housing behind the link origin, fingers in front of it.
+    # Gripper: palm housing behind the link origin, fingers in front of it; the palm ends
+    # PALM_BOTTOM short of the grip site, as the simulated one does.
+    palm_x = round(2 * fx - TIP_TO_SITE - PALM_BOTTOM - px, 6)
     out.append(_link("gripper_link", [
-        (_box((2 * px, 2 * py, 2 * pz), f"{-px} 0 0"), GREY),
-        (_cyl(0.04, 0.03, f"{-2 * px - 0.015} 0 0", ry), DARK)], mass=PALM_MASS))
+        (_box((2 * px, 2 * py, 2 * pz), f"{palm_x} 0 0"), GREY),
+        (_cyl(0.04, 0.03, f"{palm_x - px - 0.015} 0 0", ry), DARK)], mass=PALM_MASS))
     out.append(_joint("gripper_axis", "fixed", "wrist_roll_link", "gripper_link",
                       "0.16645 0 0"))
     for side, sign in (("r", 1), ("l", -1)):
@@ -162,7 +177,7 @@ def fetch_urdf() -> str:
     out.append('  <link name="grip"><inertial><mass value="0.001"/><inertia ixx="1e-7" '
                'iyy="1e-7" izz="1e-7" ixy="0" ixz="0" iyz="0"/></inertial></link>\n')
     out.append(_joint("grip_site", "fixed", "gripper_link", "grip",
-                      f"{2 * fx - TIP_TO_SITE} 0 0"))
+                      f"{round(2 * fx - TIP_TO_SITE, 6)} 0 0"))
     out.append("</robot>\n")
     return "".join(out)
 
@@ -171,15 +186,15 @@ def gripper_urdf() -> str:
     """The simulated gripper; its base frame is the grip site, pointing down."""
     fx, fy, fz = FINGER_HALF
     px, py, pz = PALM_HALF
-    finger_cz = fx - TIP_TO_SITE           # finger centre above the grip site
-    palm_cz = 2 * fx - TIP_TO_SITE + px    # palm centre above the grip site
+    finger_cz = round(fx - TIP_TO_SITE, 6)  # finger centre above the grip site
+    palm_cz = round(PALM_BOTTOM + px, 6)   # palm centre above the grip site
     speck = ('<visual><origin xyz="0 0 0.05"/><geometry><sphere radius="0.0001"/>'
              '</geometry></visual>')
     out = ['<?xml version="1.0"?>\n<robot name="fetch_gripper">\n']
     # Base inertial frame at the link origin, so the base pose PyBullet reports is the
     # grip site itself.
     out.append(f'  <link name="gripper_link">{_inertial(PALM_MASS, i=2e-3)}{speck}'
-               f'<collision>{_box((2 * pz, 2 * py, 2 * px), f"0 0 {palm_cz}")}</collision>'
+               f'<collision>{_box((2 * pz, 2 * py, 2 * px), f"{PALM_X} 0 {palm_cz}")}</collision>'
                f'</link>\n')
     for side, sign in (("r", 1), ("l", -1)):
         out.append(f'  <link name="{side}_gripper_finger_link">'

@@ -30,7 +30,7 @@ from bullet_envs.fetch.tasks import FetchTask
 from bullet_envs.layout import ObsLayout
 from bullet_envs.sim import RENDERERS, BulletSim, SimEnvMixin
 
-FINGER_TIP_BELOW_GRIP = 0.0135  # fingertips below the grip site (assets/fetch/build_urdf.py)
+FINGER_TIP_BELOW_GRIP = 0.0185  # fingertips below the grip site (assets/fetch/build_urdf.py)
 CUBE_HALF = 0.025
 PUCK_RADIUS, PUCK_HALF_HEIGHT = 0.025, 0.02
 TARGET_RADIUS = 0.02
@@ -185,11 +185,11 @@ class FetchEnv(SimEnvMixin, gym.Env):
         if task.has_object:
             self.object = self._make_object()
 
-        # The simulated gripper rests with its fingertips just above the table when the
-        # set-up height would put them into it (Push/Slide), else at the set-up position.
-        gx, gy, gz = task.initial_gripper_xpos
-        gz = max(gz, self.table_top + FINGER_TIP_BELOW_GRIP + 1e-4)
-        self.robot = FetchRobot(self.sim, task.robot_base, (gx, gy, gz), task.block_gripper,
+        # The gripper starts at Fetch-v4's set-up position. In Push and Slide that leaves the
+        # fingertips 5 mm inside the table, where Fetch-v4's set-up pressed them (MuJoCo's
+        # contacts are soft); the contact pushes them out over the first steps, as there.
+        self.robot = FetchRobot(self.sim, task.robot_base, task.initial_gripper_xpos,
+                                task.block_gripper,
                                 follow=ph.weld_follow, weld_force=ph.weld_force,
                                 finger_force=ph.finger_force,
                                 finger_open_speed=ph.finger_open_speed,
