@@ -65,6 +65,7 @@ class FetchRobot:
     """
 
     FINGER_MAX = 0.05
+    FINGER_GEAR_FORCE = 1000.0   # N
     IK_ROUNDS = 20
     FINGER_GAIN = 0.5
 
@@ -96,6 +97,14 @@ class FetchRobot:
                              angularDamping=0.0)
         for j in self.fingers:
             p.changeDynamics(self.body, j, jointLowerLimit=0.0, jointUpperLimit=self.FINGER_MAX)
+        # Fetch-v4's fingers are two stiff position actuators (kp 30,000 N/m each) with the
+        # same target, so a held cube pushed sideways hardly moves them off centre. Two
+        # force-capped PyBullet motors squeezing a cube both saturate and let the pair
+        # slide sideways; a gear (q_right = q_left) keeps them centred instead.
+        self.finger_gear = p.createConstraint(self.body, 0, self.body, 1, pybullet.JOINT_GEAR,
+                                              (0, 1, 0), (0, 0, 0), (0, 0, 0))
+        p.changeConstraint(self.finger_gear, gearRatio=-1, erp=0.2,
+                           maxForce=self.FINGER_GEAR_FORCE)
         self.weld = p.createConstraint(self.body, -1, -1, -1, pybullet.JOINT_FIXED, (0, 0, 0),
                                        (0, 0, 0), self.initial_grip_pos,
                                        childFrameOrientation=IDENTITY)
