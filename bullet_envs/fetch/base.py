@@ -61,6 +61,13 @@ class FetchPhysics:
     * Fingers of 1 kg (``assets/fetch``) keep the finger/cube mass ratio small enough for
       20 solver iterations to hold the cube; ``finger_spinning_friction`` stops it
       pivoting about the finger normal.
+    * Restitution (PyBullet multiplies the two bodies' values): fingers 1.0 times object
+      0.55 makes a finger-object impact give back 0.55 of the approach speed, and the
+      table and floor (0) keep every object-table contact plastic. Fetch-v4 sets no
+      restitution, but its soft contacts against a gripper held by a stiff weld act so: a
+      strike launches the puck at a median 1.12 m/s per unit of strike action, where a
+      plastic contact gives about 0.8 (30 strikes of benchmarks/fidelity.py; 0.55 gives
+      1.12). PyBullet ignores restitution below ``restitution_threshold`` (m/s).
     """
 
     timestep: float = 0.005
@@ -75,6 +82,9 @@ class FetchPhysics:
     finger_close_speed: float = 0.45
     finger_friction: float = 1.0
     finger_spinning_friction: float = 0.1
+    finger_restitution: float = 1.0
+    object_restitution: float = 0.55
+    restitution_threshold: float = 0.01
 
 
 def quat_to_euler_xyz(x: float, y: float, z: float, w: float):
@@ -165,7 +175,8 @@ class FetchEnv(SimEnvMixin, gym.Env):
         # keep their own ERP.
         p.setPhysicsEngineParameter(numSolverIterations=ph.solver_iterations,
                                     deterministicOverlappingPairs=1, erp=ph.weld_erp,
-                                    contactERP=ph.contact_erp)
+                                    contactERP=ph.contact_erp,
+                                    restitutionVelocityThreshold=ph.restitution_threshold)
         floor = p.createMultiBody(0.0, p.createCollisionShape(pybullet.GEOM_PLANE),
                                   p.createVisualShape(pybullet.GEOM_BOX,
                                                       halfExtents=[4, 4, 0.001],
@@ -195,7 +206,8 @@ class FetchEnv(SimEnvMixin, gym.Env):
                                 finger_open_speed=ph.finger_open_speed,
                                 finger_close_speed=ph.finger_close_speed,
                                 finger_friction=ph.finger_friction,
-                                finger_spinning_friction=ph.finger_spinning_friction)
+                                finger_spinning_friction=ph.finger_spinning_friction,
+                                finger_restitution=ph.finger_restitution)
         self.robot.set_table(task.table_center, task.table_half, self.table_top,
                              FINGER_TIP_BELOW_GRIP)
         self.target = p.createMultiBody(
@@ -243,8 +255,8 @@ class FetchEnv(SimEnvMixin, gym.Env):
         body = p.createMultiBody(task.object_mass, col, vis,
                                  basePosition=[x, y, task.height_offset])
         p.changeDynamics(body, -1, lateralFriction=task.object_friction, spinningFriction=0.0,
-                         rollingFriction=0.0, restitution=0.0, linearDamping=0.0,
-                         angularDamping=0.0)
+                         rollingFriction=0.0, restitution=self.physics.object_restitution,
+                         linearDamping=0.0, angularDamping=0.0)
         return body
 
     # ------------------------------------------------------------------- reset

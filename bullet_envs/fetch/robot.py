@@ -62,6 +62,7 @@ class FetchRobot:
         finger_force: force limit of each finger motor, N.
         finger_open_speed, finger_close_speed: finger speed limits, m/s.
         finger_friction, finger_spinning_friction: PyBullet friction coefficients.
+        finger_restitution: PyBullet restitution of the palm and fingers.
     """
 
     FINGER_MAX = 0.05
@@ -73,7 +74,8 @@ class FetchRobot:
                  block_gripper: bool, move_scale: float = 0.05, follow: float = 0.65,
                  weld_force: float = 300.0, finger_force: float = 200.0,
                  finger_open_speed: float = 1.0, finger_close_speed: float = 0.5,
-                 finger_friction: float = 1.0, finger_spinning_friction: float = 0.0):
+                 finger_friction: float = 1.0, finger_spinning_friction: float = 0.0,
+                 finger_restitution: float = 0.0):
         self.sim = sim
         self.cid = sim.client._client
         self.base_pos = tuple(float(v) for v in base_pos)
@@ -93,8 +95,8 @@ class FetchRobot:
         for link in (-1, 0, 1):
             p.changeDynamics(self.body, link, lateralFriction=finger_friction,
                              spinningFriction=finger_spinning_friction if link >= 0 else 0.0,
-                             rollingFriction=0.0, restitution=0.0, linearDamping=0.0,
-                             angularDamping=0.0)
+                             rollingFriction=0.0, restitution=finger_restitution,
+                             linearDamping=0.0, angularDamping=0.0)
         for j in self.fingers:
             p.changeDynamics(self.body, j, jointLowerLimit=0.0, jointUpperLimit=self.FINGER_MAX)
         # Fetch-v4's fingers are two stiff position actuators (kp 30,000 N/m each) with the
