@@ -191,6 +191,11 @@ class FetchEnv(SimEnvMixin, gym.Env):
             basePosition=list(task.table_center))
         p.changeDynamics(self.table, -1, lateralFriction=task.table_friction, restitution=0.0)
         self.table_top = task.table_center[2] + task.table_half[2]
+        self._friction_law = None
+        if task.table_friction_law is not None:
+            speeds, mus = zip(*task.table_friction_law)
+            self._friction_law = (np.array(speeds), np.array(mus) / task.object_friction)
+        self._table_mu = None
 
         self.object = None
         if task.has_object:
@@ -225,14 +230,20 @@ class FetchEnv(SimEnvMixin, gym.Env):
         self._moving = (self.robot.body,) + ((self.object,) if self.object is not None else ())
         self._base_state = pybullet.getBasePositionAndOrientation
         self._base_vel = pybullet.getBaseVelocity
+        self._change_dynamics = pybullet.changeDynamics
+        self._obj_speed = 0.0
 
     def _make_object(self) -> int:
         """The cube (Push, PickAndPlace) or the puck (Slide), resting on the table at
         ``height_offset``. Its reported position (base frame, also its centre of mass) is
-        where Fetch-v4 reports the object; the shape is shifted by the few millimetres that
-        MuJoCo's soft contact lets it sink (0.3 mm cube, 6.5 mm puck), so that it rests
-        exactly at ``height_offset``."""
+        where Fetch-v4 reports the object. MuJoCo's soft contact lets both sink into the
+        table (0.3 mm the cube, 6.5 mm the puck, whose single cylinder-box contact point
+        carries its weight). The cube's shape is shifted up by its 0.3 mm. The puck keeps
+        Fetch-v4's top (``height_offset + 0.02``) and rests on the table with its bottom:
+        a cylinder 4 cm - 6.5 mm tall, which is all of Fetch-v4's puck that a finger can
+        reach; its mass and inertia are those of the full 4 cm puck."""
         p, task = self.sim.p, self.task
+        inertia = None
         if task.object_shape == "box":
             lift = CUBE_HALF - (task.height_offset - self.table_top)
             col = p.createCollisionShape(pybullet.GEOM_BOX, halfExtents=[CUBE_HALF] * 3,
@@ -241,14 +252,17 @@ class FetchEnv(SimEnvMixin, gym.Env):
                                       rgbaColor=[0.15, 0.35, 0.85, 1],
                                       visualFramePosition=[0, 0, lift])
         elif task.object_shape == "cylinder":
-            lift = PUCK_HALF_HEIGHT - (task.height_offset - self.table_top)
+            top = task.height_offset + PUCK_HALF_HEIGHT
+            height = top - self.table_top
+            centre = 0.5 * (top + self.table_top) - task.height_offset
             col = p.createCollisionShape(pybullet.GEOM_CYLINDER, radius=PUCK_RADIUS,
-                                         height=2 * PUCK_HALF_HEIGHT,
-                                         collisionFramePosition=[0, 0, lift])
+                                         height=height, collisionFramePosition=[0, 0, centre])
             vis = p.createVisualShape(pybullet.GEOM_CYLINDER, radius=PUCK_RADIUS,
-                                      length=2 * PUCK_HALF_HEIGHT,
-                                      rgbaColor=[0.15, 0.35, 0.85, 1],
-                                      visualFramePosition=[0, 0, lift])
+                                      length=height, rgbaColor=[0.15, 0.35, 0.85, 1],
+                                      visualFramePosition=[0, 0, centre])
+            m, r, h = task.object_mass, PUCK_RADIUS, 2 * PUCK_HALF_HEIGHT
+            side = m * (3 * r * r + h * h) / 12.0
+            inertia = [side, side, 0.5 * m * r * r]
         else:
             raise ValueError(f"unknown object shape {task.object_shape!r}")
         x, y = task.initial_gripper_xpos[:2]
@@ -257,6 +271,8 @@ class FetchEnv(SimEnvMixin, gym.Env):
         p.changeDynamics(body, -1, lateralFriction=task.object_friction, spinningFriction=0.0,
                          rollingFriction=0.0, restitution=self.physics.object_restitution,
                          linearDamping=0.0, angularDamping=0.0)
+        if inertia is not None:
+            p.changeDynamics(body, -1, localInertiaDiagonal=inertia)
         return body
 
     # ------------------------------------------------------------------- reset
@@ -320,6 +336,8 @@ class FetchEnv(SimEnvMixin, gym.Env):
         ay = -1.0 if ay < -1.0 else (1.0 if ay > 1.0 else ay)
         az = -1.0 if az < -1.0 else (1.0 if az > 1.0 else az)
         ag = -1.0 if ag < -1.0 else (1.0 if ag > 1.0 else ag)
+        if self._friction_law is not None:
+            self._set_table_friction(self._obj_speed)
         self.robot.step(self._grip, ax, ay, az, ag, self._substeps)
         obs, d = self._get_obs()
         success = d < self.distance_threshold
@@ -328,6 +346,15 @@ class FetchEnv(SimEnvMixin, gym.Env):
         else:
             reward = -d
         return obs, reward, False, False, {"is_success": 1.0 if success else 0.0}
+
+    def _set_table_friction(self, speed: float) -> None:
+        """The table's friction for an object moving at ``speed`` (m/s), from the task's
+        ``table_friction_law``."""
+        speeds, mus = self._friction_law
+        mu = float(np.interp(speed, speeds, mus))
+        if mu != self._table_mu:
+            self._table_mu = mu
+            self._change_dynamics(self.table, -1, lateralFriction=mu, physicsClientId=self._cid)
 
     def _get_obs(self):
         """The observation dict and the goal distance (m)."""
@@ -341,6 +368,7 @@ class FetchEnv(SimEnvMixin, gym.Env):
         else:
             op, oq = self._base_state(self.object, physicsClientId=cid)
             ov, ow = self._base_vel(self.object, physicsClientId=cid)
+            self._obj_speed = math.sqrt(ov[0] * ov[0] + ov[1] * ov[1])
             rx, ry, rz = quat_to_euler_xyz(*oq)
             vec = (gp[0], gp[1], gp[2], op[0], op[1], op[2],
                    op[0] - gp[0], op[1] - gp[1], op[2] - gp[2], fq[0], fq[1], rx, ry, rz,

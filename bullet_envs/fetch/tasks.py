@@ -25,6 +25,9 @@ class FetchTask:
     coefficients; PyBullet multiplies the two bodies' values, so ``table_friction *
     object_friction`` is the object-table friction (1.0; 0.1 on the Slide table) and
     ``object_friction`` (times the fingers' 1.0) the finger-object friction.
+    ``table_friction_law``, when given, replaces ``table_friction`` by a function of the
+    object's horizontal speed: ``(speed m/s, friction)`` points, interpolated linearly and
+    applied before every step.
     """
 
     name: str
@@ -45,6 +48,7 @@ class FetchTask:
     object_shape: Optional[str] = None
     object_friction: float = 1.0
     object_mass: float = 2.0
+    table_friction_law: Optional[Tuple[Tuple[float, float], ...]] = None
 
 
 REACH = FetchTask(
@@ -67,12 +71,24 @@ PICK_AND_PLACE = FetchTask(
     initial_gripper_xpos=(1.34194, 0.74910, 0.53472), height_offset=0.42470,
     object_shape="box")
 
+# Fetch-v4's puck does not slow down at the 0.1 * g of its table friction. Over 80 corner
+# strikes (benchmarks/fidelity.py's strike set) its mean deceleration, binned by speed, is
+# 0.98 m/s^2 above 0.8 m/s, 0.8 between 0.25 and 0.6 m/s, falls steeply between 0.13 and
+# 0.06 m/s and is almost nil below (the puck creeps on for seconds): MuJoCo's soft,
+# single-point cylinder contact. PyBullet's Coulomb friction would stop the puck at a
+# constant 0.98 m/s^2, a third short of Fetch-v4's travel; so the Slide table's friction
+# follows that measured deceleration (friction = deceleration / g).
+SLIDE_DECELERATION = ((0.0, 0.0), (0.01, 0.005), (0.03, 0.02), (0.055, 0.04), (0.065, 0.09),
+                      (0.075, 0.24), (0.09, 0.37), (0.10, 0.43), (0.12, 0.53), (0.145, 0.67),
+                      (0.2, 0.73), (0.3, 0.78), (0.5, 0.80), (0.7, 0.89), (1.0, 0.98))
+
 SLIDE = FetchTask(
     name="Slide", has_object=True, block_gripper=True, gripper_extra_height=-0.02,
     target_in_the_air=False, target_offset=(0.4, 0.0, 0.0), obj_range=0.1,
     target_range=0.3, distance_threshold=0.05,
     initial_gripper_xpos=(0.99273, 0.74904, 0.41266), height_offset=0.41354,
     robot_base=SLIDE_ROBOT_BASE, table_center=SLIDE_TABLE_CENTER, table_half=SLIDE_TABLE_HALF,
-    table_friction=0.1, object_shape="cylinder", object_friction=1.0)
+    table_friction=0.1, object_shape="cylinder", object_friction=1.0,
+    table_friction_law=tuple((v, a / 9.81) for v, a in SLIDE_DECELERATION))
 
 TASKS = {t.name: t for t in (REACH, PUSH, PICK_AND_PLACE, SLIDE)}
