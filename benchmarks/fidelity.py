@@ -13,8 +13,9 @@ against the MuJoCo original three ways, plus speed:
    sensitive the task is. Errors are distances (m) to the recorded Fetch-v4 run: at the
    last step, and the mean over the 50 steps, for the object and the grip.
 3. **Slide strikes.** The puck is put at rest in front of a corner of the closed fingers
-   and struck: action ``s`` along a direction for 4 steps, then still. Puck travel after
-   50 steps, ours against Fetch-v4, over a set of (speed, direction) pairs.
+   and struck: action ``s`` along a direction for 4 steps, then still. Puck travel at the
+   end of the 50-step episode, ours against Fetch-v4, over a set of (speed, direction)
+   pairs.
 4. **Throughput.** Env steps/s of ours and Fetch-v4, random actions
    (``benchmarks/env_throughput.py``'s measurement).
 
@@ -307,12 +308,19 @@ def controllers_and_replay(task, episodes, replays, seed0=0, log=print):
             {k: {m: np.array(v) for m, v in d.items()} for k, d in err.items()})
 
 
+SETTLE = 5   # still steps before a strike
+
+
 def strike_travel(sim, strikes, steps=STEPS):
-    """Puck travel (m) of each strike of :func:`strike_set` on ``sim``."""
+    """Puck travel (m) of each strike of :func:`strike_set` on ``sim``: after ``SETTLE``
+    still steps from ``reset(seed=k)``, the puck is put at rest in front of a corner of
+    the fingers and struck; travel is measured at the end of the 50-step episode."""
     env = make("Slide", sim)
     out = []
     for k, (s, phi) in enumerate(strike_set(strikes)):
-        obs, _ = env.reset(seed=k)
+        env.reset(seed=k)
+        for _ in range(SETTLE):   # let the fingers rise off the table, where set-up pressed them
+            obs = env.step(np.zeros(4))[0]
         grip = obs["observation"][:3]
         u = np.array([math.cos(phi), math.sin(phi)])
         corner = np.array([math.copysign(FINGER_PAD[0], u[0]),
@@ -320,7 +328,7 @@ def strike_travel(sim, strikes, steps=STEPS):
         start = grip[:2] + corner + u * (PUCK_RADIUS + SlideV4.GAP)
         height = env.unwrapped.height_offset if sim == "v4" else env.unwrapped.task.height_offset
         place_object(env, sim, (start[0], start[1], height))
-        for t in range(steps):
+        for t in range(steps - SETTLE):
             a = np.zeros(4) if t >= SlideV4.STRIKE_STEPS else np.array([s * u[0], s * u[1], 0, 0])
             obs = env.step(a)[0]
         out.append(float(np.linalg.norm(obs["observation"][3:5] - start)))
