@@ -4,11 +4,13 @@
 # ball) is only evaluated. Same budget for every run; seeds interleaved so that a partial
 # sweep still has every method.
 #   STEPS=150000 SEEDS="0 1 2" bash experiments/navigation.sh
-# Env: RUNS (default runs/navigation), STEPS (default 150000), SEEDS (default "0 1 2").
+# Env: RUNS (default runs/navigation), STEPS (default 150000), SEEDS (default "0 1 2"),
+# METHODS (default "misc icm empowerment").
 set -euo pipefail
 RUNS=${RUNS:-runs/navigation}
 STEPS=${STEPS:-150000}
 SEEDS=${SEEDS:-0 1 2}
+METHODS=${METHODS:-misc icm empowerment}
 export OMP_NUM_THREADS=1
 mkdir -p "$RUNS"
 # empowerment on the goal state only, I(A; S^g), as in the paper's comparison
@@ -16,7 +18,7 @@ cat > "$RUNS/empowerment.yaml" <<YAML
 mi: {state: ball_pos}
 YAML
 for seed in $SEEDS; do
-  for method in misc icm empowerment; do
+  for method in $METHODS; do
     extra=()
     if [[ $method == empowerment ]]; then extra+=(--config "$RUNS/empowerment.yaml"); fi
     misc train --env bullet_envs/PlayGround-v0 --algo ppo --preset paper --reward "$method" \
