@@ -42,9 +42,13 @@ def test_grip_profiles_match_fetch_v4_in_shape_and_scale(reference, task):
         step_ours = np.diff(ours, axis=0)
         step_ref = np.diff(ref, axis=0)
         along = step_ours[:, axis] * sign
-        # Every step moves the grip the commanded way by 0.025-0.035 m (Fetch-v4:
-        # 0.024-0.034, after Push/Slide's first step off the table) ...
-        assert np.all(along > 0.025) and np.all(along < 0.035), (task, name, along)
+        along_ref = step_ref[:, axis] * sign
+        # The first step agrees with Fetch-v4's within 2 mm (in Push and Slide the set-up
+        # leaves the fingers pressed into the table, which holds the first sideways step
+        # back to 0.022-0.024 m there), every later step moves the grip the commanded way
+        # by 0.025-0.035 m (Fetch-v4: 0.024-0.034) ...
+        assert abs(along[0] - along_ref[0]) < 0.002, (task, name, along[0], along_ref[0])
+        assert np.all(along[1:] > 0.025) and np.all(along[1:] < 0.035), (task, name, along)
         # ... the 10-step travel agrees with Fetch-v4 within 15 % ...
         travel, travel_ref = ours[-1, axis] - ours[0, axis], ref[-1, axis] - ref[0, axis]
         assert travel == pytest.approx(travel_ref, rel=0.15), (task, name)

@@ -80,9 +80,9 @@ def test_reset_matches_recorded_fetch_v4(envs, reference, env_id):
         np.testing.assert_allclose(obs["desired_goal"], rec["desired_goal"], atol=2e-5,
                                    err_msg=f"{task} seed {rec['seed']}")
         ref_obs = np.asarray(rec["observation"])
-        # Grip position: Push/Slide rest the fingers on the table; MuJoCo's soft contact
-        # lets them sink about 1 mm more than PyBullet's.
-        np.testing.assert_allclose(obs["observation"][:3], ref_obs[:3], atol=1.5e-3)
+        # Grip position: Fetch-v4's set-up position, also in Push/Slide, where it leaves
+        # the fingertips pressed into the table.
+        np.testing.assert_allclose(obs["observation"][:3], ref_obs[:3], atol=1e-4)
         if task != "Reach":
             np.testing.assert_allclose(obs["achieved_goal"][:2], rec["achieved_goal"][:2],
                                        atol=2e-5, err_msg=f"{task} seed {rec['seed']}")

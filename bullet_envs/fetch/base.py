@@ -54,8 +54,16 @@ class FetchPhysics:
       (penetration recovery acts like restitution ~ ERP: a 0.4 m drop rebounds 0.4 m at
       ERP 0.6, 2-3 cm at 0.2).
     * The gripper weld (ERP ``weld_erp``) is led ``weld_follow`` of the way to Fetch's
-      target ``grip + 0.05 a`` in each step, so a full action moves the grip about
-      0.032 m per step in free space, as MuJoCo's soft mocap weld does.
+      target ``grip + 0.05 a`` in each step plus ``weld_carry`` times the grip's last
+      displacement. Fit to Fetch-v4's grip (60 free-space episodes, per-step residual
+      0.3-0.5 mm): a full action moves it 0.0305 m in the first step and 0.033 m per step
+      after, and it coasts 2 mm past a stop.
+    * Over the table the pivot stops ``tip_clearance`` above where the fingertips touch
+      it: Fetch-v4's geom margin (0.001) holds unloaded fingers that far up. Push and Slide
+      start with the fingertips 5 mm in the table, where Fetch-v4's set-up pressed them;
+      the first step pops them out (half the depth on top of the commanded motion) and
+      holds back up to ``press_hold`` of the sideways motion (less when it lifts), as the
+      pressed fingers' friction does in Fetch-v4 (first full-action step 0.023 m there).
     * ``weld_force`` (N) caps the weld; above about 400 N the start of a lift jerks a
       held 2 kg cube out of the fingers.
     * Fingers of 1 kg (``assets/fetch``) keep the finger/cube mass ratio small enough for
@@ -75,7 +83,10 @@ class FetchPhysics:
     solver_iterations: int = 20
     contact_erp: float = 0.2
     weld_erp: float = 0.8
-    weld_follow: float = 0.65
+    weld_follow: float = 0.63
+    weld_carry: float = 0.075
+    press_hold: float = 0.008
+    tip_clearance: float = 0.001
     weld_force: float = 300.0
     finger_force: float = 200.0
     finger_open_speed: float = 1.0
@@ -203,10 +214,11 @@ class FetchEnv(SimEnvMixin, gym.Env):
 
         # The gripper starts at Fetch-v4's set-up position. In Push and Slide that leaves the
         # fingertips 5 mm inside the table, where Fetch-v4's set-up pressed them (MuJoCo's
-        # contacts are soft); the contact pushes them out over the first steps, as there.
+        # contacts are soft); the first step lifts them out as there (FetchPhysics).
         self.robot = FetchRobot(self.sim, task.robot_base, task.initial_gripper_xpos,
                                 task.block_gripper,
-                                follow=ph.weld_follow, weld_force=ph.weld_force,
+                                follow=ph.weld_follow, carry=ph.weld_carry,
+                                press_hold=ph.press_hold, weld_force=ph.weld_force,
                                 finger_force=ph.finger_force,
                                 finger_open_speed=ph.finger_open_speed,
                                 finger_close_speed=ph.finger_close_speed,
@@ -214,7 +226,7 @@ class FetchEnv(SimEnvMixin, gym.Env):
                                 finger_spinning_friction=ph.finger_spinning_friction,
                                 finger_restitution=ph.finger_restitution)
         self.robot.set_table(task.table_center, task.table_half, self.table_top,
-                             FINGER_TIP_BELOW_GRIP)
+                             FINGER_TIP_BELOW_GRIP + ph.tip_clearance)
         self.target = p.createMultiBody(
             0.0, -1, p.createVisualShape(pybullet.GEOM_SPHERE, radius=TARGET_RADIUS,
                                          rgbaColor=[1, 0, 0, 1]),

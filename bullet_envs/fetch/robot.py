@@ -3,10 +3,12 @@
 Physics: the gripper (``assets/fetch/fetch_gripper.urdf``: a palm whose base frame is the
 grip site, and two prismatic fingers) is a free body held pointing down by a fixed
 constraint (the "weld") to the world. Fetch's target is ``grip_pos + 0.05 * a[:3]``
-(clipped to the arm's reach); like MuJoCo's soft mocap weld, the grip covers about two
-thirds of the way in one step (0.032 m for a full action in free space): the weld's pivot
-slides along that path over the physics sub-steps, and its force is capped, so contacts
-(table, object) stop the gripper. The fingers are position motors (0..0.05 m each).
+(clipped to the arm's reach); like MuJoCo's soft mocap weld on Fetch's arm, the grip
+covers 0.61 of the way in one step, plus a little of its last step's motion (0.0305 m
+for a first full action in free space, 0.033 m per step after): the weld's pivot slides
+along that path over the physics sub-steps, and its force is capped, so contacts (table,
+object) stop the gripper. The fingers are position motors (0..0.05 m each), kept
+symmetric by a gear.
 
 Visuals: when an env renders, the full Fetch (``assets/fetch/fetch.urdf``: base, torso
 lift, 7-DOF arm, gripper, fingers) is loaded without collisions and its joints are set
@@ -58,6 +60,9 @@ class FetchRobot:
         block_gripper: hold the fingers closed (Reach, Push, Slide).
         move_scale: metres of target offset per unit action (0.05 in Fetch).
         follow: fraction of the way to the target the grip is led in one step.
+        carry: fraction of the last step's grip displacement added to the lead.
+        press_hold: sideways travel (m) held back in the first step when the set-up leaves
+            the fingertips below the table top (:meth:`set_table`).
         weld_force: force limit of the gripper constraint, N.
         finger_force: force limit of each finger motor, N.
         finger_open_speed, finger_close_speed: finger speed limits, m/s.
@@ -66,12 +71,15 @@ class FetchRobot:
     """
 
     FINGER_MAX = 0.05
+    PRESS_HOLD_FRACTION = 0.6   # of the first step's sideways lead, at most press_hold
+    PRESS_LIFT = 0.5            # a first step lifting at this action (or more) is not held
     FINGER_GEAR_FORCE = 1000.0   # N
     IK_ROUNDS = 20
     FINGER_GAIN = 0.5
 
     def __init__(self, sim: BulletSim, base_pos: Sequence[float], grip_pos: Sequence[float],
-                 block_gripper: bool, move_scale: float = 0.05, follow: float = 0.65,
+                 block_gripper: bool, move_scale: float = 0.05, follow: float = 0.63,
+                 carry: float = 0.075, press_hold: float = 0.008,
                  weld_force: float = 300.0, finger_force: float = 200.0,
                  finger_open_speed: float = 1.0, finger_close_speed: float = 0.5,
                  finger_friction: float = 1.0, finger_spinning_friction: float = 0.0,
@@ -83,6 +91,9 @@ class FetchRobot:
         self.block_gripper = bool(block_gripper)
         self.move_scale = float(move_scale)
         self.follow = float(follow)
+        self.carry = float(carry)
+        self.press_hold = float(press_hold)
+        self.start_pressed = False
         self.weld_force = float(weld_force)
         self.finger_force = float(finger_force)
         self.finger_open_speed = float(finger_open_speed)
@@ -133,12 +144,16 @@ class FetchRobot:
 
     def set_table(self, center: Sequence[float], half: Sequence[float], top: float,
                   tip_below_grip: float, margin: float = 0.02) -> None:
-        """Keep the grip target above a table top (metres): while the target is within
+        """Keep the weld's pivot above a table top (metres): while it is within
         ``half + margin`` of ``center`` (xy), its z is at least ``top + tip_below_grip``
         (the fingertips on the table). Pushing harder would only press the fingers into
         the table (PyBullet's contacts give way by several mm against the weld)."""
         self.table = (float(center[0]), float(center[1]), float(half[0]) + margin,
                       float(half[1]) + margin, float(top) + float(tip_below_grip))
+        gx, gy, gz = self.initial_grip_pos
+        self.start_pressed = (abs(gx - center[0]) < self.table[2]
+                              and abs(gy - center[1]) < self.table[3] and gz < self.table[4])
+        self._pressed = self.start_pressed
 
     # ------------------------------------------------------------------ control
     def reset(self) -> None:
@@ -147,6 +162,8 @@ class FetchRobot:
         self._change_constraint(self.weld, self.initial_grip_pos, IDENTITY,
                                 maxForce=self.weld_force, physicsClientId=self.cid)
         self._finger_target = None
+        self._last_grip = None
+        self._pressed = self.start_pressed
         self._set_fingers(0.0, 0.0, self.finger_close_speed)
 
     def _set_fingers(self, right: float, left: float, speed: float) -> None:
@@ -166,18 +183,14 @@ class FetchRobot:
         pointing down: the wrist (``WRIST_TO_GRIP`` above the grip) between ``INNER_REACH``
         and ``REACH`` from the shoulder-lift joint (``SHOULDER_RADIUS`` from the pan axis
         towards the wrist, raised by the torso by up to ``TORSO_TRAVEL``), the grip at
-        least ``MIN_FORWARD`` in front of the base, between ``MIN_HEIGHT`` and
-        ``MAX_HEIGHT`` above the floor, and not below the table top where
-        :meth:`set_table` says there is one."""
+        least ``MIN_FORWARD`` in front of the base and between ``MIN_HEIGHT`` and
+        ``MAX_HEIGHT`` above the floor."""
         if x < self._min_x:
             x = self._min_x
         if z > self._max_z:
             z = self._max_z
         elif z < self._min_z:
             z = self._min_z
-        tb = self.table
-        if tb is not None and abs(x - tb[0]) < tb[2] and abs(y - tb[1]) < tb[3] and z < tb[4]:
-            z = tb[4]  # over the table: lead the fingertips onto its top, not into it
         px, py, sz = self._shoulder
         wz = z + WRIST_TO_GRIP
         cz = min(max(wz, sz), sz + TORSO_TRAVEL)   # nearest shoulder height
@@ -197,15 +210,49 @@ class FetchRobot:
         steps.
 
         The target is ``grip_pos + move_scale * a[:3]`` (clipped to the arm's reach), as
-        in Fetch; like MuJoCo's soft weld, the grip covers ``follow`` of the way to it in
-        one step: the weld's pivot slides there at constant speed over the sub-steps, so
-        the gripper moves smoothly (about 0.032 m per step for a full action) and stops
-        against what it touches (the weld force is capped)."""
+        in Fetch. Like MuJoCo's soft weld on Fetch's arm, the grip covers ``follow`` of the
+        way to it in one step, plus ``carry`` times its displacement in the last step (the
+        arm's momentum): the weld's pivot slides there at constant speed over the
+        sub-steps, so the gripper moves smoothly and stops against what it touches (the
+        weld force is capped). Over the table the pivot stops at the height where the
+        fingertips touch its top (:meth:`set_table`), so the fingers land on it at speed
+        but are not pressed into it."""
         s = self.move_scale
         gx, gy, gz = grip_pos
         tx, ty, tz = self.clip_to_reach(gx + ax * s, gy + ay * s, gz + az * s)
-        f = self.follow / substeps
-        dx, dy, dz = (tx - gx) * f, (ty - gy) * f, (tz - gz) * f
+        f = self.follow
+        px, py, pz = gx + (tx - gx) * f, gy + (ty - gy) * f, gz + (tz - gz) * f
+        last = self._last_grip
+        if last is not None:
+            c = self.carry
+            px += (gx - last[0]) * c
+            py += (gy - last[1]) * c
+            pz += (gz - last[2]) * c
+        self._last_grip = (gx, gy, gz)
+        tb = self.table
+        lift_at_once = False
+        if self._pressed:
+            # The first step from a set-up that left the fingertips pressed into the table.
+            # In Fetch-v4 the compressed contact pushes the grip up by half the depth on
+            # top of the commanded motion (up to a full action's step), and its pressure
+            # holds the first millimetres of sideways motion (less when the step lifts). Here the pivot lifts the fingers
+            # out of the table at once, and the hold shortens its sideways path.
+            self._pressed = False
+            lead_z = pz - gz
+            pop = max(min(lead_z + 0.5 * (tb[4] - gz), self.follow * s), lead_z)
+            pz = max(gz + pop, tb[4])
+            lift_at_once = True
+            lx, ly = px - gx, py - gy
+            lead = math.sqrt(lx * lx + ly * ly)
+            if lead > 0.0:
+                lost = min(self.press_hold, self.PRESS_HOLD_FRACTION * lead) * max(
+                    0.0, 1.0 - az / self.PRESS_LIFT)
+                px, py = gx + lx * (1.0 - lost / lead), gy + ly * (1.0 - lost / lead)
+        elif (tb is not None and pz < tb[4] and abs(px - tb[0]) < tb[2]
+              and abs(py - tb[1]) < tb[3]):
+            pz = tb[4]
+        inv = 1.0 / substeps
+        dx, dy, dz = (px - gx) * inv, (py - gy) * inv, (pz - gz) * inv
         if not self.block_gripper:
             # As Fetch's position actuators: target = current opening + a[3], clipped.
             q = self._last_fingers
@@ -216,6 +263,9 @@ class FetchRobot:
             self._set_fingers(r, l, speed)
         change, step, weld, cid = self._change_constraint, self._step_sim, self.weld, self.cid
         force = self.weld_force
+        if lift_at_once:   # out of the table in the first sub-step, then along the path
+            gz = max(gz, tb[4])
+            dz = (pz - gz) * inv
         for k in range(1, substeps + 1):
             change(weld, (gx + dx * k, gy + dy * k, gz + dz * k), IDENTITY, maxForce=force,
                    physicsClientId=cid)
