@@ -48,11 +48,12 @@ class FetchPhysics:
     ``timestep * substeps`` is the control period ``dt`` (0.04 s as in Fetch-v4).
     Why these numbers (each was measured):
 
-    * 5 ms sub-steps with ``contact_erp`` 0.2: PyBullet corrects penetration with a
-      Baumgarte term only, so a sliding object sinks by about ``g dt^2 / erp`` (4 mm for
-      the puck at 10 ms, 1.5 mm at 5 ms), and a higher ERP makes dropped objects bounce
-      (penetration recovery acts like restitution ~ ERP: a 0.4 m drop rebounds 0.4 m at
-      ERP 0.6, 2-3 cm at 0.2).
+    * 5 ms sub-steps with ``contact_erp`` 0.3: PyBullet corrects penetration with a
+      Baumgarte term only, so a sliding object sinks by about ``g dt^2 / erp``, and a
+      higher ERP makes dropped objects bounce (penetration recovery acts like restitution
+      ~ ERP: a 0.4 m drop rebounds 0.4 m at ERP 0.6). At 0.2 a puck struck from above
+      (restitution below) sank up to 7 mm into the table under random actions, at 0.3
+      under 3 mm, and a dropped cube still lands without a bounce.
     * The gripper weld (ERP ``weld_erp``) is led ``weld_follow`` of the way to Fetch's
       target ``grip + 0.05 a`` in each step plus ``weld_carry`` times the grip's last
       displacement. Fit to Fetch-v4's grip (60 free-space episodes, per-step residual
@@ -67,21 +68,22 @@ class FetchPhysics:
     * ``weld_force`` (N) caps the weld; above about 400 N the start of a lift jerks a
       held 2 kg cube out of the fingers.
     * Fingers of 1 kg (``assets/fetch``) keep the finger/cube mass ratio small enough for
-      20 solver iterations to hold the cube; ``finger_spinning_friction`` stops it
-      pivoting about the finger normal.
+      20 solver iterations to hold the cube. Friction as Fetch-v4's finger geoms: sliding
+      1, torsional 0.05 (PyBullet's ``spinningFriction``, a length as MuJoCo's torsional
+      coefficient; the objects have none, so the pair gets 0.05 * 1).
     * Restitution (PyBullet multiplies the two bodies' values): fingers 1.0 times object
-      0.55 makes a finger-object impact give back 0.55 of the approach speed, and the
+      0.5 makes a finger-object impact give back 0.5 of the approach speed, and the
       table and floor (0) keep every object-table contact plastic. Fetch-v4 sets no
       restitution, but its soft contacts against a gripper held by a stiff weld act so: a
       strike launches the puck at a median 1.12 m/s per unit of strike action, where a
-      plastic contact gives about 0.8 (30 strikes of benchmarks/fidelity.py; 0.55 gives
-      1.12). PyBullet ignores restitution below ``restitution_threshold`` (m/s).
+      plastic contact gives about 0.8 (30 strikes of benchmarks/fidelity.py; 0.5 gives
+      1.10). PyBullet ignores restitution below ``restitution_threshold`` (m/s).
     """
 
     timestep: float = 0.005
     substeps: int = 8
     solver_iterations: int = 20
-    contact_erp: float = 0.2
+    contact_erp: float = 0.3
     weld_erp: float = 0.8
     weld_follow: float = 0.63
     weld_carry: float = 0.075
@@ -92,9 +94,9 @@ class FetchPhysics:
     finger_open_speed: float = 1.0
     finger_close_speed: float = 0.45
     finger_friction: float = 1.0
-    finger_spinning_friction: float = 0.1
+    finger_spinning_friction: float = 0.05
     finger_restitution: float = 1.0
-    object_restitution: float = 0.55
+    object_restitution: float = 0.5
     restitution_threshold: float = 0.01
 
 
