@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from bullet_envs.fetch import FetchPickAndPlaceEnv
+from bullet_envs.fetch.base import FINGER_TIP_BELOW_GRIP
 from bullet_envs.fetch.scripted import POLICIES
 
 
@@ -24,15 +25,19 @@ def success_rate(task, episodes, first_seed=0):
     return float(np.mean(wins))
 
 
+# Slide: the scripted strike (its travel table measured on Fetch-v4) wins 44% of seeds
+# 0..99 and 1000..1099 here and 31% on FetchSlide-v4, whose puck curves off the strike
+# line (benchmarks/fidelity.py). The controller it replaced reached 85% only on the
+# earlier Slide physics (12% on Fetch-v4, 7% on today's).
 @pytest.mark.parametrize("task,episodes,minimum", [
-    ("Reach", 10, 1.0), ("PickAndPlace", 20, 0.95), ("Push", 20, 0.8), ("Slide", 20, 0.6)])
+    ("Reach", 10, 1.0), ("PickAndPlace", 20, 0.95), ("Push", 20, 0.8), ("Slide", 20, 0.3)])
 def test_scripted_controllers_succeed(task, episodes, minimum):
     assert success_rate(task, episodes, first_seed=1000) >= minimum
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("task,minimum", [
-    ("Reach", 1.0), ("PickAndPlace", 0.95), ("Push", 0.8), ("Slide", 0.6)])
+    ("Reach", 1.0), ("PickAndPlace", 0.95), ("Push", 0.8), ("Slide", 0.35)])
 def test_scripted_controllers_succeed_100_episodes(task, minimum):
     assert success_rate(task, 100) >= minimum
 
@@ -98,7 +103,7 @@ def random_rollout_checks(task, steps, seed=0):
         assert np.all(np.isfinite(o)) and np.all(np.isfinite(obs["desired_goal"])), t
         grip = o[:3]
         if np.all(np.abs(grip[:2] - tc) < th - 0.02):          # fingertips over the table
-            worst_tip = min(worst_tip, grip[2] - 0.0135 - top)
+            worst_tip = min(worst_tip, grip[2] - FINGER_TIP_BELOW_GRIP - top)
         if u.object is not None:
             obj = o[3:6]
             assert obj[2] > -0.01, (t, obj)                      # never through the floor

@@ -1,9 +1,11 @@
 """Scripted controllers for the Fetch tasks (checks that the physics is learnable).
 
 Each policy maps one observation dict (``observation``, ``achieved_goal``,
-``desired_goal``, as the envs return it) to an action of shape (4,) in [-1, 1]. They are
-stateless: the phase (approach, grasp, carry, push, release) is read from the observation,
-so one function serves any number of episodes. They use only the observation layout of
+``desired_goal``, as the envs return it) to an action of shape (4,) in [-1, 1]. Reach, Push
+and PickAndPlace are stateless: the phase (approach, grasp, carry, push, release) is read
+from the observation, so one function serves any number of episodes. Slide's strike is a
+commitment over a few steps, so :class:`SlidePolicy` keeps that state and starts over by
+itself after each reset (one instance per env). They use only the observation layout of
 Fetch-v4 (grip_pos 0:3, object_pos 3:6, object_rel_pos 6:9, gripper_state 9:11,
 object_velp 14:17, grip_velp 20:23), so they also run on the MuJoCo Fetch-v4 envs.
 """
@@ -116,63 +118,66 @@ def push_policy(obs) -> np.ndarray:
     return _action(_approach(grip, obj, spot), -1.0)
 
 
-SLIDE_MU_G = 0.981   # puck deceleration on the Slide table (friction 0.1 times g), m/s^2
-
-
-SLIDE_SPEED_PER_ACTION = 0.8   # grip speed (m/s) per unit action in free space (0.032 m/step)
-SLIDE_RAMP = 0.15              # speed-up per step while pushing the puck, m/s
-SLIDE_KICK = 1.05               # puck speed / grip speed while pushed (contact springs back)
-
-
-PAD_HALF = (0.0135, 0.0145)   # closed fingers seen from above: half extents x, y (m)
 PUCK_RADIUS = 0.025
+PAD_HALF = (0.0135, 0.0149)   # closed fingers seen from above: half extents x, y (Fetch-v4 MJCF)
+SLIDE_GAP = 0.02              # finger edge to puck rim before the strike, m
+SLIDE_STRIKE_STEPS = 4
+# Puck travel (m, median along the aim) per strike action, measured on Fetch-v4 over 250
+# seeded episodes of this strike (benchmarks/fidelity.py's SlideV4 uses the same table).
+SLIDE_STRIKE = (0.287, 0.363, 0.438, 0.512, 0.588, 0.662, 0.738, 0.812, 0.887, 0.962)
+SLIDE_TRAVEL = (0.124, 0.167, 0.174, 0.217, 0.305, 0.405, 0.488, 0.611, 0.729, 0.808)
+SLIDE_START = (0.99273, 0.74904, 0.41266)   # Fetch-v4's grip after set-up in Slide
 
 
-def slide_policy(obs) -> np.ndarray:
-    """FetchSlide: put a vertical edge of the closed fingers behind the puck (a flat face
-    would push it along the face normal, an edge pushes it towards the goal), touch it,
-    speed up while pushing until its speed carries it to the goal (it decelerates at
-    about ``SLIDE_MU_G``), then stop and let it slide."""
-    o = obs["observation"]
-    grip, obj = o[0:3], o[3:6]
-    goal = obs["desired_goal"]
-    v_grip = o[20:23] / DT
-    v_obj = o[14:17] / DT + v_grip
-    speed = float(math.hypot(v_obj[0], v_obj[1]))
-    stop = _action(np.zeros(3), -1.0)
-    d = goal[:2] - obj[:2]
-    dist = float(math.hypot(d[0], d[1]))
-    if dist < 0.02:
-        return stop
-    u = d / dist
-    perp = np.array([-u[1], u[0]])
-    corner = np.array([math.copysign(PAD_HALF[0], u[0]), math.copysign(PAD_HALF[1], u[1])])
-    rel = grip[:2] + corner - obj[:2]          # leading edge of the fingers, from the puck
-    along, lateral = float(rel @ u), float(rel @ perp)
-    low = grip[2] < obj[2] + 0.02
-    behind = low and along < -PUCK_RADIUS + 0.004 and abs(lateral) < 0.006
-    touching = behind and along > -PUCK_RADIUS - 0.006
-    v_need = math.sqrt(2.0 * SLIDE_MU_G * max(dist - 0.01, 0.0))
-    if speed > 0.05 and not (touching and speed < v_need):
-        return stop                            # the puck slides free (or fast enough)
-    z_push = obj[2] + 0.006
-    if behind:
-        # Close in gently, then speed up in small steps while in contact (a fast hit
-        # kicks the puck off unpredictably) until it moves at v_need.
-        v_along = float(v_grip[:2] @ u)
-        v_cmd = 0.2
-        if touching:
-            v_cmd = min(max(v_along, 0.2) + SLIDE_RAMP, v_need / SLIDE_KICK)
-        move = np.zeros(3)
-        move[:2] = u * (v_cmd / SLIDE_SPEED_PER_ACTION)
-        move[:2] -= np.clip(GAIN * lateral * perp, -0.3, 0.3)
-        move[2] = GAIN * (z_push - grip[2])
-        m = float(np.abs(move).max())
-        return _action(move / m if m > 1.0 else move, -1.0)
-    spot = np.empty(3)
-    spot[:2] = obj[:2] - u * (PUCK_RADIUS + 0.03) - corner
-    spot[2] = z_push
-    return _action(_approach(grip, obj, spot), -1.0)
+class SlidePolicy:
+    """FetchSlide: line a vertical edge of the closed fingers up ``SLIDE_GAP`` behind the
+    puck on the puck-goal line (an edge pushes through the puck's centre, a flat face
+    along its own normal), strike along the line for ``SLIDE_STRIKE_STEPS`` steps at the
+    action that Fetch-v4's measured travel table gives for the distance, then hold still.
+
+    The one policy with state (whether it has struck): it starts over when the goal
+    changes or the grip is back at the set-up position, i.e. after every ``reset()``.
+    Use one instance per env."""
+
+    def __init__(self):
+        self._goal = None
+        self._strike = None   # (direction, action, steps left) once committed
+
+    def __call__(self, obs) -> np.ndarray:
+        o = obs["observation"]
+        grip, obj = o[0:3], o[3:6]
+        goal = obs["desired_goal"]
+        if (self._goal is None or not np.array_equal(goal, self._goal)
+                or np.abs(grip - SLIDE_START).max() < 1e-4):
+            self._goal, self._strike = np.array(goal), None
+        if self._strike is not None:
+            u, s, left = self._strike
+            if left == 0:
+                return _action(np.zeros(3), -1.0)
+            self._strike = (u, s, left - 1)
+            return _action(np.array([s * u[0], s * u[1], 0.0]), -1.0)
+        d = goal[:2] - obj[:2]
+        dist = float(math.hypot(d[0], d[1]))
+        if dist < 0.02:
+            return _action(np.zeros(3), -1.0)
+        u = d / dist
+        n = np.array([-u[1], u[0]])
+        corner = np.array([math.copysign(PAD_HALF[0], u[0]), math.copysign(PAD_HALF[1], u[1])])
+        spot = obj[:2] - u * (PUCK_RADIUS + SLIDE_GAP) - corner
+        err = grip[:2] - spot
+        if grip[2] < obj[2] + 0.012 and abs(err @ n) < 0.0015 and abs(err @ u) < 0.004:
+            s = float(np.interp(dist, SLIDE_TRAVEL, SLIDE_STRIKE))
+            self._strike = (u, s, SLIDE_STRIKE_STEPS)
+            return self(obs)
+        if math.dist(grip[:2], spot) < 0.008:
+            return _action(_move(grip, np.array([spot[0], spot[1], obj[2]])), -1.0)
+        hover = obj[2] + 0.05
+        if grip[2] < hover - 0.015:   # rise clear of the puck first
+            return _action(_move(grip, np.array([grip[0], grip[1], hover])), -1.0)
+        return _action(_move(grip, np.array([spot[0], spot[1], hover])), -1.0)
+
+
+slide_policy = SlidePolicy()
 
 
 POLICIES = {"Reach": reach_policy, "Push": push_policy, "PickAndPlace": pick_and_place_policy,
