@@ -20,7 +20,9 @@ against the MuJoCo original three ways, plus speed:
    (``benchmarks/env_throughput.py``'s measurement).
 
 Prints the figures and the command that produced them; writes them to the tracked
-``docs/results/fidelity.md`` only with ``--write`` (or to ``--out PATH``).
+``docs/results/fidelity.md`` only with ``--write`` (or to ``--out PATH``), keeping the
+notes below ``NOTES_MARKER`` in that file. ``--json`` saves the figures, ``--before``
+shows a saved run's beside them.
 
     OMP_NUM_THREADS=1 python benchmarks/fidelity.py
     OMP_NUM_THREADS=1 python benchmarks/fidelity.py --episodes 200 --replays 50 --write
@@ -30,6 +32,7 @@ from __future__ import annotations
 import argparse
 import datetime
 import importlib.util
+import json
 import math
 import os
 import platform
@@ -50,6 +53,7 @@ RESULTS = ROOT / "docs/results/fidelity.md"
 STEPS = 50
 DT = 0.04
 NOISE = 0.01           # action noise of the Fetch-v4 self-replay
+NOTES_MARKER = "<!-- notes: kept as they are by --write -->"
 TARGETS = {            # issue 8: replay median final object error (m)
     "Push": 0.03, "PickAndPlace": 0.01, "Slide": 0.10}
 
@@ -361,6 +365,27 @@ def throughput(steps, repeats):
 # ==========================================================================
 # Report.
 # ==========================================================================
+def figures(success, errors, travel, speed):
+    """The measured figures as a JSON-friendly dict (distances in m)."""
+    out = {"success": success, "replay": {}, "strikes": None, "throughput": speed}
+    for task, e in errors.items():
+        out["replay"][task] = {
+            name: {m: {"median": _pct(x, 50), "p90": _pct(x, 90), "n": len(x)}
+                   for m, x in d.items() if len(x)}
+            for name, d in e.items()}
+    if travel is not None:
+        v4t, ourt = travel
+        per = ourt / np.maximum(v4t, 1e-6)
+        out["strikes"] = {
+            "n": len(v4t), "v4_median": float(np.median(v4t)),
+            "ours_median": float(np.median(ourt)),
+            "v4_p10_p90": [_pct(v4t, 10), _pct(v4t, 90)],
+            "ours_p10_p90": [_pct(ourt, 10), _pct(ourt, 90)],
+            "ratio_of_medians": float(np.median(ourt) / np.median(v4t)),
+            "per_strike_ratio": [_pct(per, 10), _pct(per, 50), _pct(per, 90)]}
+    return out
+
+
 def _cm(x):
     return f"{100.0 * x:.1f}"
 
@@ -369,7 +394,9 @@ def _pct(x, q):
     return float(np.percentile(x, q)) if len(x) else float("nan")
 
 
-def report(args, argv, success, errors, travel, speed, elapsed):
+def report(args, argv, fig, elapsed, before=None):
+    """Markdown of ``fig`` (:func:`figures`); ``before``: figures of an earlier run, shown
+    beside ours."""
     env_vars = " ".join(f"{k}={shlex.quote(os.environ[k])}"
                         for k in ("OMP_NUM_THREADS",) if k in os.environ)
     command = (env_vars + " " if env_vars else "") + "python " + shlex.join(
@@ -382,6 +409,9 @@ def report(args, argv, success, errors, travel, speed, elapsed):
             versions.append(f"{dist} {metadata.version(dist)}")
         except metadata.PackageNotFoundError:
             pass
+    b = before or {}
+    bcol = " | before" if before else ""
+    bsep = "---:|" if before else ""
     met = []
     lines = ["# Fidelity to Fetch-v4", "",
              f"Command: `{command}`", "",
@@ -389,19 +419,23 @@ def report(args, argv, success, errors, travel, speed, elapsed):
              f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
              f"Python {platform.python_version()}, {datetime.date.today().isoformat()}; "
              f"{elapsed:.0f} s in all.", ""]
-    if success:
+    if before:
+        lines += [f"\"before\": {before.get('label', 'an earlier run')}.", ""]
+    if fig["success"]:
         lines += [f"## Controllers tuned on Fetch-v4, run unchanged on ours "
                   f"({args.episodes} seeded episodes each)", "",
-                  "| task | Fetch-v4 | ours | difference | target (within 5 points) |",
-                  "|---|---:|---:|---:|---|"]
-        for task, s in success.items():
+                  f"| task | Fetch-v4 | ours{bcol} | difference | target (within 5 points) |",
+                  f"|---|---:|---:|{bsep}---:|---|"]
+        for task, s in fig["success"].items():
             diff = 100.0 * (s["ours"] - s["v4"])
             ok = abs(diff) <= 5.0
             met.append((f"{task} controller", ok))
-            lines.append(f"| {task} | {100 * s['v4']:.1f}% | {100 * s['ours']:.1f}% | "
+            old = b.get("success", {}).get(task)
+            bc = (f" | {100 * old['ours']:.1f}%" if old else " | -") if before else ""
+            lines.append(f"| {task} | {100 * s['v4']:.1f}% | {100 * s['ours']:.1f}%{bc} | "
                          f"{diff:+.1f} | {'met' if ok else 'not met'} |")
         lines.append("")
-    if errors:
+    if fig["replay"]:
         lines += [f"## Open-loop replay of Fetch-v4 action sequences "
                   f"({args.replays} per task)", "",
                   "Distances (cm) to the recorded Fetch-v4 run: median (90th percentile). "
@@ -410,43 +444,51 @@ def report(args, argv, success, errors, travel, speed, elapsed):
                   "| task | replayed on | object, final | object, mean over episode | "
                   "grip, final | grip, mean over episode | target (median final object) |",
                   "|---|---|---:|---:|---:|---:|---|"]
-        for task, e in errors.items():
-            for name in ("ours", "v4+noise"):
-                d = e[name]
+        for task, e in fig["replay"].items():
+            rows = [("ours", "ours", e["ours"]), ("v4+noise", "v4 + noise", e["v4+noise"])]
+            old = b.get("replay", {}).get(task)
+            if old:
+                rows.insert(1, ("before", "ours, before", old["ours"]))
+            for name, label, d in rows:
                 cells = []
                 for m in ("obj_final", "obj_mean", "grip_final", "grip_mean"):
-                    x = d[m]
-                    cells.append(f"{_cm(_pct(x, 50))} ({_cm(_pct(x, 90))})" if len(x) else "-")
+                    x = d.get(m)
+                    cells.append(f"{_cm(x['median'])} ({_cm(x['p90'])})" if x else "-")
                 target = "-"
                 if name == "ours" and task in TARGETS:
-                    ok = _pct(d["obj_final"], 50) <= TARGETS[task]
+                    ok = d["obj_final"]["median"] <= TARGETS[task]
                     met.append((f"{task} replay", ok))
                     target = f"<= {_cm(TARGETS[task])}: {'met' if ok else 'not met'}"
-                label = "ours" if name == "ours" else "v4 + noise"
                 lines.append(f"| {task} | {label} | " + " | ".join(cells) + f" | {target} |")
         lines.append("")
-    if travel is not None:
-        v4t, ourt = travel
-        ratio = float(np.median(ourt) / np.median(v4t))
-        per = ourt / np.maximum(v4t, 1e-6)
-        ok = abs(ratio - 1.0) <= 0.10
+    st = fig["strikes"]
+    if st is not None:
+        ok = abs(st["ratio_of_medians"] - 1.0) <= 0.10
         met.append(("Slide travel", ok))
-        lines += [f"## Slide strikes ({len(v4t)} strikes: action 0.3-1.0 for "
+        old = b.get("strikes")
+        bc = " | ours, before" if old else ""
+        lines += [f"## Slide strikes ({st['n']} strikes: action 0.3-1.0 for "
                   f"{SlideV4.STRIKE_STEPS} steps, direction -0.6..0.6 rad)", "",
-                  "| | Fetch-v4 | ours |", "|---|---:|---:|",
-                  f"| puck travel, median | {_cm(np.median(v4t))} cm | {_cm(np.median(ourt))} cm |",
-                  f"| puck travel, 10th-90th percentile | {_cm(_pct(v4t, 10))}-{_cm(_pct(v4t, 90))} cm"
-                  f" | {_cm(_pct(ourt, 10))}-{_cm(_pct(ourt, 90))} cm |", "",
-                  f"Median travel ours / Fetch-v4: {ratio:.3f} (target 0.9-1.1: "
-                  f"{'met' if ok else 'not met'}); per strike, ours / Fetch-v4: median "
-                  f"{np.median(per):.2f}, 10th-90th percentile {_pct(per, 10):.2f}-"
-                  f"{_pct(per, 90):.2f}.", ""]
-    if speed:
+                  f"| | Fetch-v4 | ours{bc} |", "|---|---:|---:|" + ("---:|" if old else ""),
+                  f"| puck travel, median | {_cm(st['v4_median'])} cm | "
+                  f"{_cm(st['ours_median'])} cm" +
+                  (f" | {_cm(old['ours_median'])} cm" if old else "") + " |",
+                  f"| puck travel, 10th-90th percentile | {_cm(st['v4_p10_p90'][0])}-"
+                  f"{_cm(st['v4_p10_p90'][1])} cm | {_cm(st['ours_p10_p90'][0])}-"
+                  f"{_cm(st['ours_p10_p90'][1])} cm" +
+                  (f" | {_cm(old['ours_p10_p90'][0])}-{_cm(old['ours_p10_p90'][1])} cm"
+                   if old else "") + " |",
+                  f"| median travel, ours / Fetch-v4 | | {st['ratio_of_medians']:.3f}" +
+                  (f" | {old['ratio_of_medians']:.3f}" if old else "") + " |", "",
+                  f"Target 0.9-1.1: {'met' if ok else 'not met'}. Per strike, ours / "
+                  f"Fetch-v4: 10th, 50th, 90th percentile "
+                  + ", ".join(f"{v:.2f}" for v in st["per_strike_ratio"]) + ".", ""]
+    if fig["throughput"]:
         lines += [f"## Env throughput (random actions, best of {args.repeats} windows of "
                   f"{args.steps} steps)", "",
                   "| task | ours steps/s | Fetch-v4 steps/s | ratio | target (>= 3x) |",
                   "|---|---:|---:|---:|---|"]
-        for task, (o, v) in speed.items():
+        for task, (o, v) in fig["throughput"].items():
             ok = o >= 3.0 * v
             met.append((f"{task} throughput", ok))
             lines.append(f"| {task} | {o:,.0f} | {v:,.0f} | {o / v:.1f}x | "
@@ -476,6 +518,12 @@ def main(argv=None) -> int:
                       help=f"also write the results to {RESULTS.relative_to(ROOT)} (tracked)")
     dest.add_argument("--out", type=Path, default=None, metavar="PATH",
                       help="also write the results to PATH")
+    ap.add_argument("--json", type=Path, default=None, metavar="PATH",
+                    help="also write the figures as JSON to PATH")
+    ap.add_argument("--before", type=Path, default=None, metavar="PATH",
+                    help="JSON figures of an earlier run (--json), shown beside ours")
+    ap.add_argument("--before-label", default=None,
+                    help="what the --before run was (printed above the tables)")
     argv = list(sys.argv[1:] if argv is None else argv)
     args = ap.parse_args(argv)
     if args.episodes < 1 or args.replays < 0 or args.strikes < 0 or args.steps < 0 \
@@ -505,14 +553,27 @@ def main(argv=None) -> int:
         print("throughput:", flush=True)
         speed = {t: v for t, v in throughput(args.steps, args.repeats).items()
                  if t in args.tasks}
-    text = report(args, argv, success, errors if args.replays else {}, travel, speed,
-                  time.perf_counter() - t0)
+    fig = figures(success, errors if args.replays else {}, travel, speed)
+    before = None
+    if args.before is not None:
+        before = json.loads(args.before.read_text())
+        if args.before_label:
+            before["label"] = args.before_label
+    text = report(args, argv, fig, time.perf_counter() - t0, before)
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(fig, indent=1) + "\n")
     print()
     print(text, end="")
     if out is not None:
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(text)
-        print(f"\nwrote {out}")
+        kept = ""
+        if out.exists():   # the hand-written notes below the marker survive a rewrite
+            old = out.read_text()
+            if NOTES_MARKER in old:
+                kept = "\n" + old[old.index(NOTES_MARKER):]
+        out.write_text(text + kept)
+        print(f"\nwrote {out}" + (" (notes kept)" if kept else ""))
     else:
         print(f"\n(not written; add --write to update {RESULTS.relative_to(ROOT)})")
     return 0

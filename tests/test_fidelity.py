@@ -1,0 +1,81 @@
+"""benchmarks/fidelity.py runs end to end on small data (2 episodes per task). Needs the
+bench extra (gymnasium-robotics with mujoco 3.3); skipped without it, as in CI."""
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("mujoco")
+pytest.importorskip("gymnasium_robotics")
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def fidelity():
+    spec = importlib.util.spec_from_file_location("fidelity", ROOT / "benchmarks" / "fidelity.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    mod.load_fetch_v4()
+    return mod
+
+
+def test_benchmark_runs_on_small_data(fidelity, tmp_path, capsys):
+    out, js = tmp_path / "fidelity.md", tmp_path / "fidelity.json"
+    args = ["--episodes", "2", "--replays", "2", "--strikes", "2", "--steps", "50",
+            "--repeats", "1", "--out", str(out), "--json", str(js)]
+    assert fidelity.main(args) == 0
+    text = out.read_text()
+    printed = capsys.readouterr().out
+    assert text in printed                                  # printed as written
+    assert "python benchmarks/fidelity.py --episodes 2" in text   # with its command
+    for heading in ("## Controllers tuned on Fetch-v4", "## Open-loop replay",
+                    "## Slide strikes", "## Env throughput", "Targets met:"):
+        assert heading in text
+    fig = json.loads(js.read_text())
+    assert set(fig["success"]) == set(fidelity.TASKS)
+    for task, s in fig["success"].items():
+        assert 0.0 <= s["v4"] <= 1.0 and 0.0 <= s["ours"] <= 1.0
+    assert fig["success"]["Reach"] == {"v4": 1.0, "ours": 1.0}
+    for task in ("Push", "PickAndPlace", "Slide"):
+        for sim in ("ours", "v4+noise"):
+            d = fig["replay"][task][sim]
+            assert d["obj_final"]["n"] == 2 and d["obj_final"]["median"] >= 0.0
+    assert "obj_final" not in fig["replay"]["Reach"]["ours"]   # Reach has no object
+    assert fig["strikes"]["n"] == 2 and fig["strikes"]["v4_median"] > 0.0
+    assert all(o > 0 and v > 0 for o, v in fig["throughput"].values())
+
+    # An earlier run's figures appear beside ours; notes below the marker are kept.
+    again = tmp_path / "again.md"
+    again.write_text("old figures\n\n" + fidelity.NOTES_MARKER + "\n\nWhat changed and why.\n")
+    assert fidelity.main(["--tasks", "Push", "--episodes", "1", "--replays", "1",
+                          "--strikes", "0", "--steps", "0", "--out", str(again),
+                          "--before", str(js), "--before-label", "the first run"]) == 0
+    text = again.read_text()
+    assert '"before": the first run.' in text and "| Push | ours, before |" in text
+    assert "old figures" not in text
+    assert text.endswith(fidelity.NOTES_MARKER + "\n\nWhat changed and why.\n")
+
+
+def test_fetch_v4_replay_is_deterministic_and_noise_moves_it(fidelity):
+    env = fidelity.make("PickAndPlace", "v4")
+    acts, grip, obj, _ = fidelity.run_episode(env, "PickAndPlace", 3,
+                                              fidelity.CONTROLLERS["PickAndPlace"]())
+    _, grip2, obj2, _ = fidelity.run_episode(env, "PickAndPlace", 3, actions=acts)
+    np.testing.assert_allclose(obj2, obj, atol=1e-9)
+    np.testing.assert_allclose(grip2, grip, atol=1e-9)
+    noisy = np.clip(acts + np.random.default_rng(0).normal(0, fidelity.NOISE, acts.shape),
+                    -1, 1)
+    _, grip3, _, _ = fidelity.run_episode(env, "PickAndPlace", 3, actions=noisy)
+    assert 0 < np.abs(grip3 - grip).max() < 0.05
+    env.close()
+
+
+def test_strike_set_is_fixed_and_spread(fidelity):
+    a, b = fidelity.strike_set(20), fidelity.strike_set(30)
+    assert a == b[:20]                                      # any prefix of one sequence
+    s, phi = np.array(a).T
+    assert s.min() >= 0.3 and s.max() <= 1.0 and phi.min() >= -0.6 and phi.max() <= 0.6
+    assert np.ptp(s) > 0.5 and np.ptp(phi) > 1.0
