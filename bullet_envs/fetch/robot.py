@@ -235,8 +235,9 @@ class FetchRobot:
             # The first step from a set-up that left the fingertips pressed into the table.
             # In Fetch-v4 the compressed contact pushes the grip up by half the depth on
             # top of the commanded motion (up to a full action's step), and its pressure
-            # holds the first millimetres of sideways motion (less when the step lifts). Here the pivot lifts the fingers
-            # out of the table at once, and the hold shortens its sideways path.
+            # holds the first millimetres of sideways motion (less when the step lifts).
+            # Here the pivot lifts the fingers out of the table at once, and the hold
+            # shortens its sideways path.
             self._pressed = False
             lead_z = pz - gz
             pop = max(min(lead_z + 0.5 * (tb[4] - gz), self.follow * s), lead_z)
