@@ -43,12 +43,14 @@ VIDEO_FPS_MAX = 1000.0          # = misc.video.MAX_FPS
 _TRAIN_FIELDS = {
     "env": "env_id", "algo": "algo", "reward": "reward", "objective": "objective",
     "seed": "seed", "steps": "total_steps", "preset": "preset", "run_dir": "run_dir",
-    "her": "her", "w_task": "w_task", "w_mi": "w_mi", "estimator_from": "estimator_from",
+    "her": "her", "w_task": "w_task", "w_intrinsic": "w_intrinsic", "estimator_from": "estimator_from",
     "policy_from": "policy_from", "n_envs": "n_envs", "device": "device",
     "eval_every": "eval_every", "eval_episodes": "eval_episodes",
     "checkpoint_every": "checkpoint_every", "zero_goals": "zero_goals",
     "engine": "engine", "torch_threads": "torch_threads",
 }
+#: old flags (argparse dest) kept working, hidden from --help: dest -> the dest they stand for
+_OLD_TRAIN_FLAGS = {"w_mi": "w_intrinsic"}
 
 
 class _Parser(argparse.ArgumentParser):
@@ -188,8 +190,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="hindsight experience replay (task reward)")
     t.add_argument("--w-task", type=_field("w_task"), default=None, metavar="W",
                    help="weight of the task reward")
-    t.add_argument("--w-mi", type=_field("w_mi"), default=None, metavar="W",
-                   help="weight of the MI reward")
+    t.add_argument("--w-intrinsic", type=_field("w_intrinsic"), default=None, metavar="W",
+                   help="weight of the intrinsic reward (MISC's MI reward, ICM's, ...)")
+    t.add_argument("--w-mi", type=_field("w_intrinsic"), default=None, metavar="W",
+                   help=argparse.SUPPRESS)  # the old name of --w-intrinsic
     t.add_argument("--estimator-from", default=None, metavar="RUN_DIR",
                    help="MISC run whose frozen estimator to use (misc-r, misc-p, misc-t)")
     t.add_argument("--policy-from", default=None, metavar="RUN_DIR",
@@ -387,6 +391,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 # ---------------------------------------------------------------------------- train
 def _train_overrides(args: argparse.Namespace) -> dict:
+    """TrainConfig field -> value of the train flags given. An old flag (``--w-mi``) sets
+    the field of its new name; both of them with different values is a ValueError."""
+    for old, new in _OLD_TRAIN_FLAGS.items():
+        value = getattr(args, old, None)
+        if value is None:
+            continue
+        if getattr(args, new, None) not in (None, value):
+            raise ValueError(f"{_flag(old)} {value} (the old name of {_flag(new)}) and "
+                             f"{_flag(new)} {getattr(args, new)} disagree; give only {_flag(new)}")
+        setattr(args, new, value)
+        setattr(args, old, None)
     return {field: getattr(args, dest) for dest, field in _TRAIN_FIELDS.items()
             if getattr(args, dest, None) is not None}
 
@@ -404,13 +419,13 @@ def make_train_config(args: argparse.Namespace):
     the paths: the run directory must be creatable (not a file, not under one, in a
     writable place) and ``estimator_from`` / ``policy_from`` existing directories; these
     errors name where the path came from (the flag, the file or the default)."""
-    from misc.config import TrainConfig, read_config_file
+    from misc.config import TrainConfig, read_config_file, upgrade_legacy_fields
 
     data: dict = {}
     origin: dict = {}
     if args.config is not None:
         source = f"config file {args.config}"
-        loaded = read_config_file(args.config)
+        loaded = upgrade_legacy_fields(read_config_file(args.config), source)  # w_mi, mi
         TrainConfig.from_dict(loaded, source=source)  # unknown keys, types, ranges
         data.update(loaded)
         origin.update({k: source for k in loaded})

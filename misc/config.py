@@ -2,7 +2,7 @@
 
 A config is written by hand (Python or YAML), optionally names a *preset* ("paper",
 "demo") and is *resolved* before training: fields left at ``None`` are filled first from
-the preset, then from per-algorithm defaults; ``algo_kwargs`` and ``mi`` are merged
+the preset, then from per-algorithm defaults; ``algo_kwargs`` and ``intrinsic`` are merged
 dictionaries (defaults < preset < user). The resolved config is what a run directory
 stores as ``config.yaml``, so a run can be repeated from that file alone.
 
@@ -195,7 +195,7 @@ FIELD_RULES: Dict[str, FieldRule] = {
     "n_envs": _int(1, N_ENVS_MAX, optional=True),
     "vec_env": FieldRule("choice", choices=VEC_ENVS),
     "w_task": _float(0, optional=True),
-    "w_mi": _float(0, optional=True),
+    "w_intrinsic": _float(0, optional=True),
     "zero_goals": FieldRule("bool", optional=True),
     "estimator_from": FieldRule("path", optional=True),
     "policy_from": FieldRule("path", optional=True),
@@ -211,10 +211,46 @@ FIELD_RULES: Dict[str, FieldRule] = {
     "device": FieldRule("str", pattern=DEVICE_PATTERN, pattern_doc="auto, cpu, cuda, cuda:N, mps"),
     "engine": FieldRule("choice", choices=ENGINES, optional=True),
     "torch_threads": _int(0, TORCH_THREADS_MAX),
-    "mi": FieldRule("mapping"),
+    "intrinsic": FieldRule("mapping"),
     "algo_kwargs": FieldRule("mapping"),
     "per": FieldRule("mapping"),
 }
+
+
+#: old TrainConfig field names -> their names now (config files and run directories written
+#: before the rename say ``w_mi:`` and ``mi:``; they still load, see upgrade_legacy_fields)
+LEGACY_FIELDS: Dict[str, str] = {"w_mi": "w_intrinsic", "mi": "intrinsic"}
+
+
+def upgrade_legacy_fields(values: Dict[str, Any], source: Optional[str] = None) -> Dict[str, Any]:
+    """A copy of ``values`` (field -> value) with the old field names of
+    :data:`LEGACY_FIELDS` renamed (``w_mi`` -> ``w_intrinsic``, ``mi`` -> ``intrinsic``), the
+    order of the keys kept. Giving both names of one field is allowed when they hold the
+    same value (a missing mapping and an empty one are the same); different values are a
+    ValueError naming both (and ``source`` if given)."""
+    if not isinstance(values, dict) or not any(k in values for k in LEGACY_FIELDS):
+        return values
+    where = f"{source}: " if source else ""
+    out: Dict[str, Any] = {}
+    for key, value in values.items():
+        new = LEGACY_FIELDS.get(key)
+        if new is None:
+            if key not in out:
+                out[key] = value
+            continue
+        empty = FIELD_RULES[new].kind == "mapping"       # null: an empty mapping (from_dict)
+        why = None if empty and value is None else FIELD_RULES[new].problem(value)
+        if why is not None:
+            raise ValueError(f"{where}field {key!r} (the old name of {new!r}): {why}")
+        if new in values:
+            other = values[new]
+            if (value if not (empty and value is None) else {}) != \
+                    (other if not (empty and other is None) else {}):
+                raise ValueError(f"{where}{key!r} (the old name of {new!r}) = {value!r} and "
+                                 f"{new!r} = {other!r} disagree; give only {new!r}")
+            continue
+        out[new] = value
+    return out
 
 
 def check_fields(values: Dict[str, Any], source: Optional[str] = None) -> None:
@@ -298,8 +334,9 @@ class TrainConfig:
 
     Steps are environment steps summed over all ``n_envs`` parallel envs; SB3 collects
     whole chunks (PPO: ``n_steps * n_envs``, off-policy: ``train_freq``), so a run may end
-    a little past ``total_steps``. ``mi`` holds MISCReward keyword arguments (alpha, clip,
-    hidden, lr, ...); ``mi["cls"] = NAME`` builds another registered IntrinsicReward
+    a little past ``total_steps``. ``intrinsic`` holds the intrinsic reward's settings: MISCReward
+    keyword arguments (alpha, clip, hidden, lr, ...) for MISC, a registered method's settings
+    for its mode; ``intrinsic["cls"] = NAME`` builds another registered IntrinsicReward
     (:mod:`misc.rewards.registry`, e.g. ``constant``) from the remaining keys instead.
     ``algo_kwargs`` go to make_offpolicy_model / make_ppo_model (SB3 names plus their
     extras such as ``net_arch``, ``action_l2``, ``random_eps``, ``mi_batch_episodes``).
@@ -318,7 +355,7 @@ class TrainConfig:
     n_envs: Optional[int] = None
     vec_env: str = "dummy"                  # dummy | subproc
     w_task: Optional[float] = None          # weight of the task reward (misc: 0, else 1)
-    w_mi: Optional[float] = None            # weight of the MI reward (misc, -r, -t: 1, else 0)
+    w_intrinsic: Optional[float] = None     # weight of the intrinsic reward (misc, -r, -t: 1, else 0)
     zero_goals: Optional[bool] = None       # policy sees zero goals (default: reward=="misc")
     estimator_from: Optional[str] = None    # run dir of a MISC run (misc-r, -p, -t)
     policy_from: Optional[str] = None       # run dir of a MISC run (misc-f)
@@ -334,9 +371,28 @@ class TrainConfig:
     device: str = "auto"
     engine: Optional[str] = None            # lean | sb3; None: lean for DDPG without HER
     torch_threads: int = 1                  # torch intra-op threads of the run (0: torch's default)
-    mi: Dict[str, Any] = field(default_factory=dict)          # MISCReward kwargs (+ "cls")
+    intrinsic: Dict[str, Any] = field(default_factory=dict)   # intrinsic reward settings (+ "cls")
     algo_kwargs: Dict[str, Any] = field(default_factory=dict)  # algorithm overrides
     per: Dict[str, Any] = field(default_factory=dict)  # reward per: alpha, beta0, eps (misc.per)
+
+    # -- the fields' old names (read and written by older code) -----------------------
+    @property
+    def w_mi(self) -> Optional[float]:
+        """The old name of :attr:`w_intrinsic` (deprecated)."""
+        return self.w_intrinsic
+
+    @w_mi.setter
+    def w_mi(self, value: Optional[float]) -> None:
+        self.w_intrinsic = value
+
+    @property
+    def mi(self) -> Dict[str, Any]:
+        """The old name of :attr:`intrinsic` (deprecated)."""
+        return self.intrinsic
+
+    @mi.setter
+    def mi(self, value: Dict[str, Any]) -> None:
+        self.intrinsic = value
 
     # -- construction --------------------------------------------------------------
     @classmethod
@@ -352,13 +408,14 @@ class TrainConfig:
         if not isinstance(d, dict):
             raise ValueError(f"{where}a config must be a mapping of TrainConfig fields, got "
                              f"{type(d).__name__}")
+        d = upgrade_legacy_fields(d, source)   # w_mi -> w_intrinsic, mi -> intrinsic
         valid = cls.field_names()
         unknown = sorted(set(d) - set(valid), key=str)
         if unknown:
             raise ValueError(f"{where}unknown config key(s) {unknown}; valid keys: "
                              f"{', '.join(valid)}")
         d = dict(d)
-        for key in ("mi", "algo_kwargs", "per"):
+        for key in ("intrinsic", "algo_kwargs", "per"):
             if d.get(key) is None:
                 d[key] = {}
         check_fields(d, source)
@@ -442,12 +499,12 @@ class TrainConfig:
                     v = _merge(_paper_algo_kwargs(cfg.algo, cfg.engine), v[1])
                 elif k == "algo_kwargs" and v == "paper":
                     v = _paper_algo_kwargs(cfg.algo, cfg.engine)
-                if k in ("algo_kwargs", "mi"):
+                if k in ("algo_kwargs", "intrinsic"):
                     preset_fields[k] = _merge(preset_fields.get(k, {}), v)
                 else:
                     preset_fields[k] = v
         for k, v in preset_fields.items():
-            if k in ("algo_kwargs", "mi"):
+            if k in ("algo_kwargs", "intrinsic"):
                 setattr(cfg, k, _merge(v, getattr(cfg, k)))
             elif getattr(cfg, k) is None:
                 setattr(cfg, k, copy.deepcopy(v))
@@ -461,15 +518,15 @@ class TrainConfig:
                 mode.method in (None, "misc") or _method_needs(mode.method, "objective")):
             cfg.objective = _default_objective(cfg.env_id)
         if mode.intrinsic == "fresh" and mode.method == "misc" and (
-                cfg.mi.get("cls") in (None, "misc", "misc.rewards.misc_reward:MISCReward")):
+                cfg.intrinsic.get("cls") in (None, "misc", "misc.rewards.misc_reward:MISCReward")):
             # every estimator setting is recorded in config.yaml (the paper's by default)
             from misc.presets import PAPER_MISC
 
-            cfg.mi = {**copy.deepcopy(PAPER_MISC), "seed": cfg.seed, **cfg.mi}
+            cfg.intrinsic = {**copy.deepcopy(PAPER_MISC), "seed": cfg.seed, **cfg.intrinsic}
         if cfg.w_task is None:
             cfg.w_task = mode.w_task
-        if cfg.w_mi is None:
-            cfg.w_mi = mode.w_intrinsic
+        if cfg.w_intrinsic is None:
+            cfg.w_intrinsic = mode.w_intrinsic
         if cfg.zero_goals is None:
             cfg.zero_goals = mode.zero_goals
         for name in ("run_dir", "estimator_from", "policy_from"):  # Path objects -> str
@@ -478,7 +535,7 @@ class TrainConfig:
         if cfg.run_dir is None:
             short = cfg.env_id.split("/")[-1]
             cfg.run_dir = str(Path("runs") / f"{short}-{cfg.algo}-{cfg.reward}-s{cfg.seed}")
-        cfg.w_task, cfg.w_mi = float(cfg.w_task), float(cfg.w_mi)
+        cfg.w_task, cfg.w_intrinsic = float(cfg.w_task), float(cfg.w_intrinsic)
         if cfg.engine == "lean":
             # every setting of the engine is recorded (defaults are the paper's)
             from misc.lean.settings import LeanDDPGSettings
@@ -486,7 +543,7 @@ class TrainConfig:
             cfg.algo_kwargs = _merge(_paper_algo_kwargs(cfg.algo, "lean"), cfg.algo_kwargs)
             LeanDDPGSettings.from_kwargs(cfg.algo_kwargs)
         cfg.algo_kwargs = _to_plain(cfg.algo_kwargs)
-        cfg.mi = _to_plain(cfg.mi)
+        cfg.intrinsic = _to_plain(cfg.intrinsic)
         if mode.prioritised:
             # every PER setting is recorded in config.yaml (the paper's by default)
             from misc.per import PERSettings
@@ -496,8 +553,8 @@ class TrainConfig:
             raise ValueError(f"per settings {sorted(cfg.per)} given, but reward {cfg.reward!r} "
                              "does not replay by priority (use reward per)")
         cfg._check_choices()
-        if mode.trains_intrinsic and cfg.w_mi == 0 and cfg.w_task == 0:
-            raise ValueError(f"reward {cfg.reward!r} with w_mi=0 and w_task=0 trains on no "
+        if mode.trains_intrinsic and cfg.w_intrinsic == 0 and cfg.w_task == 0:
+            raise ValueError(f"reward {cfg.reward!r} with w_intrinsic=0 and w_task=0 trains on no "
                              "reward at all")
         return cfg
 
@@ -505,7 +562,7 @@ class TrainConfig:
         """Whether the run builds an intrinsic reward (trained or frozen)."""
         from misc.modes import get_mode
 
-        return get_mode(self.reward).needs_intrinsic(self.w_mi or 0.0)
+        return get_mode(self.reward).needs_intrinsic(self.w_intrinsic or 0.0)
 
     def validate(self, make_env: bool = True) -> "TrainConfig":
         """Resolve, then (``make_env``) check that the device exists on this machine, make
@@ -530,7 +587,7 @@ class TrainConfig:
                 env = wrap(env)
             layout = obs_layout_of(env)
             act_dim = int(env.action_space.shape[0]) if env.action_space.shape else None
-            cls_name = (cfg.mi or {}).get("cls")
+            cls_name = (cfg.intrinsic or {}).get("cls")
             if cls_name is not None:
                 from misc.rewards.registry import canonical_name
 
@@ -557,7 +614,7 @@ class TrainConfig:
                                      "drop --zero-goals")
                 # every setting of the method is recorded (config.yaml); unknown ones are
                 # an error naming the valid ones
-                cfg.mi = _to_plain(dataclasses.asdict(method_spec.make_settings(cfg.mi)))
+                cfg.intrinsic = _to_plain(dataclasses.asdict(method_spec.make_settings(cfg.intrinsic)))
             elif cfg.needs_intrinsic() and cls_name in (None, "misc"):
                 if layout is None:
                     raise ValueError(_no_layout_message(cfg))
@@ -645,4 +702,4 @@ def check_objective(spec: str, layout, action_dim: Optional[int] = None,
 
 
 __all__ = ["TrainConfig", "PRESETS", "ALGOS", "REWARDS", "FIELD_RULES", "FieldRule",
-           "check_fields", "check_objective", "check_device_available", "read_config_file"]
+           "LEGACY_FIELDS", "upgrade_legacy_fields", "check_fields", "check_objective", "check_device_available", "read_config_file"]

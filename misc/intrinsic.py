@@ -19,19 +19,19 @@ def _device(cfg: TrainConfig) -> str:
 
 
 def make_intrinsic_from_config(cfg: TrainConfig, layout, action_dim) -> IntrinsicReward:
-    """A fresh intrinsic reward from ``cfg.mi``: MISCReward(objective, **mi) by default;
-    ``mi["cls"] = NAME`` builds the registered class ``NAME`` (:mod:`misc.rewards.registry`,
+    """A fresh intrinsic reward from ``cfg.intrinsic``: MISCReward(objective, **settings) by
+    default; ``intrinsic["cls"] = NAME`` builds the registered class ``NAME`` (:mod:`misc.rewards.registry`,
     e.g. ``constant``) from the remaining keys instead."""
     from misc.rewards.registry import canonical_name, get_reward_class
 
-    mi = dict(cfg.mi or {})
+    mi = dict(cfg.intrinsic or {})
     cls_name = mi.pop("cls", None)
     if cls_name is not None and canonical_name(cls_name) != "misc":
         cls = get_reward_class(cls_name)
         try:
             return cls(**mi)
         except TypeError as e:
-            raise ValueError(f"mi settings {sorted(mi)} do not fit intrinsic reward "
+            raise ValueError(f"intrinsic settings {sorted(mi)} do not fit intrinsic reward "
                              f"{canonical_name(cls_name)!r}: {e}") from None
     from misc.objective import Objective
     from misc.rewards.misc_reward import MISCReward
@@ -55,9 +55,9 @@ def load_run_estimator(run_dir, cfg: TrainConfig, layout, action_dim) -> Intrins
     layout. ValueError when its objective does not fit (MISC-t across tasks).
 
     A frozen estimator keeps the settings it was trained with: every key of this run's
-    ``cfg.mi`` must equal the source estimator's value (MISCReward: ``alpha``, ``clip``,
+    ``cfg.intrinsic`` must equal the source estimator's value (MISCReward: ``alpha``, ``clip``,
     ``hidden``, ``lr``, ``bias_correction``, ``ema_rate``, ``seed``, ``activation``; other
-    classes: their attribute, else the source config's ``mi``; ``cls`` the source's
+    classes: their attribute, else the source config's ``intrinsic``; ``cls`` the source's
     class), else ValueError naming the key, both values and the source run. Keys left out
     take the source's values. ``device`` and ``chunk_size`` say where and in what pieces
     this run evaluates it, and are applied."""
@@ -67,8 +67,8 @@ def load_run_estimator(run_dir, cfg: TrainConfig, layout, action_dim) -> Intrins
     path = ck._file(ckpt, state, "estimator")
     if path is None:
         raise FileNotFoundError(f"run {run_dir} has no estimator in {ckpt} (was it a MISC run?)")
-    wanted = dict(cfg.mi or {})
-    src_mi = dict(src_cfg.mi or {})
+    wanted = dict(cfg.intrinsic or {})
+    src_mi = dict(src_cfg.intrinsic or {})
     device = wanted.pop("device", None)
     device = _device(cfg) if device in (None, "auto") else device
     chunk_size = wanted.pop("chunk_size", None)
@@ -78,9 +78,9 @@ def load_run_estimator(run_dir, cfg: TrainConfig, layout, action_dim) -> Intrins
         return canonical_name(mi["cls"]) if mi.get("cls") is not None else "misc"
 
     if "cls" in wanted and cls_of(wanted) != cls_of(src_mi):
-        raise ValueError(f"mi.cls of this run is {wanted.get('cls')!r} but the estimator of "
+        raise ValueError(f"intrinsic.cls of this run is {wanted.get('cls')!r} but the estimator of "
                          f"{run_dir} is {src_mi.get('cls', state.get('intrinsic_class'))!r}; "
-                         "a frozen estimator keeps its class: remove cls from mi or match it")
+                         "a frozen estimator keeps its class: remove cls from intrinsic or match it")
     wanted.pop("cls", None)
     template = template_for(src_cfg, layout, action_dim)
     try:
@@ -108,15 +108,15 @@ def load_run_estimator(run_dir, cfg: TrainConfig, layout, action_dim) -> Intrins
 
     for key, value in wanted.items():
         if key not in have:
-            raise ValueError(f"mi.{key} of this run is not a setting of the estimator of "
+            raise ValueError(f"intrinsic.{key} of this run is not a setting of the estimator of "
                              f"{run_dir} ({type(est).__name__}: {', '.join(have) or 'none'})")
         if not same(value, have[key]):
-            raise ValueError(f"mi.{key} = {value!r} of this run differs from the estimator of "
+            raise ValueError(f"intrinsic.{key} = {value!r} of this run differs from the estimator of "
                              f"{run_dir} ({key} = {have[key]!r}); a frozen estimator keeps its "
-                             f"settings: remove {key} from mi or set it to {have[key]!r}")
+                             f"settings: remove {key} from intrinsic or set it to {have[key]!r}")
     if chunk_size is not None:
         if not hasattr(est, "chunk_size") or int(chunk_size) <= 0:
-            raise ValueError(f"mi.chunk_size = {chunk_size!r}: needs a positive int and an "
+            raise ValueError(f"intrinsic.chunk_size = {chunk_size!r}: needs a positive int and an "
                              f"estimator with chunk_size ({type(est).__name__})")
         est.chunk_size = int(chunk_size)
     return est.freeze()
@@ -124,8 +124,8 @@ def load_run_estimator(run_dir, cfg: TrainConfig, layout, action_dim) -> Intrins
 
 def make_intrinsic(cfg: TrainConfig, layout, action_dim) -> Optional[IntrinsicReward]:
     """The intrinsic reward of the run's reward mode (:mod:`misc.modes`), or None: built
-    fresh (MISC from ``cfg.objective`` and ``cfg.mi``; another method from its RewardSpec
-    and ``cfg.mi``), or loaded frozen from the run the mode names (``estimator_from`` /
+    fresh (MISC from ``cfg.objective`` and ``cfg.intrinsic``; another method from its RewardSpec
+    and ``cfg.intrinsic``), or loaded frozen from the run the mode names (``estimator_from`` /
     ``policy_from``)."""
     from misc.modes import FRESH, FROM_RUN, get_mode
 
@@ -138,7 +138,7 @@ def make_intrinsic(cfg: TrainConfig, layout, action_dim) -> Optional[IntrinsicRe
         ctx = BuildContext(layout=layout, action_dim=action_dim, objective=cfg.objective,
                            seed=cfg.seed, device=_device(cfg), env_id=cfg.env_id,
                            source_run=cfg.policy_from if mode.copy_policy else None)
-        return spec(mode.method).make(ctx, cfg.mi)
+        return spec(mode.method).make(ctx, cfg.intrinsic)
     if mode.intrinsic == FROM_RUN:
         source = getattr(cfg, mode.source)
         if cfg.reward == "misc-t":
@@ -150,7 +150,7 @@ def make_intrinsic(cfg: TrainConfig, layout, action_dim) -> Optional[IntrinsicRe
             try:
                 return load_run_estimator(source, cfg, layout, action_dim)
             except FileNotFoundError:
-                if cfg.w_mi:
+                if cfg.w_intrinsic:
                     raise
                 return None
         return load_run_estimator(source, cfg, layout, action_dim)
@@ -159,7 +159,7 @@ def make_intrinsic(cfg: TrainConfig, layout, action_dim) -> Optional[IntrinsicRe
 
 def template_for(cfg, layout, action_dim):
     """A fresh intrinsic reward built from the config when the saved one is not in
-    MISCReward's file format (a registered method, or ``mi["cls"]``), else None
+    MISCReward's file format (a registered method, or ``intrinsic["cls"]``), else None
     (MISCReward.load rebuilds it)."""
     from misc.modes import FRESH, get_mode
     from misc.rewards.registry import canonical_name
@@ -167,7 +167,7 @@ def template_for(cfg, layout, action_dim):
     mode = get_mode(cfg.reward)
     if mode.intrinsic == FRESH and mode.method != "misc":  # a registered method
         return make_intrinsic(cfg, layout, action_dim)
-    if (cfg.mi or {}).get("cls") is None or canonical_name(cfg.mi["cls"]) == "misc":
+    if (cfg.intrinsic or {}).get("cls") is None or canonical_name(cfg.intrinsic["cls"]) == "misc":
         return None
     return make_intrinsic_from_config(cfg, layout, action_dim)
 

@@ -17,7 +17,7 @@ from typing import Any, Dict
 OFFPOLICY_ALGOS = ("ddpg", "td3", "sac")
 
 #: The MISC estimator's settings (the defaults of misc.rewards.misc_reward.MISCReward and
-#: what a fresh MISC run records in config.yaml's ``mi``): the MI reward is
+#: what a fresh MISC run records in config.yaml's ``intrinsic``): the MI reward is
 #: clip(alpha * transition MI, 0, 1) with alpha 5000, MINE's statistics network has one
 #: hidden layer of 128 ReLU units, Adam 1e-3, the moving-average bias correction is off,
 #: its rate 0.01.

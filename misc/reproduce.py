@@ -110,7 +110,7 @@ EXPERIMENTS: Dict[str, Experiment] = {e.name: e for e in (
                              "mean task reward per evaluation", PLAYGROUND, "ppo", (
                    Row("misc", "MISC", "misc"),
                    Row("empowerment", "empowerment I(A; ball_pos)", "empowerment",
-                       config=(("mi", {"state": "ball_pos"}),)),
+                       config=(("intrinsic", {"state": "ball_pos"}),)),
                    Row("icm", "ICM", "icm"),
                ), metric="mean_task_reward", quick_steps=3_072, quick_eval_every=1_536,
                quick_eval_episodes=3,

@@ -27,7 +27,7 @@ import numpy as np
 
 def method_wrapper(cfg) -> Optional[Callable[[Any], Any]]:
     """``env -> env``: the wrapper the run's reward method puts on every env (its
-    RewardSpec's ``wrap_env`` with the settings of ``cfg.mi``), or None (the task reward,
+    RewardSpec's ``wrap_env`` with the settings of ``cfg.intrinsic``), or None (the task reward,
     MISC and the methods without one)."""
     from misc.modes import get_mode
 
@@ -39,7 +39,7 @@ def method_wrapper(cfg) -> Optional[Callable[[Any], Any]]:
     s = spec(method)
     if s.wrap_env is None:
         return None
-    settings = s.make_settings(cfg.mi)
+    settings = s.make_settings(cfg.intrinsic)
     return lambda env: s.wrap_env(env, settings)
 
 

@@ -77,6 +77,7 @@ def grid(runs_common: Mapping[str, Any], axes: Mapping[str, Sequence[Any]],
     for k, vals in axes.items():
         if isinstance(vals, (str, bytes)) or not isinstance(vals, Sequence) or not vals:
             raise ValueError(f"sweep axis {k!r} needs a non-empty list of values, got {vals!r}")
+    runs_common, axes = _new_field_names(runs_common), _new_field_names(axes, axis=True)
     keys = list(axes)
     trials = []
     for combo in itertools.product(*(axes[k] for k in keys)):
@@ -96,6 +97,25 @@ def grid(runs_common: Mapping[str, Any], axes: Mapping[str, Sequence[Any]],
         raise ValueError("sweep trials would share run directories: " + ", ".join(
             sorted({n for n in names if names.count(n) > 1})))
     return trials
+
+
+def _new_field_names(fields: Mapping[str, Any], axis: bool = False) -> Dict[str, Any]:
+    """``fields`` with the old TrainConfig field names renamed (``w_mi`` -> ``w_intrinsic``,
+    ``mi.alpha`` -> ``intrinsic.alpha``: misc.config.LEGACY_FIELDS); a ValueError when a
+    field is given under both names with different values (``axis``: at all)."""
+    from misc.config import LEGACY_FIELDS
+
+    out: Dict[str, Any] = {}
+    given: Dict[str, str] = {}
+    for key, value in fields.items():
+        head, dot, rest = str(key).partition(".")
+        new = LEGACY_FIELDS.get(head, head) + dot + rest
+        if new in out and (axis or out[new] != value):
+            raise ValueError(f"sweep fields {given[new]!r} and {key!r} name the same field "
+                             f"{new!r} (w_mi and mi are the old names); give only {new!r}")
+        out[new] = value
+        given[new] = str(key)
+    return out
 
 
 def parse_set(items: Iterable[str]) -> Dict[str, List[Any]]:

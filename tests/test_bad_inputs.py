@@ -117,7 +117,7 @@ def write_config(tmp_path, text, name="cfg.yaml"):
     ("seed: -1\n", "seed"),
     ("clip_obs: -1\n", "clip_obs"),
     ("clip_obs: 0\n", "clip_obs"),
-    ("w_mi: -0.5\n", "w_mi"),
+    ("w_intrinsic: -0.5\n", "w_intrinsic"),
     ("w_task: .nan\n", "w_task"),
     ('her: "yes"\n', "her"),
     ("her: 1\n", "her"),
@@ -168,7 +168,7 @@ def test_every_field_of_every_type_is_checked(tmp_path, capsys):
 
 
 def test_config_values_in_range_are_accepted():
-    data = {"seed": 7, "clip_obs": 10, "w_mi": 0.5, "her": False, "n_envs": 1024,
+    data = {"seed": 7, "clip_obs": 10, "w_intrinsic": 0.5, "her": False, "n_envs": 1024,
             "eval_every": 0, "checkpoint_every": 0, "torch_threads": 0, "device": "cuda:1"}
     cfg = TrainConfig.from_dict(data, source="config file x")
     assert cfg.clip_obs == 10 and cfg.device == "cuda:1"

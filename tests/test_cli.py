@@ -73,7 +73,7 @@ def test_train_flags_cover_the_brief():
     train = build_parser()._subparsers._group_actions[0].choices["train"]
     flags = {s for a in train._actions for s in a.option_strings}
     for flag in ("--env", "--algo", "--reward", "--objective", "--seed", "--steps", "--preset",
-                 "--config", "--run-dir", "--her", "--w-task", "--w-mi", "--estimator-from",
+                 "--config", "--run-dir", "--her", "--w-task", "--w-intrinsic", "--w-mi", "--estimator-from",
                  "--policy-from", "--no-progress"):
         assert flag in flags
 
@@ -251,7 +251,7 @@ def tiny_env_run(tmp_path_factory):
     cfg_file.write_text(yaml.safe_dump({
         "env_id": TINY, "objective": "grip_pos:object_pos", "total_steps": 99_999,
         "algo_kwargs": {"learning_starts": 60, "gradient_steps": 2, "batch_size": 16},
-        "mi": {"hidden": [16]}}))
+        "intrinsic": {"hidden": [16]}}))
     run_dir = root / "run"
     rc = main(["train", "--config", str(cfg_file), "--preset", "demo", "--steps", "300",
                "--n-envs", "2", "--eval-every", "100", "--eval-episodes", "2", "--checkpoint-every", "100",

@@ -9,16 +9,16 @@ def test_defaults_per_variant():
     cfg = TrainConfig().resolve()
     assert (cfg.env_id, cfg.algo, cfg.reward) == ("bullet_envs/FetchPush-v0", "ddpg", "misc")
     assert cfg.objective == "grip_pos:object_pos"
-    assert cfg.w_task == 0.0 and cfg.w_mi == 1.0 and cfg.zero_goals is True
+    assert cfg.w_task == 0.0 and cfg.w_intrinsic == 1.0 and cfg.zero_goals is True
     task = TrainConfig(reward="task").resolve()
-    assert task.w_task == 1.0 and task.w_mi == 0.0 and task.zero_goals is False
+    assert task.w_task == 1.0 and task.w_intrinsic == 0.0 and task.zero_goals is False
     r = TrainConfig(reward="misc-r", estimator_from="x").resolve()
-    assert r.w_task == 1.0 and r.w_mi == 1.0 and r.zero_goals is False
-    slide = TrainConfig(env_id="bullet_envs/FetchSlide-v0", reward="misc-r", w_mi=0.5,
+    assert r.w_task == 1.0 and r.w_intrinsic == 1.0 and r.zero_goals is False
+    slide = TrainConfig(env_id="bullet_envs/FetchSlide-v0", reward="misc-r", w_intrinsic=0.5,
                         estimator_from="x").resolve()
-    assert slide.w_mi == 0.5
+    assert slide.w_intrinsic == 0.5
     p = TrainConfig(reward="misc-p", estimator_from="x").resolve()
-    assert p.w_task == 1.0 and p.w_mi == 0.0
+    assert p.w_task == 1.0 and p.w_intrinsic == 0.0
     nav = TrainConfig(env_id="bullet_envs/PlayGround-v0", algo="ppo").resolve()
     assert nav.objective == "robot_pos:ball_pos"
     two = TrainConfig(env_id="bullet_envs/PlayGroundTwoBalls-v0", algo="ppo").resolve()
@@ -32,13 +32,13 @@ def test_presets_fill_only_what_the_user_left_open():
     assert demo.algo_kwargs["buffer_size"] == 300_000  # the demo's override
     assert demo.algo_kwargs["action_l2"] == 1.0  # from the paper dict under the overrides
     mine = TrainConfig(preset="demo", total_steps=123, algo_kwargs={"batch_size": 7},
-                       mi={"alpha": 10.0}).resolve()
+                       intrinsic={"alpha": 10.0}).resolve()
     assert mine.total_steps == 123 and mine.algo_kwargs["batch_size"] == 7
     assert mine.algo_kwargs["buffer_size"] == 300_000
-    assert mine.mi["alpha"] == 10.0  # the user's, the rest of the estimator's settings recorded
+    assert mine.intrinsic["alpha"] == 10.0  # the user's, the rest of the estimator's settings recorded
     from misc.presets import PAPER_MISC
 
-    assert {k: v for k, v in mine.mi.items() if k not in ("alpha", "seed")} == \
+    assert {k: v for k, v in mine.intrinsic.items() if k not in ("alpha", "seed")} == \
         {k: v for k, v in PAPER_MISC.items() if k != "alpha"}
     assert mine.n_envs == demo.n_envs
 
@@ -60,7 +60,7 @@ def test_paper_presets_match_the_spec():
 
 
 def test_yaml_round_trip(tmp_path):
-    cfg = TrainConfig(preset="demo", seed=2, mi={"clip": (0, 1)}).resolve()
+    cfg = TrainConfig(preset="demo", seed=2, intrinsic={"clip": (0, 1)}).resolve()
     path = cfg.to_yaml(tmp_path / "c.yaml")
     back = TrainConfig.from_yaml(path)
     assert back == TrainConfig.from_dict(cfg.to_dict())
@@ -110,7 +110,7 @@ def test_inconsistent_variants_are_errors():
     with pytest.raises(ValueError, match="misc-p"):
         TrainConfig(algo="ppo", reward="misc-p", estimator_from="x").resolve()
     with pytest.raises(ValueError, match="no reward"):
-        TrainConfig(reward="misc", w_mi=0).resolve()
+        TrainConfig(reward="misc", w_intrinsic=0).resolve()
 
 
 def test_validate_checks_objective_names_against_the_layout():
@@ -121,5 +121,5 @@ def test_validate_checks_objective_names_against_the_layout():
     with pytest.raises(ValueError, match="needs an objective"):
         TrainConfig(env_id="TinyGoal-v0").validate()
     # a custom intrinsic class needs no objective; task runs need none either
-    TrainConfig(env_id="TinyGoal-v0", mi={"cls": "constant"}).validate()
+    TrainConfig(env_id="TinyGoal-v0", intrinsic={"cls": "constant"}).validate()
     TrainConfig(env_id="TinyGoal-v0", reward="task").validate()

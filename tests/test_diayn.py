@@ -200,7 +200,7 @@ def test_bad_n_skills(n):
     with pytest.raises(ValueError, match="n_skills must be an int >= 2"):
         SkillWrapper(gym.make("TinyGoal-v0"), n)
     with pytest.raises(ValueError, match="DIAYN n_skills must be an int >= 2"):
-        TrainConfig(env_id="TinyGoal-v0", reward="diayn", mi={"n_skills": n}).validate()
+        TrainConfig(env_id="TinyGoal-v0", reward="diayn", intrinsic={"n_skills": n}).validate()
 
 
 @pytest.mark.parametrize("kw, match", [
@@ -259,7 +259,7 @@ def test_spec_settings_and_default_state():
     assert default_state(BuildContext(layout=fetch, env_id=PLAYGROUND)) == "ball_pos"
     assert default_state(BuildContext(layout=fetch, env_id="X",
                                       objective="grip_pos:object_pos")) == "object_pos"
-    with pytest.raises(ValueError, match="no default state.*mi.state.*grip_pos, object_pos"):
+    with pytest.raises(ValueError, match="no default state.*intrinsic.state.*grip_pos, object_pos"):
         default_state(BuildContext(layout=fetch, env_id="bullet_envs/FetchReach-v0"))
     d = SPEC.make(BuildContext(layout=fetch, action_dim=4, env_id=FETCH, seed=7),
                   {"hidden": [8]})
@@ -362,8 +362,8 @@ def test_reward_diayn_wraps_the_envs_of_a_run():
     from misc.skills import method_wrapper
 
     cfg = TrainConfig(env_id="TinyGoal-v0", reward="diayn",
-                      mi={"n_skills": 3, "state": "object_pos"}).validate()
-    assert cfg.mi == {**dataclasses.asdict(DIAYNSettings(n_skills=3, state="object_pos")),
+                      intrinsic={"n_skills": 3, "state": "object_pos"}).validate()
+    assert cfg.intrinsic == {**dataclasses.asdict(DIAYNSettings(n_skills=3, state="object_pos")),
                       "hidden": [300, 300]}                  # every setting recorded
     lay, key, act = probe_env(cfg)
     assert lay.names[-1] == "skill" and lay.size == 9 and key == "observation" and act == 3
@@ -379,7 +379,7 @@ def test_reward_diayn_wraps_the_envs_of_a_run():
 
 
 def _tiny_diayn(run_dir, **kw):
-    kw.setdefault("mi", {"n_skills": 3, "state": "object_pos", "hidden": [16]})
+    kw.setdefault("intrinsic", {"n_skills": 3, "state": "object_pos", "hidden": [16]})
     return tiny_config(run_dir, reward="diayn", objective=None, **kw)
 
 
@@ -456,7 +456,7 @@ def test_misc_diayn_starts_from_the_misc_policy_for_every_skill(tmp_path, engine
     src = _source(tmp_path, engine, algo)
     cfg = tiny_config(tmp_path / "md", engine=engine, algo=algo, reward="misc+diayn",
                       policy_from=str(src), objective=None,
-                      mi={"n_skills": 3, "state": "object_pos", "hidden": [16]}).validate()
+                      intrinsic={"n_skills": 3, "state": "object_pos", "hidden": [16]}).validate()
     start = _start_policy(cfg)
     misc_policy = load_run(src).predict
     env = make_env(cfg, monitor=False)
@@ -481,7 +481,7 @@ def test_misc_diayn_trains_resumes_and_evaluates(tmp_path):
     src = _source(tmp_path, "lean")
     cfg = tiny_config(tmp_path / "md", engine="lean", reward="misc+diayn", policy_from=str(src),
                       objective=None, total_steps=100,
-                      mi={"n_skills": 3, "state": "object_pos", "hidden": [16]})
+                      intrinsic={"n_skills": 3, "state": "object_pos", "hidden": [16]})
     train(cfg, progress=False)
     train(cfg.replace(total_steps=160), progress=False)
     assert ck.read_state(ck.latest_checkpoint(tmp_path / "md"))["step"] >= 160
@@ -495,7 +495,7 @@ def test_misc_diayn_adds_the_weighted_frozen_misc_reward(tmp_path):
 
     src = _source(tmp_path, "lean")
     cfg = tiny_config(tmp_path / "md", engine="lean", reward="misc+diayn", policy_from=str(src),
-                      objective=None, mi={"n_skills": 3, "state": "object_pos",
+                      objective=None, intrinsic={"n_skills": 3, "state": "object_pos",
                                           "hidden": [16], "w_misc": 0.5}).validate()
     lay, _, act = probe_env(cfg)
     est = make_intrinsic(cfg, lay, act)
@@ -516,12 +516,12 @@ def test_misc_diayn_refuses_a_source_that_does_not_fit(tmp_path):
     src = _source(tmp_path, "sb3")
     cfg = tiny_config(tmp_path / "md", engine="lean", reward="misc+diayn", policy_from=str(src),
                       objective=None, total_steps=100,
-                      mi={"n_skills": 3, "state": "object_pos", "hidden": [16]})
+                      intrinsic={"n_skills": 3, "state": "object_pos", "hidden": [16]})
     with pytest.raises(ValueError, match="is a sb3 ddpg run; this run is a lean ddpg run"):
         train(cfg, progress=False)
     other = tiny_config(tmp_path / "md2", engine="lean", reward="misc+diayn",
                         policy_from=str(_source(tmp_path, "lean")), objective=None,
-                        total_steps=100, mi={"n_skills": 3, "state": "object_pos"},
+                        total_steps=100, intrinsic={"n_skills": 3, "state": "object_pos"},
                         algo_kwargs={**TINY_LEAN, "net_arch": [8, 8]})
     with pytest.raises(ValueError, match="does not fit"):
         train(other, progress=False)
@@ -544,7 +544,7 @@ def test_cli_diayn_on_the_bullet_envs_resumes_and_evaluates(tmp_path, env_id, al
     tiny = ({**TINY_LEAN, "learning_starts": 0} if algo == "ddpg"
             else {**TINY_PPO, "n_steps": 100, "batch_size": 100})
     conf = _write(tmp_path / "tiny.yaml", {"algo_kwargs": tiny, "eval_episodes": 1,
-                                           "mi": {"n_skills": 2, "hidden": [16]}})
+                                           "intrinsic": {"n_skills": 2, "hidden": [16]}})
     run = tmp_path / "run"
     argv = ["train", "--env", env_id, "--algo", algo, "--reward", "diayn", "--config", conf,
             "--run-dir", str(run), "--no-progress", "--no-report"]

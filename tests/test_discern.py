@@ -326,10 +326,10 @@ def test_spec_context_and_config_errors():
     with pytest.raises(ValueError, match="needs an off-policy algo"):
         TrainConfig(env_id="TinyGoal-v0", reward="discern", algo="ppo").validate()
     with pytest.raises(ValueError, match="beta must be finite"):
-        TrainConfig(env_id="TinyGoal-v0", reward="discern", mi={"beta": 0}).validate()
+        TrainConfig(env_id="TinyGoal-v0", reward="discern", intrinsic={"beta": 0}).validate()
     with pytest.raises(ValueError, match="unknown discern settings \\['K'\\]"):
         TrainConfig(env_id="TinyGoal-v0", reward="misc+discern", objective="grip_pos:object_pos",
-                    mi={"discern": {"K": 3}}).validate()
+                    intrinsic={"discern": {"K": 3}}).validate()
 
 
 # ---------------------------------------------------------------------- the modes
@@ -339,16 +339,16 @@ def test_modes_and_recorded_settings():
         assert m.trains_intrinsic and (m.w_task, m.w_intrinsic, m.zero_goals) == (wt, 1.0, False)
         cfg = TrainConfig(env_id="TinyGoal-v0", reward=name,
                           objective="grip_pos:object_pos").validate()
-        assert (cfg.w_task, cfg.w_mi, cfg.zero_goals) == (wt, 1.0, False)
+        assert (cfg.w_task, cfg.w_intrinsic, cfg.zero_goals) == (wt, 1.0, False)
     assert get_mode("discern").method == get_mode("r+discern").method == "discern"
-    cfg = TrainConfig(env_id="TinyGoal-v0", reward="discern", mi={"n_decoys": 5}).validate()
-    assert cfg.mi["n_decoys"] == 5 and cfg.mi["state"] == "object_pos" and cfg.mi["beta"] == 10.0
+    cfg = TrainConfig(env_id="TinyGoal-v0", reward="discern", intrinsic={"n_decoys": 5}).validate()
+    assert cfg.intrinsic["n_decoys"] == 5 and cfg.intrinsic["state"] == "object_pos" and cfg.intrinsic["beta"] == 10.0
     cfg = TrainConfig(env_id="bullet_envs/FetchPush-v0", reward="misc+discern",
-                      mi={"discern": {"n_decoys": 5}}).validate()
+                      intrinsic={"discern": {"n_decoys": 5}}).validate()
     assert cfg.objective == "grip_pos:object_pos"          # the env family's default
-    assert cfg.mi["discern"]["n_decoys"] == 5 and cfg.mi["discern"]["beta"] == 10.0
-    assert cfg.mi["misc"]["alpha"] == 5000.0 and cfg.mi["w_misc"] == cfg.mi["w_discern"] == 1.0
-    assert MiscDiscernSettings(**cfg.mi).discern == cfg.mi["discern"]   # stable on resume
+    assert cfg.intrinsic["discern"]["n_decoys"] == 5 and cfg.intrinsic["discern"]["beta"] == 10.0
+    assert cfg.intrinsic["misc"]["alpha"] == 5000.0 and cfg.intrinsic["w_misc"] == cfg.intrinsic["w_discern"] == 1.0
+    assert MiscDiscernSettings(**cfg.intrinsic).discern == cfg.intrinsic["discern"]   # stable on resume
 
 
 # -------------------------------------------------------------------- SumReward
@@ -488,7 +488,7 @@ def test_tiny_runs_train_and_resume(tmp_path, engine, reward, her):
     mi = ({"n_decoys": 3, "hidden": [16]} if reward != "misc+discern" else
           {"misc": {"hidden": [16]}, "discern": {"n_decoys": 3, "hidden": [16]}})
     objective = "grip_pos:object_pos" if reward == "misc+discern" else None
-    cfg = tiny_config(tmp_path / "run", engine=engine, reward=reward, objective=objective, mi=mi,
+    cfg = tiny_config(tmp_path / "run", engine=engine, reward=reward, objective=objective, intrinsic=mi,
                       her=her,
                       total_steps=100, checkpoint_every=60,
                       algo_kwargs=dict(TINY_LEAN if engine == "lean" else TINY_OFFPOLICY,

@@ -440,7 +440,7 @@ def test_config_and_state_cannot_name_code_to_import(run_copy, tmp_path):
         text + f"\nextra: !!python/object/apply:builtins.open [{str(marker)!r}, w]\n")
     _assert_refused_without_running(lambda: load_run(run_copy), marker, "config")
     _assert_refused_without_running(
-        lambda: train(tiny_config(tmp_path / "r", mi={"cls": "os:system"}), progress=False),
+        lambda: train(tiny_config(tmp_path / "r", intrinsic={"cls": "os:system"}), progress=False),
         marker, "registry")
     assert not (tmp_path / "r").exists()
 
@@ -496,12 +496,12 @@ def test_resume_a_run_whose_config_recorded_less(tmp_path):
     # older versions stored mi: {} for MISC runs; today the estimator's settings are recorded
     import yaml
 
-    cfg = tiny_config(tmp_path / "run", total_steps=100, mi={})
+    cfg = tiny_config(tmp_path / "run", total_steps=100, intrinsic={})
     train(cfg, progress=False)
     path = tmp_path / "run" / ck.CONFIG_FILE
     stored = yaml.safe_load(path.read_text())
-    assert stored["mi"]["alpha"] == 5000.0 and stored["mi"]["seed"] == 0
-    stored["mi"] = {}
+    assert stored["intrinsic"]["alpha"] == 5000.0 and stored["intrinsic"]["seed"] == 0
+    stored["intrinsic"] = {}
     path.write_text(yaml.safe_dump(stored, sort_keys=False))
     train(cfg.replace(total_steps=200), progress=False)
     assert eval_steps(tmp_path / "run") == [100, 200]

@@ -125,7 +125,7 @@ def test_one_target_update_per_cycle_with_polyak(tmp_path):
 
 
 def test_cycle_is_one_episode_per_env_and_the_paper_counts(tmp_path):
-    run = lean_run(tmp_path, n_envs=3, mi={"hidden": [16]})
+    run = lean_run(tmp_path, n_envs=3, intrinsic={"hidden": [16]})
     calls = {"est": 0}
     real = run.intrinsic.update
 
@@ -340,7 +340,7 @@ def test_a_lean_run_loads_in_a_fresh_process(tmp_path):
 
     cfg = tiny_config(tmp_path / "run", engine="lean", env_id="bullet_envs/FetchReach-v0",
                       reward="task", objective=None, total_steps=100, n_envs=2, eval_every=0,
-                      checkpoint_every=0, mi={})
+                      checkpoint_every=0, intrinsic={})
     out = train(cfg, progress=False)
     res = subprocess.run([sys.executable, "-m", "misc.cli", "eval", str(out), "--episodes", "1"],
                          capture_output=True, text=True, timeout=300)
@@ -368,7 +368,7 @@ def test_lean_variants_from_a_misc_run(tmp_path):
                 torch.testing.assert_close(run.agent.ddpg.actor.state_dict()[k], v)
             assert run.agent.o_norm.count == src_agent["o_norm"]["count"]
             assert run.agent.g_norm.count == 0      # the source saw zero goals only
-            assert run.reward_intr is None          # w_mi = 0: task reward only
+            assert run.reward_intr is None          # w_intrinsic = 0: task reward only
         else:
             assert run.intrinsic.frozen and not run.train_estimator
             before = [p.detach().clone() for p in run.intrinsic.nets.parameters()]

@@ -338,7 +338,7 @@ def test_pretraining_then_frozen_estimator_runs_on_both_engines(tmp_path, engine
     from misc.train import train
 
     src = tiny_config(tmp_path / "misc-v", engine=engine, reward="misc-v",
-                      mi={"hidden": [8], "embed_dim": 4}, total_steps=100, checkpoint_every=60)
+                      intrinsic={"hidden": [8], "embed_dim": 4}, total_steps=100, checkpoint_every=60)
     train(src, progress=False)
     loaded = load_run(tmp_path / "misc-v")
     assert isinstance(loaded.intrinsic, MISCVReward) and loaded.intrinsic.n_updates > 0
@@ -349,7 +349,7 @@ def test_pretraining_then_frozen_estimator_runs_on_both_engines(tmp_path, engine
 
     for reward in (("misc-r", "misc-p") if engine == "lean" else ("misc-r",)):
         run = tmp_path / reward
-        cfg = tiny_config(run, engine=engine, reward=reward, mi={},
+        cfg = tiny_config(run, engine=engine, reward=reward, intrinsic={},
                           estimator_from=str(tmp_path / "misc-v"), total_steps=100,
                           checkpoint_every=60)
         train(cfg, progress=False)

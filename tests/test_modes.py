@@ -70,7 +70,7 @@ def test_table_defaults_are_the_papers():
           "misc-t": {"estimator_from": "x"}, "misc-f": {"policy_from": "x"}}
     for name, (wt, wi, zg) in expect.items():
         cfg = TrainConfig(env_id="TinyGoal-v0", reward=name, **kw.get(name, {})).resolve()
-        assert (cfg.w_task, cfg.w_mi, cfg.zero_goals) == (wt, wi, zg), name
+        assert (cfg.w_task, cfg.w_intrinsic, cfg.zero_goals) == (wt, wi, zg), name
 
 
 def test_registered_method_is_a_mode():
@@ -88,7 +88,7 @@ def test_registered_method_trains_and_resumes(tmp_path, engine):
     from misc.train import train
 
     cfg = tiny_config(tmp_path / "run", engine=engine, reward="toy_bonus", objective=None,
-                      mi={"scale": 2.0}, total_steps=100, checkpoint_every=60)
+                      intrinsic={"scale": 2.0}, total_steps=100, checkpoint_every=60)
     train(cfg, progress=False)
     loaded = load_run(tmp_path / "run")
     assert isinstance(loaded.intrinsic, ToyBonus) and loaded.intrinsic.scale == 2.0
@@ -99,7 +99,7 @@ def test_registered_method_trains_and_resumes(tmp_path, engine):
 
 def test_method_settings_and_needs_are_checked():
     with pytest.raises(ValueError, match="unknown settings \\['scael'\\].*scale"):
-        TrainConfig(env_id="TinyGoal-v0", reward="toy_bonus", mi={"scael": 1}).validate()
+        TrainConfig(env_id="TinyGoal-v0", reward="toy_bonus", intrinsic={"scael": 1}).validate()
     with pytest.raises(ValueError, match="needs continuous actions"):
         TOY.check_context(BuildContext(layout=None, action_dim=None, env_id="X"))
 
@@ -112,8 +112,8 @@ def test_listing_the_modes_imports_no_torch():
 
 
 def test_resolved_method_settings_are_recorded():
-    cfg = TrainConfig(env_id="TinyGoal-v0", reward="toy_bonus", mi={"scale": 2.0}).validate()
-    assert cfg.mi == {"scale": 2.0, "state": "object_pos"}
+    cfg = TrainConfig(env_id="TinyGoal-v0", reward="toy_bonus", intrinsic={"scale": 2.0}).validate()
+    assert cfg.intrinsic == {"scale": 2.0, "state": "object_pos"}
 
 
 def test_shipped_methods_are_modes():

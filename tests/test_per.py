@@ -288,7 +288,7 @@ def _sb3_model(algo, env_id="TinyBox-v0", total_steps=1000, **kw):
     if algo == "sac":
         akw["ent_coef"] = 0.1
     akw.update(kw)
-    return make_offpolicy_model(algo, venv, w_mi=0.0, per={"alpha": 0.6, "beta0": 0.4, "eps": 1e-6,
+    return make_offpolicy_model(algo, venv, w_intrinsic=0.0, per={"alpha": 0.6, "beta0": 0.4, "eps": 1e-6,
                                                            "total_steps": total_steps}, **akw)
 
 
@@ -367,7 +367,7 @@ def test_sb3_buffer_priorities_survive_save_and_load(tmp_path):
     import gymnasium as gym
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    plain = make_offpolicy_model("sac", DummyVecEnv([lambda: gym.make("TinyBox-v0")]), w_mi=0.0,
+    plain = make_offpolicy_model("sac", DummyVecEnv([lambda: gym.make("TinyBox-v0")]), w_intrinsic=0.0,
                                  buffer_size=2000, ent_coef=0.1)
     plain.save_replay_buffer(tmp_path / "plain.npz")
     with pytest.raises(ValueError, match="per_max_priority"):
@@ -383,7 +383,7 @@ def test_sb3_refuses_what_per_cannot_do():
 
     venv = DummyVecEnv([lambda: gym.make("TinyGoal-v0")])
     with pytest.raises(ValueError, match="cannot be combined with HER"):
-        make_offpolicy_model("ddpg", venv, her=True, w_mi=0.0, buffer_size=2000,
+        make_offpolicy_model("ddpg", venv, her=True, w_intrinsic=0.0, buffer_size=2000,
                              per={"total_steps": 100})
     env = gym.make("TinyBox-v0")
     with pytest.raises(ValueError, match="total_steps"):
@@ -401,21 +401,21 @@ def test_per_is_a_reward_mode():
 
 
 def test_config_records_and_checks_the_per_settings(tmp_path):
-    cfg = tiny_config(tmp_path / "r", reward="per", objective=None, mi={}).resolve()
-    assert cfg.per == {"alpha": 0.6, "beta0": 0.4, "eps": 1e-6} and cfg.w_mi == 0.0
-    cfg = tiny_config(tmp_path / "r", reward="per", objective=None, mi={},
+    cfg = tiny_config(tmp_path / "r", reward="per", objective=None, intrinsic={}).resolve()
+    assert cfg.per == {"alpha": 0.6, "beta0": 0.4, "eps": 1e-6} and cfg.w_intrinsic == 0.0
+    cfg = tiny_config(tmp_path / "r", reward="per", objective=None, intrinsic={},
                       per={"alpha": 0.5}).resolve()
     assert cfg.per == {"alpha": 0.5, "beta0": 0.4, "eps": 1e-6}
     for per, needle in (({"alpha": -1}, "alpha must be >= 0"), ({"beta0": 2}, "beta0 must be in"),
                         ({"eps": 0.0}, "eps must be > 0"), ({"beta": 0.5}, "unknown")):
         with pytest.raises(ValueError, match=needle):
-            tiny_config(tmp_path / "r", reward="per", objective=None, mi={}, per=per).resolve()
+            tiny_config(tmp_path / "r", reward="per", objective=None, intrinsic={}, per=per).resolve()
     with pytest.raises(ValueError, match="does not replay by priority"):
-        tiny_config(tmp_path / "r", reward="task", objective=None, mi={}, per={"alpha": 1}).resolve()
+        tiny_config(tmp_path / "r", reward="task", objective=None, intrinsic={}, per={"alpha": 1}).resolve()
     with pytest.raises(ValueError, match="cannot be combined with HER"):
-        tiny_config(tmp_path / "r", reward="per", objective=None, mi={}, her=True).resolve()
+        tiny_config(tmp_path / "r", reward="per", objective=None, intrinsic={}, her=True).resolve()
     with pytest.raises(ValueError, match="needs an off-policy algo"):
-        tiny_config(tmp_path / "r", reward="per", objective=None, mi={}, algo="ppo").resolve()
+        tiny_config(tmp_path / "r", reward="per", objective=None, intrinsic={}, algo="ppo").resolve()
     # an older config without the field still loads (per: {})
     assert TrainConfig.from_dict({"reward": "task"}).per == {}
 

@@ -94,22 +94,22 @@ def valid_episodes(episodes, n_steps, per_env_size):
 
 # -- sampled rewards ------------------------------------------------------------------------
 
-@pytest.mark.parametrize("w_task,w_mi,expected", [(1.0, 1.0, 0.0), (0.0, 1.0, 1.0), (1.0, 0.0, -1.0), (0.5, 2.0, 1.5)])
+@pytest.mark.parametrize("w_task,w_intrinsic,expected", [(1.0, 1.0, 0.0), (0.0, 1.0, 1.0), (1.0, 0.0, -1.0), (0.5, 2.0, 1.5)])
 @pytest.mark.parametrize("dict_obs", [False, True])
-def test_sampled_reward_is_weighted_task_plus_intrinsic(w_task, w_mi, expected, dict_obs):
+def test_sampled_reward_is_weighted_task_plus_intrinsic(w_task, w_intrinsic, expected, dict_obs):
     cls, space = (IntrinsicDictReplayBuffer, DICT_OBS) if dict_obs else (IntrinsicReplayBuffer, OBS)
     kw = dict(obs_key="observation") if dict_obs else {}
-    buf = cls(100, space, ACT, device="cpu", n_envs=2, intrinsic=ConstantReward(1.0), w_task=w_task, w_mi=w_mi, **kw)
+    buf = cls(100, space, ACT, device="cpu", n_envs=2, intrinsic=ConstantReward(1.0), w_task=w_task, w_intrinsic=w_intrinsic, **kw)
     fill(buf, [[5], [5]], 20, dict_obs=dict_obs)   # task reward -1 everywhere
     s = buf.sample(64)
     assert s.rewards.shape == (64, 1)
     assert th.allclose(s.rewards, th.full((64, 1), expected))
-    if w_mi:
+    if w_intrinsic:
         assert buf.last_intrinsic_stats == {"mean": 1.0, "std": 0.0, "max": 1.0}
 
 
 def test_no_intrinsic_means_task_reward():
-    buf = IntrinsicReplayBuffer(100, OBS, ACT, device="cpu", intrinsic=None, w_mi=1.0)
+    buf = IntrinsicReplayBuffer(100, OBS, ACT, device="cpu", intrinsic=None, w_intrinsic=1.0)
     fill(buf, [[5]], 10)
     assert th.all(buf.sample(16).rewards == -1)
 
@@ -127,7 +127,7 @@ def test_intrinsic_is_computed_on_the_sampled_transition():
 def test_stale_reward_trap_reward_follows_estimator():
     """The same stored transition gets a different reward after the estimator changed."""
     est = ConstantReward(0.25)
-    buf = IntrinsicReplayBuffer(10, OBS, ACT, device="cpu", intrinsic=est, w_task=1.0, w_mi=1.0)
+    buf = IntrinsicReplayBuffer(10, OBS, ACT, device="cpu", intrinsic=est, w_task=1.0, w_intrinsic=1.0)
     fill(buf, [[1]], 1)                      # exactly one transition stored
     r1 = buf.sample(4).rewards
     est.value = 0.75
@@ -192,10 +192,10 @@ def test_sample_episodes_excludes_episode_in_progress():
 
 
 def test_buffer_pickles_without_the_estimator():
-    buf = IntrinsicReplayBuffer(50, OBS, ACT, device="cpu", intrinsic=ConstantReward(1.0), w_mi=0.5)
+    buf = IntrinsicReplayBuffer(50, OBS, ACT, device="cpu", intrinsic=ConstantReward(1.0), w_intrinsic=0.5)
     fill(buf, [[5]], 12)
     clone = pickle.loads(pickle.dumps(buf))
-    assert clone.intrinsic is None and clone.w_mi == 0.5 and buf.intrinsic is not None
+    assert clone.intrinsic is None and clone.w_intrinsic == 0.5 and buf.intrinsic is not None
     clone.set_intrinsic(ConstantReward(2.0))
     assert th.allclose(clone.sample(8).rewards, th.full((8, 1), 0.0))  # -1 + 0.5 * 2
     assert clone.sample_episodes(3)[0].shape == (3, 6, 3)

@@ -117,28 +117,28 @@ def collect(model, steps):
 # -- the intrinsic reward reaches the critic ---------------------------------------------
 
 def test_constant_intrinsic_shifts_critic_target_exactly():
-    """Same networks, same sampled batch: the Bellman target moves by w_mi * 1."""
+    """Same networks, same sampled batch: the Bellman target moves by w_intrinsic * 1."""
     model = collect(make_offpolicy_model("ddpg", venv("TestTinyFlat-v0"), intrinsic=ConstantReward(1.0),
-                                         w_mi=1.0, **SMALL), 100)
+                                         w_intrinsic=1.0, **SMALL), 100)
     buf = model.replay_buffer
     targets = {}
-    for w_mi in (0.0, 1.0, 3.0):
-        buf.w_mi = w_mi
+    for w_intrinsic in (0.0, 1.0, 3.0):
+        buf.w_intrinsic = w_intrinsic
         np.random.seed(123)
-        targets[w_mi] = model.compute_critic_target(buf.sample(64))
+        targets[w_intrinsic] = model.compute_critic_target(buf.sample(64))
     assert th.allclose(targets[1.0] - targets[0.0], th.ones(64, 1), atol=1e-5)
     assert th.allclose(targets[3.0] - targets[0.0], th.full((64, 1), 3.0), atol=1e-5)
 
 
 @pytest.mark.parametrize("algo", ["ddpg", "sac"])
 def test_constant_intrinsic_raises_learned_q_by_one_over_one_minus_gamma(algo):
-    """Train the critic on identical data with w_mi = 1 and w_mi = 0: with gamma = 0.5 and
+    """Train the critic on identical data with w_intrinsic = 1 and w_intrinsic = 0: with gamma = 0.5 and
     time-limit bootstrapping, Q must be larger by 1 / (1 - gamma) = 2. The targets move
     once per train() call (the original's schedule), so the 200 gradient steps are spread
     over 50 calls: 50 target updates let the bootstrapped values converge."""
     q = {}
-    for w_mi in (0.0, 1.0):
-        model = make_offpolicy_model(algo, venv("TestTinyFlat-v0"), intrinsic=ConstantReward(1.0), w_mi=w_mi,
+    for w_intrinsic in (0.0, 1.0):
+        model = make_offpolicy_model(algo, venv("TestTinyFlat-v0"), intrinsic=ConstantReward(1.0), w_intrinsic=w_intrinsic,
                                      gamma=0.5, tau=0.2, learning_rate=3e-3,
                                      **{**SMALL, "batch_size": 64}, seed=3)
         collect(model, 200)
@@ -147,7 +147,7 @@ def test_constant_intrinsic_raises_learned_q_by_one_over_one_minus_gamma(algo):
         obs = th.as_tensor(model.replay_buffer.observations[:200, 0])
         act = th.as_tensor(model.replay_buffer.actions[:200, 0])
         with th.no_grad():
-            q[w_mi] = model.critic(obs, act)[0].mean().item()
+            q[w_intrinsic] = model.critic(obs, act)[0].mean().item()
     diff = q[1.0] - q[0.0]
     assert 1.8 < diff < 2.2, q
 
@@ -166,7 +166,7 @@ def test_her_relabelled_rewards_get_the_intrinsic_term():
     assert np.allclose(s.rewards.numpy()[:, 0], task + 1.0)
     assert (task == 0).mean() > 0.3            # relabelled goals were actually reached
     assert buf.last_intrinsic_stats["mean"] == 1.0
-    buf.w_mi = 0.0
+    buf.w_intrinsic = 0.0
     np.random.seed(0)
     assert set(np.unique(buf.sample(100).rewards.numpy())) <= {-1.0, 0.0}
 

@@ -25,13 +25,13 @@ def _venv(env_id="TinyBox-v0", n=2, norm=True, seed=0):
     return venv
 
 
-def _filled_buffer(intrinsic, w_task=1.0, w_mi=1.0, gamma=0.9, lam=0.8, n_steps=6, n_envs=2):
+def _filled_buffer(intrinsic, w_task=1.0, w_intrinsic=1.0, gamma=0.9, lam=0.8, n_steps=6, n_envs=2):
     """A buffer with fixed random data; episode boundary at step 3 of env 0."""
     rng = np.random.default_rng(0)
     obs_space = spaces.Box(-1, 1, (4,), np.float32)
     act_space = spaces.Box(-1, 1, (2,), np.float32)
     buf = IntrinsicRolloutBuffer(n_steps, obs_space, act_space, gamma=gamma, gae_lambda=lam,
-                                 n_envs=n_envs, intrinsic=intrinsic, w_task=w_task, w_mi=w_mi)
+                                 n_envs=n_envs, intrinsic=intrinsic, w_task=w_task, w_intrinsic=w_intrinsic)
     starts = np.zeros((n_steps, n_envs), dtype=np.float32)
     starts[0] = 1
     starts[3, 0] = 1
@@ -77,7 +77,7 @@ def test_constant_intrinsic_shifts_returns_and_advantages(lam):
 
 
 def test_w_task_scales_task_reward_but_keeps_timeout_bootstrap():
-    buf, _, task, boot = _filled_buffer(ConstantReward(0.25), w_task=0.0, w_mi=2.0)
+    buf, _, task, boot = _filled_buffer(ConstantReward(0.25), w_task=0.0, w_intrinsic=2.0)
     np.testing.assert_allclose(buf.rewards, boot + 2.0 * 0.25, rtol=1e-6)
     buf, _, task, boot = _filled_buffer(None, w_task=3.0)
     np.testing.assert_allclose(buf.rewards, 3.0 * task + boot, rtol=1e-5)
@@ -115,7 +115,7 @@ class RecordingReward(IntrinsicReward):
 def test_ppo_rollout_rewards_and_raw_capture(norm):
     intr = RecordingReward(1.0)
     venv = _venv(norm=norm)
-    model = make_ppo_model(venv, intrinsic=intr, w_task=0.0, w_mi=1.0, seed=0, n_steps=25,
+    model = make_ppo_model(venv, intrinsic=intr, w_task=0.0, w_intrinsic=1.0, seed=0, n_steps=25,
                            batch_size=50, n_epochs=1, net_arch=[8])
     model.learn(50)
     buf = model.rollout_buffer
@@ -128,7 +128,7 @@ def test_ppo_rollout_rewards_and_raw_capture(norm):
     assert buf.step_dones.sum() > 0
     # the intrinsic reward saw exactly these raw arrays
     np.testing.assert_array_equal(intr.seen[0], buf.raw_obs.reshape(-1, 6))
-    # rewards = w_task * task (0) + w_mi * 1, plus SB3's bootstrap on timeouts only
+    # rewards = w_task * task (0) + w_intrinsic * 1, plus SB3's bootstrap on timeouts only
     notdone = ~buf.step_dones
     np.testing.assert_allclose(buf.rewards[notdone], 1.0, rtol=1e-6)
 

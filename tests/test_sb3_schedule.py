@@ -396,7 +396,7 @@ def _source_run(run_dir, est, mi):
     from tiny_goal_env import tiny_config
 
     run_dir.mkdir(parents=True)
-    tiny_config(run_dir, mi=mi).validate().to_yaml(run_dir / ck.CONFIG_FILE)
+    tiny_config(run_dir, intrinsic=mi).validate().to_yaml(run_dir / ck.CONFIG_FILE)
     ck.save_checkpoint(run_dir, 10, _NoModel(), intrinsic=est)
     return run_dir
 
@@ -417,7 +417,7 @@ def _load(tmp_path, source, reward="misc-r", **mi):
     from misc.intrinsic import make_intrinsic
     from tiny_goal_env import tiny_config
 
-    cfg = tiny_config(tmp_path / "new", reward=reward, estimator_from=str(source), mi=mi).validate()
+    cfg = tiny_config(tmp_path / "new", reward=reward, estimator_from=str(source), intrinsic=mi).validate()
     layout, _, action_dim = probe_env(cfg)
     return make_intrinsic(cfg, layout, action_dim)
 
@@ -440,13 +440,13 @@ def test_frozen_estimator_refuses_other_settings(tmp_path, misc_source, key, val
     with pytest.raises(ValueError) as e:
         _load(tmp_path, misc_source, **{key: value})
     msg = str(e.value)
-    assert f"mi.{key} = {value!r}" in msg and f"{key} = {theirs}" in msg and str(misc_source) in msg
+    assert f"intrinsic.{key} = {value!r}" in msg and f"{key} = {theirs}" in msg and str(misc_source) in msg
 
 
 def test_frozen_estimator_refuses_unknown_keys_and_another_class(tmp_path, misc_source):
-    with pytest.raises(ValueError, match=r"mi.colour of this run is not a setting .* \(MISCReward: alpha, clip"):
+    with pytest.raises(ValueError, match=r"intrinsic.colour of this run is not a setting .* \(MISCReward: alpha, clip"):
         _load(tmp_path, misc_source, colour="red")
-    with pytest.raises(ValueError, match="mi.cls of this run is 'misc.rewards.base:ConstantReward'"):
+    with pytest.raises(ValueError, match="intrinsic.cls of this run is 'misc.rewards.base:ConstantReward'"):
         _load(tmp_path, misc_source, cls="misc.rewards.base:ConstantReward")
     with pytest.raises(ValueError, match="chunk_size"):
         _load(tmp_path, misc_source, chunk_size=0)
@@ -457,5 +457,5 @@ def test_frozen_custom_estimator_settings(tmp_path):
     src = _source_run(tmp_path / "c", ConstantReward(0.25), {"cls": cls, "value": 0.25})
     assert _load(tmp_path, src, cls=cls, value=0.25).value == 0.25
     assert _load(tmp_path, src).value == 0.25
-    with pytest.raises(ValueError, match=r"mi.value = 0.5 of this run differs .*\(value = 0.25\)"):
+    with pytest.raises(ValueError, match=r"intrinsic.value = 0.5 of this run differs .*\(value = 0.25\)"):
         _load(tmp_path, src, cls=cls, value=0.5)

@@ -41,9 +41,9 @@ def test_grid_rejects_empty_axes_and_clashing_names():
 
 
 def test_parse_set_reads_yaml_scalars_and_nest_builds_dicts():
-    axes = parse_set(["algo_kwargs.batch_size=256,4096", "zero-goals=true,false", "w_mi=0.5"])
+    axes = parse_set(["algo_kwargs.batch_size=256,4096", "zero-goals=true,false", "w_intrinsic=0.5"])
     assert axes == {"algo_kwargs.batch_size": [256, 4096], "zero_goals": [True, False],
-                    "w_mi": [0.5]}
+                    "w_intrinsic": [0.5]}
     assert _nest({"algo_kwargs.batch_size": 4096, "seed": 1}) == {
         "algo_kwargs": {"batch_size": 4096}, "seed": 1}
     for bad in ["batch_size", "=1", "x="]:

@@ -66,7 +66,7 @@ def test_ppo_misc_run(tmp_path, env_id):
 
 def test_constant_reward_class_from_the_config(tmp_path):
     cfg = tiny_config(tmp_path / "c", env_id="TinyBox-v0", algo="ppo", objective=None,
-                      mi={"cls": "constant", "value": 0.25})
+                      intrinsic={"cls": "constant", "value": 0.25})
     out = train(cfg, progress=False)
     assert {float(x["mi_reward_mean"]) for x in rows(out)} == {0.25}
     assert load_run(out).intrinsic.value == 0.25
@@ -190,7 +190,7 @@ def test_misc_r_trains_with_a_frozen_estimator(tmp_path, misc_source):
     for a, b in zip(_net_params(src), _net_params(got)):
         assert th.equal(a, b)
     resolved = TrainConfig.from_yaml(out / "config.yaml")
-    assert resolved.w_task == 1.0 and resolved.w_mi == 1.0 and resolved.zero_goals is False
+    assert resolved.w_task == 1.0 and resolved.w_intrinsic == 1.0 and resolved.zero_goals is False
     assert all(x["mi_estimate"] != "" for x in rows(out))
 
 
@@ -218,7 +218,7 @@ def test_misc_f_starts_from_the_source_policy(tmp_path, misc_source):
     np.testing.assert_allclose(got.normalizer.obs_rms["observation"].mean,
                                src.normalizer.obs_rms["observation"].mean, atol=0.2)
     assert np.abs(got.normalizer.obs_rms["desired_goal"].mean).max() > 0
-    assert TrainConfig.from_yaml(out / "config.yaml").w_mi == 0.0
+    assert TrainConfig.from_yaml(out / "config.yaml").w_intrinsic == 0.0
 
 
 def test_misc_t_checks_the_estimator_fits(tmp_path, misc_source):
@@ -279,7 +279,7 @@ def test_misc_ppo_learns_to_move_the_object(tmp_path):
     first episodes (near-random policy) got."""
     cfg = tiny_config(tmp_path / "learn", env_id="TinyBox-v0", algo="ppo", n_envs=4,
                       total_steps=40_000, eval_every=4_000, eval_episodes=5,
-                      checkpoint_every=0, mi={"hidden": [32]},
+                      checkpoint_every=0, intrinsic={"hidden": [32]},
                       algo_kwargs={"net_arch": [32, 32], "n_steps": 100, "batch_size": 200,
                                    "n_epochs": 5, "learning_rate": 1e-3, "ent_coef": 0.0})
     out = train(cfg, progress=False)

@@ -345,7 +345,7 @@ def test_trains_resumes_and_loads_on_both_engines(tmp_path, engine):
     from misc.train import train
 
     cfg = tiny_config(tmp_path / "run", engine=engine, reward="vime", objective=None,
-                      mi={"hidden": [8], "batch_size": 32}, total_steps=100, checkpoint_every=60)
+                      intrinsic={"hidden": [8], "batch_size": 32}, total_steps=100, checkpoint_every=60)
     train(cfg, progress=False)
     loaded = load_run(tmp_path / "run")
     assert isinstance(loaded.intrinsic, VIMEReward) and loaded.intrinsic.frozen
@@ -353,7 +353,7 @@ def test_trains_resumes_and_loads_on_both_engines(tmp_path, engine):
     train(cfg.replace(total_steps=160), progress=False)
     assert ck.read_state(ck.latest_checkpoint(tmp_path / "run"))["step"] >= 160
     # the trained model as a frozen bonus beside the task reward (misc-r), loaded back
-    r = tiny_config(tmp_path / "r", engine=engine, reward="misc-r", mi={},
+    r = tiny_config(tmp_path / "r", engine=engine, reward="misc-r", intrinsic={},
                     estimator_from=str(tmp_path / "run"), total_steps=60, checkpoint_every=60)
     train(r, progress=False)
     back = load_run(tmp_path / "r").intrinsic

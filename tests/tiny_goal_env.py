@@ -138,7 +138,7 @@ def tiny_config(run_dir, **kw):
     base = dict(env_id="TinyGoal-v0", algo=algo, reward="misc", engine=engine,
                 objective="grip_pos:object_pos", total_steps=200, n_envs=2, eval_every=100,
                 eval_episodes=2, checkpoint_every=100, run_dir=str(run_dir),
-                mi={"hidden": [16]},
+                intrinsic={"hidden": [16]},
                 algo_kwargs=dict(TINY_PPO if algo == "ppo" else
                                  TINY_LEAN if engine == "lean" else TINY_OFFPOLICY))
     if algo == "sac":

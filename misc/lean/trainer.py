@@ -10,7 +10,7 @@ One **cycle** (the original's, with all of its 16 workers x 2 envs in one proces
 3. ``gradient_steps`` times: one estimator step on ``mi_batch_episodes`` whole episodes
    (reward ``misc`` only: the estimator is trained online), then one actor/critic step on
    ``batch_size`` transitions whose reward is computed now
-   (``w_task * task + w_mi * intrinsic(current estimator)``); reward ``per`` draws them
+   (``w_task * task + w_intrinsic * intrinsic(current estimator)``); reward ``per`` draws them
    by TD-error priority and weights the critic loss (:mod:`misc.lean.per_buffer`);
 4. ONE polyak update of the target networks.
 
@@ -316,7 +316,7 @@ class LeanRun:
         clip = None
         if (self.s.target_clip == "auto" and (spec.task_high is not None or not cfg.w_task)
                 and unit_terms(self.reward_intr)):
-            clip = auto_target_clip(self.s.gamma, cfg.w_task, cfg.w_mi if self.reward_intr else 0.0,
+            clip = auto_target_clip(self.s.gamma, cfg.w_task, cfg.w_intrinsic if self.reward_intr else 0.0,
                                     n_terms, task_high=spec.task_high or 0.0)
         elif self.s.target_clip not in (None, "auto"):
             clip = (float(self.s.target_clip[0]), float(self.s.target_clip[1]))
@@ -430,13 +430,13 @@ class LeanRun:
                 ep, t = self.buffer.sample_indices(s.batch_size, rng)
             tr = self.buffer.transitions(ep, t)
             r = tr["rew"] * self.cfg.w_task if self.cfg.w_task != 1.0 else tr["rew"]
-            if self.reward_intr is not None and self.cfg.w_mi:
+            if self.reward_intr is not None and self.cfg.w_intrinsic:
                 kw = ({"goals": tr["goal"], "last": t == self.buffer.T - 1}
                       if getattr(self.reward_intr, "uses_goals", False) else {})
                 ri = np.asarray(self.reward_intr.reward(tr["obs"], tr["next_obs"], tr["acts"],
                                                         **kw), np.float32)
                 intr_r.append(ri)
-                r = r + self.cfg.w_mi * ri
+                r = r + self.cfg.w_intrinsic * ri
             t1 = time.perf_counter()
             self.timers["reward"] += t1 - t0
             x = ag.inputs_t(torch.as_tensor(tr["obs"], device=dev), torch.as_tensor(tr["goal"], device=dev))

@@ -324,7 +324,7 @@ def default_state(ctx: BuildContext) -> str:
     if not spec or ":" not in spec:
         names = [n for n in ctx.layout.names if n != SKILL]
         raise ValueError(f"DIAYN: no default state for {ctx.env_id or 'this env'} (no objective "
-                         f"with a goal side); set mi.state to slice names of "
+                         f"with a goal side); set intrinsic.state to slice names of "
                          f"{', '.join(names)}")
     return spec.split(":", 1)[1]
 

@@ -11,7 +11,7 @@ fresh and trained online in the same run, on the same batches of whole episodes 
 update step each per estimator step of the run); the mode needs no other run, and
 MISC's reward follows the policy's own state distribution as in ``misc`` pre-training.
 
-Settings (``mi`` in the config): ``misc`` (MISCReward's keyword arguments; default the
+Settings (``intrinsic`` in the config): ``misc`` (MISCReward's keyword arguments; default the
 paper's, :data:`misc.presets.PAPER_MISC`), ``discern`` (:class:`DiscernSettings`'
 fields), and the weights ``w_misc`` and ``w_discern`` of the two terms (default 1 and
 1, the paper's plain sum). The MISC objective is the run's ``objective`` (default per

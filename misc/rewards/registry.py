@@ -1,5 +1,5 @@
 """Intrinsic rewards by name. Configs, checkpoints and estimator files name a reward
-class by its registry name (``mi: {cls: constant, value: 0.5}``), never by an import
+class by its registry name (``intrinsic: {cls: constant, value: 0.5}``), never by an import
 path, so that opening a config or a run directory someone shared cannot import or call
 arbitrary code. Code of your own registers its classes with :func:`register` (in Python,
 before training), e.g.::
@@ -137,7 +137,7 @@ def specs() -> Dict[str, RewardSpec]:
 
 
 def register(name: str, cls: Type[IntrinsicReward], replace: bool = False) -> None:
-    """Make ``cls`` available as ``name`` (``mi.cls`` in configs, checkpoints)."""
+    """Make ``cls`` available as ``name`` (``intrinsic.cls`` in configs, checkpoints)."""
     if not isinstance(name, str) or not name or ":" in name:
         raise ValueError(f"a reward name is a non-empty string without ':', got {name!r}")
     if not (isinstance(cls, type) and issubclass(cls, IntrinsicReward)):

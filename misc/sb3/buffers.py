@@ -6,7 +6,7 @@ goals through ``env.compute_reward`` (which never sees an intrinsic term) and Ve
 stores the original reward, so edits made in a callback are lost. Every buffer here
 therefore stores only the env's task reward and, on each ``sample``, returns::
 
-    reward = w_task * task_reward + w_mi * intrinsic.reward(obs, next_obs, actions)
+    reward = w_task * task_reward + w_intrinsic * intrinsic.reward(obs, next_obs, actions)
 
 with the estimator as it is at that moment. For HER the task reward is the relabelled one
 and the intrinsic term is added after relabelling (it depends on the state only, which
@@ -77,17 +77,17 @@ class _IntrinsicMixin:
     # set by _init_intrinsic
     intrinsic: Optional[IntrinsicReward]
     w_task: float
-    w_mi: float
+    w_intrinsic: float
     obs_key: Optional[str]
     last_intrinsic_stats: Dict[str, float]
 
-    def _init_intrinsic(self, intrinsic, w_task, w_mi, obs_key) -> None:
+    def _init_intrinsic(self, intrinsic, w_task, w_intrinsic, obs_key) -> None:
         if intrinsic is not None and not callable(getattr(intrinsic, "reward", None)):
             raise TypeError(f"intrinsic must implement IntrinsicReward.reward(), got {type(intrinsic).__name__}")
         self.w_task = float(w_task)
-        self.w_mi = float(w_mi)
-        if not (np.isfinite(self.w_task) and np.isfinite(self.w_mi)):
-            raise ValueError(f"w_task and w_mi must be finite, got {w_task}, {w_mi}")
+        self.w_intrinsic = float(w_intrinsic)
+        if not (np.isfinite(self.w_task) and np.isfinite(self.w_intrinsic)):
+            raise ValueError(f"w_task and w_intrinsic must be finite, got {w_task}, {w_intrinsic}")
         if isinstance(self.observation_space, spaces.Dict):
             if obs_key is None:
                 raise ValueError(
@@ -119,9 +119,18 @@ class _IntrinsicMixin:
                 state[key] = None
         return state
 
+    def __setstate__(self, state: Dict[str, Any]) -> None:
+        state = dict(state)
+        if "w_mi" in state:  # pickled by a version that called w_intrinsic w_mi
+            state.setdefault("w_intrinsic", state.pop("w_mi"))
+        if hasattr(super(), "__setstate__"):
+            super().__setstate__(state)
+        else:
+            self.__dict__.update(state)
+
     def set_intrinsic(self, intrinsic: Optional[IntrinsicReward]) -> None:
         """(Re)attach the intrinsic reward, e.g. after unpickling a saved buffer."""
-        self._init_intrinsic(intrinsic, self.w_task, self.w_mi, self.obs_key)
+        self._init_intrinsic(intrinsic, self.w_task, self.w_intrinsic, self.obs_key)
 
     # -- flat state access ----------------------------------------------------------------
     def _flat(self, storage) -> np.ndarray:
@@ -143,7 +152,7 @@ class _IntrinsicMixin:
         """Intrinsic reward (N,) of stored transitions, from raw flat states, or None. A
         reward of a goal (``uses_goals``) also gets the stored raw goals (or ``goals``,
         HER's relabelled ones) and whether each transition ends its episode."""
-        if self.intrinsic is None or self.w_mi == 0.0 or len(batch_inds) == 0:
+        if self.intrinsic is None or self.w_intrinsic == 0.0 or len(batch_inds) == 0:
             return None
         obs = self._flat(self.observations)[batch_inds, env_inds]
         next_obs = self._next_flat(batch_inds, env_inds)
@@ -163,10 +172,10 @@ class _IntrinsicMixin:
         return r
 
     def _combine(self, task: th.Tensor, intr: Optional[np.ndarray]) -> th.Tensor:
-        """w_task * task (already normalised if VecNormalize asks) + w_mi * intrinsic; (N, 1)."""
+        """w_task * task (already normalised if VecNormalize asks) + w_intrinsic * intrinsic; (N, 1)."""
         out = task * self.w_task if self.w_task != 1.0 else task
         if intr is not None:
-            out = out + self.w_mi * th.as_tensor(intr, device=task.device).reshape(-1, 1)
+            out = out + self.w_intrinsic * th.as_tensor(intr, device=task.device).reshape(-1, 1)
         return out
 
     def _publish_stats(self) -> None:
@@ -285,12 +294,12 @@ class IntrinsicReplayBuffer(_IntrinsicMixin, ReplayBuffer):
     """SB3 ``ReplayBuffer`` (Box observations) with the intrinsic reward added on sampling.
 
     Extra kwargs (through ``replay_buffer_kwargs``): ``intrinsic`` (an IntrinsicReward or
-    None), ``w_task`` (default 1), ``w_mi`` (default 1), ``obs_key`` (must be None here).
+    None), ``w_task`` (default 1), ``w_intrinsic`` (default 1), ``obs_key`` (must be None here).
     """
 
     def __init__(self, buffer_size, observation_space, action_space, device="auto", n_envs=1,
                  optimize_memory_usage=False, handle_timeout_termination=True, *,
-                 intrinsic: Optional[IntrinsicReward] = None, w_task: float = 1.0, w_mi: float = 1.0,
+                 intrinsic: Optional[IntrinsicReward] = None, w_task: float = 1.0, w_intrinsic: float = 1.0,
                  obs_key: Optional[str] = None):
         if optimize_memory_usage:
             # SB3 keeps next_obs in observations[i + 1], which the next episode's reset obs
@@ -302,7 +311,7 @@ class IntrinsicReplayBuffer(_IntrinsicMixin, ReplayBuffer):
                          handle_timeout_termination=handle_timeout_termination)
         if len(self.obs_shape) != 1:
             raise ValueError(f"IntrinsicReplayBuffer needs flat observations, got shape {self.obs_shape}")
-        self._init_intrinsic(intrinsic, w_task, w_mi, obs_key)
+        self._init_intrinsic(intrinsic, w_task, w_intrinsic, obs_key)
         self._init_episodes()
 
     def add(self, obs, next_obs, action, reward, done, infos) -> None:
@@ -340,12 +349,12 @@ class IntrinsicDictReplayBuffer(_IntrinsicMixin, DictReplayBuffer):
 
     def __init__(self, buffer_size, observation_space, action_space, device="auto", n_envs=1,
                  optimize_memory_usage=False, handle_timeout_termination=True, *,
-                 intrinsic: Optional[IntrinsicReward] = None, w_task: float = 1.0, w_mi: float = 1.0,
+                 intrinsic: Optional[IntrinsicReward] = None, w_task: float = 1.0, w_intrinsic: float = 1.0,
                  obs_key: Optional[str] = "observation"):
         super().__init__(buffer_size, observation_space, action_space, device=device, n_envs=n_envs,
                          optimize_memory_usage=optimize_memory_usage,
                          handle_timeout_termination=handle_timeout_termination)
-        self._init_intrinsic(intrinsic, w_task, w_mi, obs_key)
+        self._init_intrinsic(intrinsic, w_task, w_intrinsic, obs_key)
         self._init_episodes()
 
     def add(self, obs, next_obs, action, reward, done, infos) -> None:
@@ -386,14 +395,14 @@ class IntrinsicHerReplayBuffer(_IntrinsicMixin, HerReplayBuffer):
     def __init__(self, buffer_size, observation_space, action_space, env, device="auto", n_envs=1,
                  optimize_memory_usage=False, handle_timeout_termination=True, n_sampled_goal=4,
                  goal_selection_strategy="future", copy_info_dict=False, *,
-                 intrinsic: Optional[IntrinsicReward] = None, w_task: float = 1.0, w_mi: float = 1.0,
+                 intrinsic: Optional[IntrinsicReward] = None, w_task: float = 1.0, w_intrinsic: float = 1.0,
                  obs_key: Optional[str] = "observation"):
         super().__init__(buffer_size, observation_space, action_space, env, device=device, n_envs=n_envs,
                          optimize_memory_usage=optimize_memory_usage,
                          handle_timeout_termination=handle_timeout_termination,
                          n_sampled_goal=n_sampled_goal, goal_selection_strategy=goal_selection_strategy,
                          copy_info_dict=copy_info_dict)
-        self._init_intrinsic(intrinsic, w_task, w_mi, obs_key)
+        self._init_intrinsic(intrinsic, w_task, w_intrinsic, obs_key)
 
     def add(self, obs, next_obs, action, reward, done, infos) -> None:
         super().add(obs, next_obs, action, reward, done, infos)
@@ -498,12 +507,12 @@ class EpisodePriorityReplayBuffer(_EpisodePriorityMixin, IntrinsicDictReplayBuff
     def __init__(self, buffer_size, observation_space, action_space, device="auto", n_envs=1,
                  optimize_memory_usage=False, handle_timeout_termination=True, *,
                  priority_reward=None, rank_mode: str = "dense_minus_one",
-                 intrinsic: Optional[IntrinsicReward] = None, w_task: float = 1.0, w_mi: float = 1.0,
+                 intrinsic: Optional[IntrinsicReward] = None, w_task: float = 1.0, w_intrinsic: float = 1.0,
                  obs_key: Optional[str] = "observation"):
         super().__init__(buffer_size, observation_space, action_space, device=device, n_envs=n_envs,
                          optimize_memory_usage=optimize_memory_usage,
                          handle_timeout_termination=handle_timeout_termination,
-                         intrinsic=intrinsic, w_task=w_task, w_mi=w_mi, obs_key=obs_key)
+                         intrinsic=intrinsic, w_task=w_task, w_intrinsic=w_intrinsic, obs_key=obs_key)
         self._init_priority(priority_reward, rank_mode)
 
     def sample(self, batch_size: int, env: Optional[VecNormalize] = None) -> DictReplayBufferSamples:
@@ -519,12 +528,12 @@ class EpisodePriorityFlatReplayBuffer(_EpisodePriorityMixin, IntrinsicReplayBuff
     def __init__(self, buffer_size, observation_space, action_space, device="auto", n_envs=1,
                  optimize_memory_usage=False, handle_timeout_termination=True, *,
                  priority_reward=None, rank_mode: str = "dense_minus_one",
-                 intrinsic: Optional[IntrinsicReward] = None, w_task: float = 1.0, w_mi: float = 1.0,
+                 intrinsic: Optional[IntrinsicReward] = None, w_task: float = 1.0, w_intrinsic: float = 1.0,
                  obs_key: Optional[str] = None):
         super().__init__(buffer_size, observation_space, action_space, device=device, n_envs=n_envs,
                          optimize_memory_usage=optimize_memory_usage,
                          handle_timeout_termination=handle_timeout_termination,
-                         intrinsic=intrinsic, w_task=w_task, w_mi=w_mi, obs_key=obs_key)
+                         intrinsic=intrinsic, w_task=w_task, w_intrinsic=w_intrinsic, obs_key=obs_key)
         self._init_priority(priority_reward, rank_mode)
 
     def sample(self, batch_size: int, env: Optional[VecNormalize] = None) -> ReplayBufferSamples:

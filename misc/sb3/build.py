@@ -19,13 +19,13 @@ def _device(cfg) -> str:
 
 def model_intrinsics(cfg, intrinsic):
     """``(reward_intrinsic, priority_estimator)`` handed to the model for ``cfg.reward``:
-    misc-p uses the estimator for episode priorities only; with ``w_mi == 0`` (misc-f)
+    misc-p uses the estimator for episode priorities only; with ``w_intrinsic == 0`` (misc-f)
     the estimator is not part of the reward (the trainer still logs its MI)."""
     from misc.modes import get_mode
 
     if get_mode(cfg.reward).priority_only:
         return None, intrinsic
-    if cfg.w_mi == 0.0:
+    if cfg.w_intrinsic == 0.0:
         return None, None
     return intrinsic, None
 
@@ -35,7 +35,7 @@ def build_model(cfg, venv, intrinsic: Optional[IntrinsicReward],
     """The model of ``cfg`` (resolved) on ``venv`` (the training VecEnv, VecNormalize on
     top if any). ``intrinsic`` is the MI reward of the run (trained for ``misc``, frozen
     for ``misc-r/-p/-t``): for ``misc-p`` it becomes the episode-priority estimator and the
-    reward is the task reward only; for the rest it is added with weight ``cfg.w_mi``.
+    reward is the task reward only; for the rest it is added with weight ``cfg.w_intrinsic``.
     Reward ``per`` gets a prioritised replay buffer with the settings ``cfg.per``.
 
     Off-policy algos go through ``misc.sb3.offpolicy.make_offpolicy_model``, PPO through
@@ -50,7 +50,7 @@ def build_model(cfg, venv, intrinsic: Optional[IntrinsicReward],
         from misc.sb3.onpolicy import make_ppo_model
 
         return make_ppo_model(venv, intrinsic=reward_intrinsic, w_task=cfg.w_task,
-                              w_mi=cfg.w_mi, seed=cfg.seed, tensorboard_log=tensorboard_log,
+                              w_intrinsic=cfg.w_intrinsic, seed=cfg.seed, tensorboard_log=tensorboard_log,
                               **kw)
     from misc.modes import get_mode
     from misc.sb3.offpolicy import make_offpolicy_model
@@ -59,7 +59,7 @@ def build_model(cfg, venv, intrinsic: Optional[IntrinsicReward],
     if get_mode(cfg.reward).prioritised:  # PER: beta annealed over the run's budget
         per = {**cfg.per, "total_steps": int(cfg.total_steps)}
     return make_offpolicy_model(cfg.algo, venv, intrinsic=reward_intrinsic, w_task=cfg.w_task,
-                                w_mi=cfg.w_mi, her=cfg.her, priority_reward=priority,
+                                w_intrinsic=cfg.w_intrinsic, her=cfg.her, priority_reward=priority,
                                 seed=cfg.seed, tensorboard_log=tensorboard_log, per=per, **kw)
 
 

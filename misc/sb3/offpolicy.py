@@ -28,7 +28,7 @@ Bellman target clip: ``target_clip=(lo, hi)`` clamps the critic target ``y`` (TD
 :meth:`MISCTD3.compute_critic_target`; SAC: :meth:`MISCSAC.compute_critic_target`, entropy
 term included) to ``[lo, hi]`` as the original does (``[-1 / (1 - gamma), 0]`` for the
 task reward). :func:`make_offpolicy_model` also takes ``target_clip="auto"``: the bounds of
-:func:`misc.returns.target_clip` for its ``gamma``, ``w_task``, ``w_mi`` and the number of
+:func:`misc.returns.target_clip` for its ``gamma``, ``w_task``, ``w_intrinsic`` and the number of
 goal states of ``intrinsic`` (the paper presets use "auto"; it assumes task rewards in
 [-1, 0], as Fetch's, and intrinsic terms in [0, 1]).
 
@@ -119,7 +119,7 @@ class _MISCMixin:
         self.mi_batch_episodes = int(mi_batch_episodes)
         self._mi_update_debt = 0.0
         # saved with the model: a model built with an intrinsic reward must get one back
-        self._needs_intrinsic = self.intrinsic is not None and float(rb_kwargs.get("w_mi", 1.0)) != 0.0
+        self._needs_intrinsic = self.intrinsic is not None and float(rb_kwargs.get("w_intrinsic", 1.0)) != 0.0
         return rb_kwargs
 
     # objects handed to the buffer at construction but kept out of SB3's pickled state
@@ -544,7 +544,7 @@ def _check_target_clip(target_clip) -> Optional[Tuple[float, float]]:
     return lo, hi
 
 
-def auto_target_clip(gamma: float, w_task: float, w_mi: float,
+def auto_target_clip(gamma: float, w_task: float, w_intrinsic: float,
                      intrinsic: Optional[IntrinsicReward]) -> Tuple[float, float]:
     """``target_clip="auto"``: :func:`misc.returns.target_clip` with one intrinsic term per
     goal state of ``intrinsic`` (``n_goals``, else 1; none without an intrinsic reward).
@@ -553,12 +553,12 @@ def auto_target_clip(gamma: float, w_task: float, w_mi: float,
     from misc.returns import target_clip
 
     n_terms = int(getattr(intrinsic, "n_goals", 1)) if intrinsic is not None else 0
-    if intrinsic is not None and w_mi and hasattr(intrinsic, "clip"):
+    if intrinsic is not None and w_intrinsic and hasattr(intrinsic, "clip"):
         clip = intrinsic.clip
         if clip is None or float(clip[0]) < 0.0 or float(clip[1]) > 1.0:
             raise ValueError(f"target_clip='auto' assumes intrinsic terms in [0, 1], but the "
                              f"estimator clips to {clip!r}; give target_clip=(lo, hi)")
-    return target_clip(gamma, w_task, w_mi, n_terms)
+    return target_clip(gamma, w_task, w_intrinsic, n_terms)
 
 
 def _default_gamma(cls) -> float:
@@ -601,7 +601,7 @@ def _max_episode_steps(env) -> Optional[int]:
 
 
 def make_offpolicy_model(algo: str, env, *, intrinsic: Optional[IntrinsicReward] = None, w_task: float = 1.0,
-                         w_mi: float = 1.0, her: bool = False, priority_reward=None, seed: int = 0,
+                         w_intrinsic: float = 1.0, her: bool = False, priority_reward=None, seed: int = 0,
                          tensorboard_log: Optional[str] = None, per: Optional[Dict[str, Any]] = None,
                          **algo_kwargs):
     """Build a MISC off-policy model with the right replay buffer.
@@ -611,7 +611,7 @@ def make_offpolicy_model(algo: str, env, *, intrinsic: Optional[IntrinsicReward]
         normalise sampled observations; the buffers keep raw ones). Dict observations use
         ``MultiInputPolicy``, Box observations ``MlpPolicy``.
     :param intrinsic: reward added at sampling time (None: task reward only).
-    :param w_task, w_mi: reward = w_task * task + w_mi * intrinsic.
+    :param w_task, w_intrinsic: reward = w_task * task + w_intrinsic * intrinsic.
     :param her: HER relabelling (``IntrinsicHerReplayBuffer``, goal-conditioned Dict envs).
     :param priority_reward: a frozen estimator with ``episode_priority``: MISC-p replay
         (``EpisodePriorityReplayBuffer``); incompatible with ``her``.
@@ -647,7 +647,7 @@ def make_offpolicy_model(algo: str, env, *, intrinsic: Optional[IntrinsicReward]
     if not is_dict:
         obs_key = None
     rb_kwargs: Dict[str, Any] = dict(kw.pop("replay_buffer_kwargs", None) or {})
-    rb_kwargs.update(w_task=w_task, w_mi=w_mi, obs_key=obs_key)
+    rb_kwargs.update(w_task=w_task, w_intrinsic=w_intrinsic, obs_key=obs_key)
     her_kwargs = kw.pop("her_kwargs", None) or {}
     rank_mode = kw.pop("rank_mode", None)
     if per is not None:
@@ -708,8 +708,8 @@ def make_offpolicy_model(algo: str, env, *, intrinsic: Optional[IntrinsicReward]
         # -distance: 0); elsewhere (e.g. PlayGround's 0/1) only intrinsic-only runs clip
         from misc.returns import unit_terms
 
-        if (_is_fetch(env) or not w_task) and unit_terms(intrinsic if w_mi else None):
-            clip = auto_target_clip(gamma, w_task, w_mi, intrinsic)
+        if (_is_fetch(env) or not w_task) and unit_terms(intrinsic if w_intrinsic else None):
+            clip = auto_target_clip(gamma, w_task, w_intrinsic, intrinsic)
         else:
             clip = None
 

@@ -8,7 +8,7 @@ rollout buffer itself: :class:`IntrinsicRolloutBuffer` overrides
 
 1. re-weights the task reward: ``r = w_task * r_task + (SB3's timeout bootstrap)``,
 2. trains the estimator on the episodes that completed during this rollout (unless frozen),
-3. adds ``w_mi * intrinsic.reward(obs_t, obs_{t+1}, a_t)`` on raw flat state vectors.
+3. adds ``w_intrinsic * intrinsic.reward(obs_t, obs_{t+1}, a_t)`` on raw flat state vectors.
 
 The raw data the buffer does not see (un-normalised states, the next state, the clipped
 env action, the task reward before SB3 adds ``gamma * V(terminal)`` on timeouts) is
@@ -92,11 +92,11 @@ class _IntrinsicRolloutMixin:
     """Shared part of the two rollout buffers (Box and Dict observations)."""
 
     def _init_intrinsic(self, intrinsic: Optional[IntrinsicReward], w_task: float,
-                        w_mi: float, obs_key: Optional[str], state_dim: int, action_dim: int,
+                        w_intrinsic: float, obs_key: Optional[str], state_dim: int, action_dim: int,
                         mi_epochs: int = 1, mi_batch_episodes: int = 64) -> None:
         self.intrinsic = intrinsic
         self.w_task = float(w_task)
-        self.w_mi = float(w_mi)
+        self.w_intrinsic = float(w_intrinsic)
         self.obs_key = obs_key
         self.state_dim = int(state_dim)
         self.action_dim = int(action_dim)
@@ -193,14 +193,14 @@ class _IntrinsicRolloutMixin:
             eps = groups[T]
             self.recent_episodes = (np.stack([e[0] for e in eps]), np.stack([e[1] for e in eps]))
         self.last_mi_stats = self._train_estimator(groups)
-        if self.intrinsic is not None and self.w_mi != 0.0:
+        if self.intrinsic is not None and self.w_intrinsic != 0.0:
             D, A = self.state_dim, self.action_dim
             r = self.intrinsic.reward(self.raw_obs.reshape(-1, D),
                                       self.raw_next_obs.reshape(-1, D),
                                       self.env_actions.reshape(-1, A))
             r = np.asarray(r, dtype=np.float32).reshape(self.buffer_size, self.n_envs)
             self.intrinsic_rewards[:] = r
-            self.rewards += self.w_mi * r
+            self.rewards += self.w_intrinsic * r
             self.last_intrinsic_stats = {"mean": float(r.mean()), "std": float(r.std()),
                                          "max": float(r.max())}
 
@@ -218,19 +218,19 @@ def _state_dim(observation_space, obs_key):
 
 
 class IntrinsicRolloutBuffer(_IntrinsicRolloutMixin, RolloutBuffer):
-    """RolloutBuffer whose rewards get ``w_task * task + w_mi * intrinsic`` before GAE.
+    """RolloutBuffer whose rewards get ``w_task * task + w_intrinsic * intrinsic`` before GAE.
 
     Extra kwargs (through PPO's ``rollout_buffer_kwargs``): ``intrinsic``, ``w_task``,
-    ``w_mi``, ``obs_key`` (None for Box observations), ``mi_epochs``,
+    ``w_intrinsic``, ``obs_key`` (None for Box observations), ``mi_epochs``,
     ``mi_batch_episodes``.
     """
 
     def __init__(self, buffer_size, observation_space, action_space, device="auto",
                  gae_lambda=1.0, gamma=0.99, n_envs=1, *, intrinsic=None, w_task=1.0,
-                 w_mi=1.0, obs_key=None, mi_epochs=1, mi_batch_episodes=64):
+                 w_intrinsic=1.0, obs_key=None, mi_epochs=1, mi_batch_episodes=64):
         super().__init__(buffer_size, observation_space, action_space, device=device,
                          gae_lambda=gae_lambda, gamma=gamma, n_envs=n_envs)
-        self._init_intrinsic(intrinsic, w_task, w_mi, obs_key,
+        self._init_intrinsic(intrinsic, w_task, w_intrinsic, obs_key,
                              _state_dim(observation_space, obs_key),
                              int(np.prod(action_space.shape or (1,))), mi_epochs,
                              mi_batch_episodes)
@@ -242,10 +242,10 @@ class IntrinsicDictRolloutBuffer(_IntrinsicRolloutMixin, DictRolloutBuffer):
 
     def __init__(self, buffer_size, observation_space, action_space, device="auto",
                  gae_lambda=1.0, gamma=0.99, n_envs=1, *, intrinsic=None, w_task=1.0,
-                 w_mi=1.0, obs_key="observation", mi_epochs=1, mi_batch_episodes=64):
+                 w_intrinsic=1.0, obs_key="observation", mi_epochs=1, mi_batch_episodes=64):
         super().__init__(buffer_size, observation_space, action_space, device=device,
                          gae_lambda=gae_lambda, gamma=gamma, n_envs=n_envs)
-        self._init_intrinsic(intrinsic, w_task, w_mi, obs_key,
+        self._init_intrinsic(intrinsic, w_task, w_intrinsic, obs_key,
                              _state_dim(observation_space, obs_key),
                              int(np.prod(action_space.shape or (1,))), mi_epochs,
                              mi_batch_episodes)
@@ -324,10 +324,10 @@ class _CaptureCallback(BaseCallback):
 
 
 class MISCPPO(PPO):
-    """PPO whose rewards are ``w_task * task + w_mi * intrinsic`` (added before GAE).
+    """PPO whose rewards are ``w_task * task + w_intrinsic * intrinsic`` (added before GAE).
 
     :param intrinsic: an IntrinsicReward (or None: plain PPO with ``w_task`` scaling)
-    :param w_task, w_mi: weights of the task and intrinsic rewards
+    :param w_task, w_intrinsic: weights of the task and intrinsic rewards
     :param obs_key: key of the flat state in Dict observations (None: Box observations;
         default: ``env.unwrapped.obs_key`` when it can be read, else "observation" for
         Dict spaces)
@@ -337,11 +337,11 @@ class MISCPPO(PPO):
     """
 
     def __init__(self, policy, env, *, intrinsic: Optional[IntrinsicReward] = None,
-                 w_task: float = 1.0, w_mi: float = 1.0, obs_key: Optional[str] = "auto",
+                 w_task: float = 1.0, w_intrinsic: float = 1.0, obs_key: Optional[str] = "auto",
                  mi_epochs: int = 1, mi_batch_episodes: int = 64, **kwargs):
         self.intrinsic = intrinsic
         self.w_task = float(w_task)
-        self.w_mi = float(w_mi)
+        self.w_intrinsic = float(w_intrinsic)
         self.obs_key = obs_key
         self.mi_epochs = int(mi_epochs)
         self.mi_batch_episodes = int(mi_batch_episodes)
@@ -358,7 +358,7 @@ class MISCPPO(PPO):
         self.rollout_buffer_class = IntrinsicDictRolloutBuffer if dict_obs else \
             IntrinsicRolloutBuffer
         self.rollout_buffer_kwargs = {"intrinsic": self.intrinsic, "w_task": self.w_task,
-                                      "w_mi": self.w_mi, "obs_key": self.obs_key,
+                                      "w_intrinsic": self.w_intrinsic, "obs_key": self.obs_key,
                                       "mi_epochs": self.mi_epochs,
                                       "mi_batch_episodes": self.mi_batch_episodes}
         super()._setup_model()
@@ -400,7 +400,7 @@ def _guess_obs_key(env, observation_space) -> Optional[str]:
 
 
 def make_ppo_model(env, *, intrinsic: Optional[IntrinsicReward] = None, w_task: float = 1.0,
-                   w_mi: float = 1.0, seed: int = 0, tensorboard_log: Optional[str] = None,
+                   w_intrinsic: float = 1.0, seed: int = 0, tensorboard_log: Optional[str] = None,
                    **algo_kwargs) -> MISCPPO:
     """A :class:`MISCPPO` on ``env`` (a VecEnv). ``algo_kwargs`` override SB3's defaults
     (pass ``**PAPER_PPO`` for the paper's set-up); ``policy`` defaults to MlpPolicy /
@@ -418,7 +418,7 @@ def make_ppo_model(env, *, intrinsic: Optional[IntrinsicReward] = None, w_task: 
     rollout = n_steps * env.num_envs
     if int(kw.get("batch_size", 64)) > rollout:
         kw["batch_size"] = rollout
-    return MISCPPO(policy, env, intrinsic=intrinsic, w_task=w_task, w_mi=w_mi, seed=seed,
+    return MISCPPO(policy, env, intrinsic=intrinsic, w_task=w_task, w_intrinsic=w_intrinsic, seed=seed,
                    tensorboard_log=tensorboard_log, **kw)
 
 

@@ -120,11 +120,11 @@ class PERReplayBuffer(_PERMixin, IntrinsicReplayBuffer):
                  optimize_memory_usage=False, handle_timeout_termination=True, *,
                  alpha: float = DEFAULT_ALPHA, beta0: float = DEFAULT_BETA0, eps: float = DEFAULT_EPS,
                  total_steps: Optional[int] = None, intrinsic: Optional[IntrinsicReward] = None,
-                 w_task: float = 1.0, w_mi: float = 1.0, obs_key: Optional[str] = None):
+                 w_task: float = 1.0, w_intrinsic: float = 1.0, obs_key: Optional[str] = None):
         super().__init__(buffer_size, observation_space, action_space, device=device, n_envs=n_envs,
                          optimize_memory_usage=optimize_memory_usage,
                          handle_timeout_termination=handle_timeout_termination,
-                         intrinsic=intrinsic, w_task=w_task, w_mi=w_mi, obs_key=obs_key)
+                         intrinsic=intrinsic, w_task=w_task, w_intrinsic=w_intrinsic, obs_key=obs_key)
         self._init_per(alpha, beta0, eps, total_steps)
 
     def _samples(self, batch_inds, env_inds, env):
@@ -139,11 +139,11 @@ class PERDictReplayBuffer(_PERMixin, IntrinsicDictReplayBuffer):
                  optimize_memory_usage=False, handle_timeout_termination=True, *,
                  alpha: float = DEFAULT_ALPHA, beta0: float = DEFAULT_BETA0, eps: float = DEFAULT_EPS,
                  total_steps: Optional[int] = None, intrinsic: Optional[IntrinsicReward] = None,
-                 w_task: float = 1.0, w_mi: float = 1.0, obs_key: Optional[str] = "observation"):
+                 w_task: float = 1.0, w_intrinsic: float = 1.0, obs_key: Optional[str] = "observation"):
         super().__init__(buffer_size, observation_space, action_space, device=device, n_envs=n_envs,
                          optimize_memory_usage=optimize_memory_usage,
                          handle_timeout_termination=handle_timeout_termination,
-                         intrinsic=intrinsic, w_task=w_task, w_mi=w_mi, obs_key=obs_key)
+                         intrinsic=intrinsic, w_task=w_task, w_intrinsic=w_intrinsic, obs_key=obs_key)
         self._init_per(alpha, beta0, eps, total_steps)
 
     def _samples(self, batch_inds, env_inds, env):
