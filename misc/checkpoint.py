@@ -326,8 +326,11 @@ def load_intrinsic(path: Path, cls_name: Optional[str], layout, action_dim: Opti
         try:
             est.__init__()
         except TypeError:
-            raise ValueError(f"estimator {path}: class {raw['class']} needs constructor "
-                             "arguments; pass a template") from None
+            raise ValueError(f"estimator {path}: class {raw['class']} is rebuilt from the "
+                             "settings in the config.yaml of the run that trained it; for a "
+                             "run with a frozen estimator (misc-r, misc-p, misc-t, misc-f) "
+                             "that is its source run (estimator_from / policy_from), which "
+                             "must be there; else pass a template") from None
         est.load_state_dict(state)
         return est
     if layout is None:

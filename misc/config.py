@@ -595,6 +595,11 @@ class TrainConfig:
             from misc.modes import get_mode
 
             method = get_mode(cfg.reward).method
+            source_method = None
+            if method is None and cfg.needs_intrinsic():
+                from misc.intrinsic import estimator_method
+
+                source_method = estimator_method(cfg)  # a frozen estimator: its source's
             if cfg.needs_intrinsic() and method not in (None, "misc"):
                 from misc.rewards.registry import BuildContext, spec
 
@@ -615,7 +620,8 @@ class TrainConfig:
                 # every setting of the method is recorded (config.yaml); unknown ones are
                 # an error naming the valid ones
                 cfg.intrinsic = _to_plain(dataclasses.asdict(method_spec.make_settings(cfg.intrinsic)))
-            elif cfg.needs_intrinsic() and cls_name in (None, "misc"):
+            elif cfg.needs_intrinsic() and cls_name in (None, "misc") and \
+                    source_method in (None, "misc"):
                 if layout is None:
                     raise ValueError(_no_layout_message(cfg))
                 if cfg.objective is None:

@@ -77,7 +77,8 @@ def load_run_estimator(run_dir, cfg: TrainConfig, layout, action_dim) -> Intrins
     def cls_of(mi):
         return canonical_name(mi["cls"]) if mi.get("cls") is not None else "misc"
 
-    if "cls" in wanted and cls_of(wanted) != cls_of(src_mi):
+    src_method = estimator_method(src_cfg) or cls_of(src_mi)
+    if "cls" in wanted and cls_of(wanted) != src_method:
         raise ValueError(f"intrinsic.cls of this run is {wanted.get('cls')!r} but the estimator of "
                          f"{run_dir} is {src_mi.get('cls', state.get('intrinsic_class'))!r}; "
                          "a frozen estimator keeps its class: remove cls from intrinsic or match it")
@@ -157,19 +158,71 @@ def make_intrinsic(cfg: TrainConfig, layout, action_dim) -> Optional[IntrinsicRe
     return None
 
 
-def template_for(cfg, layout, action_dim):
+#: how many runs deep template_for follows estimator_from / policy_from (misc-r of misc-r ...)
+_MAX_SOURCE_DEPTH = 8
+
+
+def source_config(cfg: TrainConfig) -> Optional[TrainConfig]:
+    """The config of the run whose estimator ``cfg``'s reward mode loads frozen
+    (``estimator_from`` / ``policy_from``), or None: a mode that loads none, or a source
+    directory without a config.yaml (moved, or not shared with the run)."""
+    from pathlib import Path
+
+    from misc.modes import FROM_RUN, get_mode
+
+    mode = get_mode(cfg.reward)
+    source = getattr(cfg, mode.source, None) if mode.intrinsic == FROM_RUN else None
+    if not source or not (Path(source) / ck.CONFIG_FILE).is_file():
+        return None
+    return ck.load_config(source)
+
+
+def estimator_method(cfg: TrainConfig, _depth: int = 0) -> Optional[str]:
+    """The registry name of the intrinsic reward a run trains or loads (``misc``, ``icm``,
+    ``constant`` ...): its mode's method, else (a frozen estimator) the method of its
+    source run, followed through chains of runs; ``intrinsic.cls`` when given. None when
+    the run has none, or its source run is not there to ask."""
+    from misc.modes import FRESH, FROM_RUN, get_mode
+    from misc.rewards.registry import canonical_name
+
+    mode = get_mode(cfg.reward)
+    if mode.intrinsic == FRESH:
+        if mode.method == "misc" and (cfg.intrinsic or {}).get("cls") is not None:
+            return canonical_name(cfg.intrinsic["cls"])
+        return mode.method
+    if mode.intrinsic != FROM_RUN:
+        return None
+    src = source_config(cfg)
+    if src is not None and _depth < _MAX_SOURCE_DEPTH:
+        found = estimator_method(src, _depth + 1)
+        if found is not None:
+            return found
+    cls = (cfg.intrinsic or {}).get("cls")
+    return canonical_name(cls) if cls is not None else None
+
+
+def template_for(cfg, layout, action_dim, _depth: int = 0):
     """A fresh intrinsic reward built from the config when the saved one is not in
     MISCReward's file format (a registered method, or ``intrinsic["cls"]``), else None
-    (MISCReward.load rebuilds it)."""
-    from misc.modes import FRESH, get_mode
+    (MISCReward.load rebuilds it). A run with a frozen estimator (misc-r, misc-p, misc-t,
+    misc-f) saves the estimator of its source run: the template is then built from the
+    source run's config (followed through chains of such runs), so that the estimator of
+    any registered method (ICM, empowerment, ...) loads in ``misc eval`` and on resume.
+    When the source run is not there, the run's own ``intrinsic.cls`` (if any) decides."""
+    from misc.modes import FRESH, FROM_RUN, get_mode
     from misc.rewards.registry import canonical_name
 
     mode = get_mode(cfg.reward)
     if mode.intrinsic == FRESH and mode.method != "misc":  # a registered method
         return make_intrinsic(cfg, layout, action_dim)
+    if mode.intrinsic == FROM_RUN and _depth < _MAX_SOURCE_DEPTH:
+        src = source_config(cfg)
+        if src is not None:
+            return template_for(src, layout, action_dim, _depth + 1)
     if (cfg.intrinsic or {}).get("cls") is None or canonical_name(cfg.intrinsic["cls"]) == "misc":
         return None
     return make_intrinsic_from_config(cfg, layout, action_dim)
 
 
-__all__ = ["make_intrinsic", "make_intrinsic_from_config", "load_run_estimator", "template_for"]
+__all__ = ["make_intrinsic", "make_intrinsic_from_config", "load_run_estimator", "template_for",
+           "source_config", "estimator_method"]
