@@ -90,6 +90,18 @@ class RunCallback(BaseCallback):
 
 
 # ----------------------------------------------------------------------------- run
+def _goal_key(venv, intrinsic) -> Optional[str]:
+    """``desired_goal`` when the intrinsic reward scores states against the goal
+    (``uses_goals``: DISCERN) and the observations carry one, else None."""
+    from gymnasium import spaces
+
+    space = getattr(venv, "observation_space", None)
+    if (getattr(intrinsic, "uses_goals", False) and isinstance(space, spaces.Dict)
+            and "desired_goal" in space.spaces):
+        return "desired_goal"
+    return None
+
+
 class _Run:
     """The state of one training run shared by train() and its callback."""
 
@@ -97,7 +109,7 @@ class _Run:
         self.cfg, self.run_dir, self.model, self.venv = cfg, Path(run_dir), model, venv
         self.intrinsic = intrinsic
         state = state or {}
-        self.recorder = EpisodeRecorder(cfg.n_envs, obs_key)
+        self.recorder = EpisodeRecorder(cfg.n_envs, obs_key, goal_key=_goal_key(venv, intrinsic))
         self.recorder.count = int(state.get("episodes", 0))
         self.last_eval = int(state.get("last_eval_step", 0))
         self.last_ckpt = int(state.get("step", 0))
@@ -120,12 +132,19 @@ class _Run:
             obs = vn.normalize_obs(obs)
         return self.model.predict(obs, deterministic=True)[0]
 
+    def _intrinsic_stats(self) -> Dict[str, float]:
+        found = self.recorder.batch_with_goals()
+        if found is None:
+            return mi_stats(self.intrinsic, None)
+        traj, acts, goals = found
+        return mi_stats(self.intrinsic, (traj, acts), goals=goals)
+
     def evaluate(self, step: int) -> Dict[str, Any]:
         res = evaluate(self.policy, self.eval_env, self.cfg.eval_episodes,
                        seed=EVAL_SEED_BASE + 1000 * self.cfg.seed)
         row = {"step": int(step), "episodes": self.recorder.count,
                "success_rate": res["success_rate"], "mean_task_reward": res["mean_task_reward"],
-               **mi_stats(self.intrinsic, self.recorder.batch()),
+               **self._intrinsic_stats(),
                "wall_time": round(self.wall_time(), 3)}
         self.eval_csv.append(row)
         logger = self.model.logger
