@@ -37,7 +37,7 @@ from typing import Any, Dict, Optional, Union
 
 ALGOS = ("ddpg", "td3", "sac", "ppo")
 from misc.presets import OFFPOLICY_ALGOS  # noqa: E402
-REWARDS = ("task", "misc", "misc-r", "misc-p", "misc-f", "misc-t", "per")  # the table's (misc.modes)
+REWARDS = ("task", "misc", "misc-r", "misc-p", "misc-f", "misc-t", "diayn-f", "per")  # the table's (misc.modes)
 #: rewards that need a frozen estimator from ``estimator_from``
 FROZEN_ESTIMATOR_REWARDS = ("misc-r", "misc-p", "misc-t")
 
@@ -544,6 +544,11 @@ class TrainConfig:
             LeanDDPGSettings.from_kwargs(cfg.algo_kwargs)
         cfg.algo_kwargs = _to_plain(cfg.algo_kwargs)
         cfg.intrinsic = _to_plain(cfg.intrinsic)
+        if mode.fixed_skill:
+            # DIAYN-init: which skill is fixed, every setting recorded (misc.skills)
+            from misc.skills import diayn_init_settings
+
+            cfg.intrinsic = diayn_init_settings(cfg.intrinsic)
         if mode.prioritised:
             # every PER setting is recorded in config.yaml (the paper's by default)
             from misc.per import PERSettings

@@ -6,8 +6,8 @@ A mode says where the intrinsic reward comes from (``intrinsic``: none, built fr
 trained online, or loaded from another run and frozen), the default weights of the task
 and intrinsic terms, whether the policy sees zero goals by default, whether the estimator
 only sets replay priorities (misc-p) and whether the actor/critic are copied from another
-run (misc-f), and whether transitions are replayed by TD-error priority (per,
-:mod:`misc.per`). Every intrinsic reward method registered with a
+run (misc-f; diayn-f: a DIAYN run's, with its skill input fixed, misc.skills), and whether
+transitions are replayed by TD-error priority (per, :mod:`misc.per`). Every intrinsic reward method registered with a
 :class:`~misc.rewards.registry.RewardSpec` (icm, empowerment, ...) gets a mode of its own
 name: the method trained online, its reward only (the task reward is still evaluated).
 """
@@ -31,6 +31,7 @@ class RewardMode:
     priority_only: bool = False        # the estimator sets episode priorities, not rewards
     copy_policy: bool = False          # actor, critic and normaliser from ``source``
     prioritised: bool = False          # transitions replayed by TD-error priority (misc.per)
+    fixed_skill: bool = False          # the copied policy's skill input fixed (DIAYN-init)
     offpolicy_only: bool = False
     summary: str = ""
 
@@ -62,6 +63,10 @@ MODES: Dict[str, RewardMode] = {m.name: m for m in (
                summary="misc-r with the estimator of a MISC run on another task"),
     RewardMode("misc-f", intrinsic=FROM_RUN, source="policy_from", copy_policy=True,
                summary="actor, critic and normaliser of a MISC run, then the task reward"),
+    RewardMode("diayn-f", source="policy_from", copy_policy=True, fixed_skill=True,
+               summary="DIAYN-init: actor, critic and normaliser of a DIAYN run, its skill "
+                       "input fixed to one skill (the best on the task by default; "
+                       "misc.skills), then the task reward"),
     RewardMode("misc+diayn", intrinsic=FRESH, method="diayn", source="policy_from",
                copy_policy=True, w_task=0.0, w_intrinsic=1.0, zero_goals=True,
                summary="the policy of a MISC run (skill inputs added with zero weights), "

@@ -83,8 +83,8 @@ EXPERIMENTS: Dict[str, Experiment] = {e.name: e for e in (
                    Row("misc", "MISC pre-training", "misc", scored=False),
                    Row("miscf", "MISC-f", "misc-f", needs="misc", source_field="policy_from"),
                    Row("diayn", "DIAYN pre-training", "diayn", scored=False),
-                   # DIAYN-init: the task reward from a DIAYN run's networks; a mode that
-                   # fine-tunes a skill-conditioned policy on the task does not exist yet
+                   # DIAYN-init: the task reward from a DIAYN run's networks, the skill
+                   # input fixed to the skill with the highest task reward (misc.skills)
                    Row("diaynf", "DIAYN-init", "diayn-f", needs="diayn",
                        source_field="policy_from"),
                    Row("miscr", "MISC-r", "misc-r", needs="misc"),

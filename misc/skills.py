@@ -16,6 +16,21 @@ start from a MISC policy that has no skill inputs.
   (:func:`widen_lean_agent`) and SB3's DDPG/TD3/SAC/PPO policies on flat or Dict state
   observations (:func:`widen_sb3_policy`, :func:`widen_sb3_normalizer`; image
   observations are refused).
+* DIAYN-init (``misc train --reward diayn-f --policy-from DIAYN_RUN``, the paper's
+  comparison for MISC-f): the task reward, the actor, critic (and targets) and normaliser
+  of a DIAYN run with its skill input fixed to one skill, by the reverse *narrowing*: the
+  normalised one-hot of that skill (as the source policy saw it: through the source's
+  normaliser, clipped) times the first layers' skill columns is folded into their biases
+  and the columns are dropped, so the fine-tuned policy reads the env's plain observation
+  and acts, at the start, exactly as the source policy with that skill
+  (:func:`narrow_lean_agent`, :func:`narrow_sb3_policy`, :func:`narrow_sb3_normalizer`).
+  Which skill: the source run's evaluations do not record a score per skill, so by default
+  (``intrinsic: {skill: best}``, our choice) every skill of the source policy is run for
+  ``select_episodes`` (10) deterministic episodes on the source's env and the one with the
+  highest mean task reward is taken -- what DIAYN's authors did for policy initialisation
+  ("the skill with highest reward" per task); ``intrinsic: {skill: K}`` fixes skill K
+  instead. The choice and the per-skill scores are written to ``diayn_init.json`` in the
+  run directory. On resume the run's own (already narrowed) checkpoint is loaded.
 """
 from __future__ import annotations
 
@@ -184,5 +199,250 @@ def widen_sb3_normalizer(venv, obs_key: Optional[str], k: int) -> None:
         venv.obs_rms = new
 
 
+# ------------------------------------------------------------------ DIAYN-init (narrowing)
+#: DIAYN-init's settings (``intrinsic:`` of a ``diayn-f`` run, every one recorded):
+#: ``skill`` -- the fixed skill, or ``best``: the skill whose episodes score the highest
+#: mean task reward (module docstring); ``select_episodes`` -- episodes per skill for that
+DIAYN_INIT_DEFAULTS: Dict[str, Any] = {"skill": "best", "select_episodes": 10}
+#: the file of a diayn-f run that records which skill it fixed and why
+DIAYN_INIT_FILE = "diayn_init.json"
+#: episode seeds of the skill selection: SKILL_SELECT_SEED_BASE + 1000 * seed + i, apart
+#: from the evaluation's (1_000_000 + 1000 * seed + i), so the skill is not chosen on the
+#: episodes the run is then scored on
+SKILL_SELECT_SEED_BASE = 2_000_000
+
+
+def diayn_init_settings(settings: Optional[Dict[str, Any]]) -> Dict[str, Any]:
+    """The checked settings of a ``diayn-f`` run (:data:`DIAYN_INIT_DEFAULTS` filled in);
+    ValueError naming an unknown key or a bad value."""
+    import numbers
+
+    given = dict(settings or {})
+    unknown = sorted(set(given) - set(DIAYN_INIT_DEFAULTS))
+    if unknown:
+        raise ValueError(f"reward 'diayn-f': unknown setting(s) {unknown} in intrinsic; valid: "
+                         f"{', '.join(DIAYN_INIT_DEFAULTS)}")
+    out = {**DIAYN_INIT_DEFAULTS, **given}
+    skill = out["skill"]
+    if skill != "best" and (isinstance(skill, bool) or not isinstance(skill, numbers.Integral)
+                            or skill < 0):
+        raise ValueError(f"reward 'diayn-f': intrinsic.skill must be 'best' or a skill index "
+                         f">= 0, got {skill!r}")
+    n = out["select_episodes"]
+    if isinstance(n, bool) or not isinstance(n, numbers.Integral) or n < 1:
+        raise ValueError(f"reward 'diayn-f': intrinsic.select_episodes must be a positive "
+                         f"integer, got {n!r}")
+    out["skill"] = skill if skill == "best" else int(skill)
+    out["select_episodes"] = int(n)
+    return out
+
+
+def narrow_columns(src: Dict[str, Any], dst: Dict[str, Any], at: int, z, what: str = "policy"
+                   ) -> Dict[str, Any]:
+    """``dst``-shaped copy of the tensors of ``src`` (a policy whose inputs include
+    ``k = len(z)`` skill entries from column ``at``), those inputs fixed to the values
+    ``z``: a 2-D weight with ``k`` more columns than its ``dst`` shape loses them, and
+    ``W[:, at:at+k] @ z`` is added to its bias (``...bias`` beside ``...weight``), so the
+    layer's output on the other inputs is the source's on them plus ``z``. Equal shapes
+    are copied. ValueError naming a missing key, a weight without a bias, or a shape that
+    does not fit."""
+    import torch
+
+    z = torch.as_tensor(np.asarray(z, dtype=np.float64))
+    k = int(z.numel())
+    missing = sorted(set(dst) - set(src))
+    if missing:
+        raise ValueError(f"the source {what} has no {', '.join(missing[:4])}")
+    out: Dict[str, Any] = {}
+    folded: Dict[str, Any] = {}
+    for key, d in dst.items():
+        s = src[key]
+        if not isinstance(d, torch.Tensor):
+            out[key] = copy.deepcopy(s)
+            continue
+        if tuple(s.shape) == tuple(d.shape):
+            out[key] = s.detach().clone().to(d.dtype)
+        elif (s.dim() == 2 and d.dim() == 2 and s.shape[0] == d.shape[0]
+              and s.shape[1] == d.shape[1] + k and 0 <= at <= d.shape[1]):
+            if not key.endswith("weight") or key[:-len("weight")] + "bias" not in src:
+                raise ValueError(f"{what} parameter {key} reads the skill but has no bias "
+                                 "to fold the fixed skill into")
+            w = s.detach().to(torch.float64)
+            out[key] = torch.cat([w[:, :at], w[:, at + k:]], dim=1).to(d.dtype)
+            folded[key[:-len("weight")] + "bias"] = w[:, at:at + k] @ z
+        else:
+            raise ValueError(f"{what} parameter {key}: source shape {tuple(s.shape)} does not "
+                             f"fit {tuple(d.shape)} with {k} skill inputs removed (different "
+                             "env or net_arch?)")
+    for key, shift in folded.items():
+        out[key] = (src[key].detach().to(torch.float64) + shift).to(dst[key].dtype)
+    return out
+
+
+def one_hot(skill: int, k: int) -> np.ndarray:
+    if not 0 <= int(skill) < int(k):
+        raise ValueError(f"skill {skill} is not one of the source run's {k} skills (0 .. {k - 1})")
+    out = np.zeros(int(k), np.float64)
+    out[int(skill)] = 1.0
+    return out
+
+
+def narrow_lean_agent(state: Dict[str, Any], obs_dim: int, skill: int) -> Dict[str, Any]:
+    """A lean agent state of a skill-conditioned policy (its state ends in ``k`` skill
+    entries) turned into one for an ``obs_dim``-state env without them, the skill fixed to
+    ``skill``: the normalised one-hot (the source normaliser's mean, std and clip, as the
+    source policy saw it) is folded into the first layers' biases and the normaliser loses
+    the skill entries (module docstring of this section: DIAYN-init)."""
+    import torch
+
+    dims = [int(v) for v in state["dims"]]
+    k = dims[0] - obs_dim
+    if k <= 0:
+        raise ValueError(f"the source agent has {dims[0]} state inputs and this run {obs_dim}: "
+                         "it has no skill inputs to fix (is it a DIAYN run?)")
+    on = dict(state["o_norm"])
+    n = int(on["count"])
+    ssum = torch.as_tensor(on["sum"], dtype=torch.float64).numpy()
+    ssq = torch.as_tensor(on["sumsq"], dtype=torch.float64).numpy()
+    eps, clip = float(on["eps"]), float(on["clip"])
+    if n > 0:
+        mean = ssum / n
+        std = np.sqrt(np.maximum(eps ** 2, ssq / n - np.square(mean)))
+    else:
+        mean, std = np.zeros(dims[0]), np.ones(dims[0])
+    # as misc.lean.normalizer.Normalizer.normalize computes it (float32)
+    z = np.clip((one_hot(skill, k).astype(np.float32) - mean[obs_dim:].astype(np.float32))
+                * (1.0 / std[obs_dim:]).astype(np.float32), -clip, clip)
+    out = dict(state)
+    ddpg = dict(state["ddpg"])
+    for name in ("actor", "critic", "actor_target", "critic_target"):
+        sd = ddpg[name]
+        want = {}
+        for key, t in sd.items():
+            shape = list(t.shape)
+            if key == "net.0.weight":  # the first layer reads [state, goal(, action)]
+                shape[1] -= k
+            want[key] = torch.zeros(shape, dtype=t.dtype) if isinstance(t, torch.Tensor) else t
+        ddpg[name] = narrow_columns(sd, want, obs_dim, z, what=f"lean {name}")
+    sizes = [int(v) for v in ddpg["sizes"]]
+    ddpg["sizes"] = [sizes[0] - k, *sizes[1:]]
+    out["ddpg"] = ddpg
+    on["size"] = int(on["size"]) - k
+    on["sum"] = torch.as_tensor(ssum[:obs_dim].copy())
+    on["sumsq"] = torch.as_tensor(ssq[:obs_dim].copy())
+    out["o_norm"] = on
+    out["dims"] = [obs_dim, *dims[1:]]
+    return out
+
+
+def sb3_skill_values(normalizer, obs_key: Optional[str], skill: int, k: int) -> np.ndarray:
+    """The skill entries of an observation as an SB3 policy saw them: the one-hot of
+    ``skill`` through VecNormalize (its mean, variance, epsilon and clip), or raw without
+    a normaliser (or with ``norm_obs`` off)."""
+    z = one_hot(skill, k)
+    if normalizer is None or not getattr(normalizer, "norm_obs", True):
+        return z
+    rms = normalizer.obs_rms
+    if isinstance(rms, dict):
+        keys = getattr(normalizer, "norm_obs_keys", None) or list(rms)
+        if obs_key not in keys:
+            return z
+        rms = rms[obs_key]
+    mean, var = np.asarray(rms.mean)[-k:], np.asarray(rms.var)[-k:]
+    return np.clip((z - mean) / np.sqrt(var + normalizer.epsilon), -normalizer.clip_obs,
+                   normalizer.clip_obs)
+
+
+def narrow_sb3_policy(src_state: Dict[str, Any], src_space, model, obs_key: Optional[str],
+                      z) -> Dict[str, Any]:
+    """The state dict of a skill-conditioned SB3 policy (observations of ``src_space``,
+    their flat state ending in ``len(z)`` skill entries) fitted to ``model.policy`` (no
+    skill), the skill inputs fixed to the values ``z`` and folded into the biases."""
+    at = _feature_offset(src_space, obs_key, len(z))
+    return narrow_columns(src_state, model.policy.state_dict(), at, z, what="SB3 policy")
+
+
+def narrow_sb3_normalizer(venv, obs_key: Optional[str], k: int) -> None:
+    """Drop the ``k`` skill entries from the running mean/std of a VecNormalize whose
+    ``obs_rms`` came from a run with skills (no-op when its sizes already fit)."""
+    from stable_baselines3.common.running_mean_std import RunningMeanStd
+
+    rms_all = venv.obs_rms
+    rms = rms_all[obs_key] if isinstance(rms_all, dict) else rms_all
+    space = venv.observation_space
+    want = (space[obs_key] if isinstance(rms_all, dict) else space).shape
+    if tuple(rms.mean.shape) == tuple(want):
+        return
+    if rms.mean.shape[-1] - k != want[-1]:
+        raise ValueError(f"the source normaliser has {rms.mean.shape[-1]} state entries; this "
+                         f"run has {want[-1]} (the source {k} more: its skill)")
+    new = RunningMeanStd(shape=tuple(want))
+    new.mean = np.asarray(rms.mean)[:-k].copy()
+    new.var = np.asarray(rms.var)[:-k].copy()
+    new.count = rms.count
+    if isinstance(rms_all, dict):
+        rms_all[obs_key] = new
+    else:
+        venv.obs_rms = new
+
+
+def source_skills(src_cfg) -> int:
+    """K, the number of skills the source run's env appends (0: none)."""
+    from misc.envs import probe_env
+
+    layout, _, _ = probe_env(src_cfg)
+    return skill_size(layout)
+
+
+def choose_skill(src_run, settings: Dict[str, Any], seed: int, run_dir=None) -> int:
+    """DIAYN-init's skill: ``settings["skill"]`` when it is an index, else (``best``) the
+    skill whose ``select_episodes`` deterministic episodes of the source policy (in the
+    source run's env, skill fixed; episode seeds ``seed + i``, the same for every skill)
+    score the highest mean task reward, the lowest index among ties. With ``run_dir`` the
+    choice and the per-skill scores are written to :data:`DIAYN_INIT_FILE` there. Raises
+    ValueError for an index that is not one of the source's skills."""
+    import json
+    from pathlib import Path
+
+    from bullet_envs.skills import SkillWrapper
+    from misc.evaluate import evaluate
+
+    k = source_skills(src_run.config)
+    if k == 0:
+        raise ValueError(f"reward 'diayn-f': the policy_from run {src_run.run_dir} has no "
+                         "skill inputs (train it with --reward diayn)")
+    record: Dict[str, Any] = {"source": str(src_run.run_dir), "n_skills": k,
+                              "source_step": src_run.step}
+    if settings["skill"] != "best":
+        skill = int(settings["skill"])
+        one_hot(skill, k)  # range check
+        record.update(skill=skill, chosen_by="the skill setting")
+    else:
+        scores = []
+        env = src_run.make_env()
+        try:
+            wrapper = env
+            while not isinstance(wrapper, SkillWrapper):
+                wrapper = getattr(wrapper, "env", None)
+                if wrapper is None:
+                    raise ValueError(f"the env of {src_run.run_dir} has no SkillWrapper")
+            for z in range(k):
+                wrapper.fixed_skill = z
+                res = evaluate(src_run.predict, env, settings["select_episodes"], seed=seed)
+                scores.append(float(res["mean_task_reward"]))
+        finally:
+            env.close()
+        skill = int(np.argmax(scores))
+        record.update(skill=skill, chosen_by="highest mean task reward", scores=scores,
+                      episodes=settings["select_episodes"], episode_seed=seed)
+    if run_dir is not None:
+        path = Path(run_dir) / DIAYN_INIT_FILE
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(record, indent=1))
+    return skill
+
+
 __all__ = ["method_wrapper", "skill_size", "widen_columns", "widen_lean_agent",
-           "widen_sb3_policy", "widen_sb3_normalizer"]
+           "widen_sb3_policy", "widen_sb3_normalizer", "DIAYN_INIT_DEFAULTS",
+           "diayn_init_settings", "narrow_columns", "narrow_lean_agent", "narrow_sb3_policy",
+           "narrow_sb3_normalizer", "sb3_skill_values", "choose_skill", "source_skills"]

@@ -197,7 +197,9 @@ def sb3_logger(run_dir: Path, purge_step: Optional[int]):
 
 
 def _copy_policy(model, cfg: TrainConfig, venv) -> None:
-    """MISC-f: actor, critic and normaliser statistics from ``cfg.policy_from``."""
+    """MISC-f: actor, critic and normaliser statistics from ``cfg.policy_from`` (misc+diayn:
+    widened for skill inputs; diayn-f: narrowed, the source's skill fixed; misc.skills)."""
+    from misc.modes import get_mode
     from misc.runs import load_run
 
     src = load_run(cfg.policy_from, device=str(model.device))
@@ -206,10 +208,21 @@ def _copy_policy(model, cfg: TrainConfig, venv) -> None:
                          f"this run is {cfg.algo}")
     state = src.model.policy.state_dict()
     obs_key, k = _skill_inputs(cfg)
+    narrowed = 0
     if k:  # misc+diayn: zero-weight skill inputs added to the source policy (misc.skills)
         from misc.skills import widen_sb3_policy
 
         state = widen_sb3_policy(state, model, obs_key, k)
+    elif get_mode(cfg.reward).fixed_skill:  # diayn-f: the skill input fixed and folded in
+        from misc.skills import (SKILL_SELECT_SEED_BASE, choose_skill, diayn_init_settings,
+                                 narrow_sb3_policy, sb3_skill_values, source_skills)
+
+        obs_key = probe_env(cfg)[1]
+        narrowed = source_skills(src.config)
+        skill = choose_skill(src, diayn_init_settings(cfg.intrinsic),
+                             seed=SKILL_SELECT_SEED_BASE + 1000 * cfg.seed, run_dir=cfg.run_dir)
+        z = sb3_skill_values(src.normalizer, obs_key, skill, narrowed)
+        state = narrow_sb3_policy(state, src.model.observation_space, model, obs_key, z)
     try:
         model.policy.load_state_dict(state)
     except RuntimeError as e:
@@ -229,6 +242,10 @@ def _copy_policy(model, cfg: TrainConfig, venv) -> None:
             from misc.skills import widen_sb3_normalizer
 
             widen_sb3_normalizer(venv, obs_key, k)
+        if narrowed:
+            from misc.skills import narrow_sb3_normalizer
+
+            narrow_sb3_normalizer(venv, obs_key, narrowed)
 
 
 def _skill_inputs(cfg: TrainConfig):

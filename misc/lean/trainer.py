@@ -590,6 +590,15 @@ class LeanRun:
         k = skill_size(self.spec.layout)
         if k:  # misc+diayn: zero-weight skill inputs added to the source policy
             state = widen_lean_agent(state, self.spec.obs_dim, k)
+        elif get_mode(self.cfg.reward).fixed_skill:  # diayn-f: the skill fixed, folded in
+            from misc.runs import load_run
+            from misc.skills import (SKILL_SELECT_SEED_BASE, choose_skill, diayn_init_settings,
+                                     narrow_lean_agent)
+
+            skill = choose_skill(load_run(run_dir), diayn_init_settings(self.cfg.intrinsic),
+                                 seed=SKILL_SELECT_SEED_BASE + 1000 * self.cfg.seed,
+                                 run_dir=self.cfg.run_dir)
+            state = narrow_lean_agent(state, self.spec.obs_dim, skill)
         try:
             self.agent.load_state_dict(state, optimizers=False, rng=False)
         except ValueError as e:
