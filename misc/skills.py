@@ -67,6 +67,28 @@ def skill_size(layout) -> int:
 
 
 # ------------------------------------------------------------------ state dicts
+def _fit_state(src: Dict[str, Any], dst: Dict[str, Any], what: str,
+               resize: Callable[[str, Any, Any], Any]) -> Dict[str, Any]:
+    """``dst``-shaped copy of ``src``: plain values and tensors of equal shapes are copied,
+    the rest go through ``resize(key, src_tensor, dst_tensor)`` (which raises ValueError
+    when the shapes do not fit). ValueError naming a key ``src`` lacks."""
+    import torch
+
+    missing = sorted(set(dst) - set(src))
+    if missing:
+        raise ValueError(f"the source {what} has no {', '.join(missing[:4])}")
+    out: Dict[str, Any] = {}
+    for key, d in dst.items():
+        s = src[key]
+        if not isinstance(d, torch.Tensor):
+            out[key] = copy.deepcopy(s)
+        elif tuple(s.shape) == tuple(d.shape):
+            out[key] = s.detach().clone().to(d.dtype)
+        else:
+            out[key] = resize(key, s, d)
+    return out
+
+
 def widen_columns(src: Dict[str, Any], dst: Dict[str, Any], at: int, k: int,
                   what: str = "policy") -> Dict[str, Any]:
     """``dst``-shaped copy of the tensors of ``src``: equal shapes are copied; a 2-D weight
@@ -75,28 +97,58 @@ def widen_columns(src: Dict[str, Any], dst: Dict[str, Any], at: int, k: int,
     not fit that way."""
     import torch
 
-    out = {}
-    missing = sorted(set(dst) - set(src))
-    if missing:
-        raise ValueError(f"the source {what} has no {', '.join(missing[:4])}")
-    for key, d in dst.items():
-        s = src[key]
-        if not isinstance(d, torch.Tensor):
-            out[key] = copy.deepcopy(s)
-            continue
-        if tuple(s.shape) == tuple(d.shape):
-            out[key] = s.detach().clone().to(d.dtype)
-        elif (s.dim() == 2 and d.dim() == 2 and s.shape[0] == d.shape[0]
-              and s.shape[1] + k == d.shape[1] and 0 <= at <= s.shape[1]):
+    def resize(key, s, d):
+        if (s.dim() == 2 and d.dim() == 2 and s.shape[0] == d.shape[0]
+                and s.shape[1] + k == d.shape[1] and 0 <= at <= s.shape[1]):
             w = torch.zeros(d.shape, dtype=d.dtype)
             w[:, :at] = s[:, :at]
             w[:, at + k:] = s[:, at:]
-            out[key] = w
-        else:
-            raise ValueError(f"{what} parameter {key}: source shape {tuple(s.shape)} does not "
-                             f"fit {tuple(d.shape)} with {k} skill inputs added (different "
-                             "env or net_arch?)")
-    return out
+            return w
+        raise ValueError(f"{what} parameter {key}: source shape {tuple(s.shape)} does not "
+                         f"fit {tuple(d.shape)} with {k} skill inputs added (different "
+                         "env or net_arch?)")
+
+    return _fit_state(src, dst, what, resize)
+
+
+def _lean_first_layers(ddpg: Dict[str, Any], delta: int, fit) -> Dict[str, Any]:
+    """``ddpg`` (a lean DDPG state) with each net's state passed through ``fit(src, want,
+    name)``, ``want`` the net's shapes with ``delta`` more state inputs in its first layer
+    (``net.0.weight``: it reads [state, goal(, action)]), and the state size moved so."""
+    import torch
+
+    ddpg = dict(ddpg)
+    for name in ("actor", "critic", "actor_target", "critic_target"):
+        sd = ddpg[name]
+        want = {}
+        for key, t in sd.items():
+            if not isinstance(t, torch.Tensor):
+                want[key] = t
+                continue
+            shape = list(t.shape)
+            if key == "net.0.weight":
+                shape[1] += delta
+            want[key] = torch.zeros(shape, dtype=t.dtype)
+        ddpg[name] = fit(sd, want, f"lean {name}")
+    sizes = [int(v) for v in ddpg["sizes"]]
+    ddpg["sizes"] = [sizes[0] + delta, *sizes[1:]]
+    return ddpg
+
+
+def _replace_state_rms(venv, obs_key: Optional[str], make) -> None:
+    """Set the running mean/std of a VecNormalize's flat state (``obs_key`` of a Dict) to
+    ``make(rms, want_shape)``; no-op when its shape already fits."""
+    rms_all = venv.obs_rms
+    rms = rms_all[obs_key] if isinstance(rms_all, dict) else rms_all
+    space = venv.observation_space
+    want = tuple((space[obs_key] if isinstance(rms_all, dict) else space).shape)
+    if tuple(rms.mean.shape) == want:
+        return
+    new = make(rms, want)
+    if isinstance(rms_all, dict):
+        rms_all[obs_key] = new
+    else:
+        venv.obs_rms = new
 
 
 def _skill_stats(k: int):
@@ -118,20 +170,9 @@ def widen_lean_agent(state: Dict[str, Any], obs_dim: int, k: int) -> Dict[str, A
         raise ValueError(f"the source agent has {dims[0]} state inputs; this run has {obs_dim} "
                          f"({k} of them the skill)")
     out = dict(state)
-    ddpg = dict(state["ddpg"])
     raw = obs_dim - k
-    for name in ("actor", "critic", "actor_target", "critic_target"):
-        sd = ddpg[name]
-        want = {}
-        for key, t in sd.items():
-            shape = list(t.shape)
-            if key == "net.0.weight":  # the first layer reads [state, goal(, action)]
-                shape[1] += k
-            want[key] = torch.zeros(shape, dtype=t.dtype)
-        ddpg[name] = widen_columns(sd, want, raw, k, what=f"lean {name}")
-    sizes = [int(v) for v in ddpg["sizes"]]
-    ddpg["sizes"] = [sizes[0] + k, *sizes[1:]]
-    out["ddpg"] = ddpg
+    out["ddpg"] = _lean_first_layers(
+        state["ddpg"], k, lambda sd, want, what: widen_columns(sd, want, raw, k, what=what))
     on = dict(state["o_norm"])
     n = int(on["count"])
     mean, var = _skill_stats(k)
@@ -179,24 +220,18 @@ def widen_sb3_normalizer(venv, obs_key: Optional[str], k: int) -> None:
     when its sizes already fit)."""
     from stable_baselines3.common.running_mean_std import RunningMeanStd
 
-    rms_all = venv.obs_rms
-    rms = rms_all[obs_key] if isinstance(rms_all, dict) else rms_all
-    space = venv.observation_space
-    want = (space[obs_key] if isinstance(rms_all, dict) else space).shape
-    if tuple(rms.mean.shape) == tuple(want):
-        return
-    if rms.mean.shape[-1] + k != want[-1]:
-        raise ValueError(f"the source normaliser has {rms.mean.shape[-1]} state entries; this "
-                         f"run has {want[-1]} ({k} of them the skill)")
-    mean, var = _skill_stats(k)
-    new = RunningMeanStd(shape=tuple(want))
-    new.mean = np.concatenate([rms.mean, mean])
-    new.var = np.concatenate([rms.var, var])
-    new.count = rms.count
-    if isinstance(rms_all, dict):
-        rms_all[obs_key] = new
-    else:
-        venv.obs_rms = new
+    def make(rms, want):
+        if rms.mean.shape[-1] + k != want[-1]:
+            raise ValueError(f"the source normaliser has {rms.mean.shape[-1]} state entries; "
+                             f"this run has {want[-1]} ({k} of them the skill)")
+        mean, var = _skill_stats(k)
+        new = RunningMeanStd(shape=want)
+        new.mean = np.concatenate([rms.mean, mean])
+        new.var = np.concatenate([rms.var, var])
+        new.count = rms.count
+        return new
+
+    _replace_state_rms(venv, obs_key, make)
 
 
 # ------------------------------------------------------------------ DIAYN-init (narrowing)
@@ -250,30 +285,22 @@ def narrow_columns(src: Dict[str, Any], dst: Dict[str, Any], at: int, z, what: s
 
     z = torch.as_tensor(np.asarray(z, dtype=np.float64))
     k = int(z.numel())
-    missing = sorted(set(dst) - set(src))
-    if missing:
-        raise ValueError(f"the source {what} has no {', '.join(missing[:4])}")
-    out: Dict[str, Any] = {}
     folded: Dict[str, Any] = {}
-    for key, d in dst.items():
-        s = src[key]
-        if not isinstance(d, torch.Tensor):
-            out[key] = copy.deepcopy(s)
-            continue
-        if tuple(s.shape) == tuple(d.shape):
-            out[key] = s.detach().clone().to(d.dtype)
-        elif (s.dim() == 2 and d.dim() == 2 and s.shape[0] == d.shape[0]
-              and s.shape[1] == d.shape[1] + k and 0 <= at <= d.shape[1]):
+
+    def resize(key, s, d):
+        if (s.dim() == 2 and d.dim() == 2 and s.shape[0] == d.shape[0]
+                and s.shape[1] == d.shape[1] + k and 0 <= at <= d.shape[1]):
             if not key.endswith("weight") or key[:-len("weight")] + "bias" not in src:
                 raise ValueError(f"{what} parameter {key} reads the skill but has no bias "
                                  "to fold the fixed skill into")
             w = s.detach().to(torch.float64)
-            out[key] = torch.cat([w[:, :at], w[:, at + k:]], dim=1).to(d.dtype)
             folded[key[:-len("weight")] + "bias"] = w[:, at:at + k] @ z
-        else:
-            raise ValueError(f"{what} parameter {key}: source shape {tuple(s.shape)} does not "
-                             f"fit {tuple(d.shape)} with {k} skill inputs removed (different "
-                             "env or net_arch?)")
+            return torch.cat([w[:, :at], w[:, at + k:]], dim=1).to(d.dtype)
+        raise ValueError(f"{what} parameter {key}: source shape {tuple(s.shape)} does not "
+                         f"fit {tuple(d.shape)} with {k} skill inputs removed (different "
+                         "env or net_arch?)")
+
+    out = _fit_state(src, dst, what, resize)
     for key, shift in folded.items():
         out[key] = (src[key].detach().to(torch.float64) + shift).to(dst[key].dtype)
     return out
@@ -314,19 +341,8 @@ def narrow_lean_agent(state: Dict[str, Any], obs_dim: int, skill: int) -> Dict[s
     z = np.clip((one_hot(skill, k).astype(np.float32) - mean[obs_dim:].astype(np.float32))
                 * (1.0 / std[obs_dim:]).astype(np.float32), -clip, clip)
     out = dict(state)
-    ddpg = dict(state["ddpg"])
-    for name in ("actor", "critic", "actor_target", "critic_target"):
-        sd = ddpg[name]
-        want = {}
-        for key, t in sd.items():
-            shape = list(t.shape)
-            if key == "net.0.weight":  # the first layer reads [state, goal(, action)]
-                shape[1] -= k
-            want[key] = torch.zeros(shape, dtype=t.dtype) if isinstance(t, torch.Tensor) else t
-        ddpg[name] = narrow_columns(sd, want, obs_dim, z, what=f"lean {name}")
-    sizes = [int(v) for v in ddpg["sizes"]]
-    ddpg["sizes"] = [sizes[0] - k, *sizes[1:]]
-    out["ddpg"] = ddpg
+    out["ddpg"] = _lean_first_layers(
+        state["ddpg"], -k, lambda sd, want, what: narrow_columns(sd, want, obs_dim, z, what=what))
     on["size"] = int(on["size"]) - k
     on["sum"] = torch.as_tensor(ssum[:obs_dim].copy())
     on["sumsq"] = torch.as_tensor(ssq[:obs_dim].copy())
@@ -367,23 +383,17 @@ def narrow_sb3_normalizer(venv, obs_key: Optional[str], k: int) -> None:
     ``obs_rms`` came from a run with skills (no-op when its sizes already fit)."""
     from stable_baselines3.common.running_mean_std import RunningMeanStd
 
-    rms_all = venv.obs_rms
-    rms = rms_all[obs_key] if isinstance(rms_all, dict) else rms_all
-    space = venv.observation_space
-    want = (space[obs_key] if isinstance(rms_all, dict) else space).shape
-    if tuple(rms.mean.shape) == tuple(want):
-        return
-    if rms.mean.shape[-1] - k != want[-1]:
-        raise ValueError(f"the source normaliser has {rms.mean.shape[-1]} state entries; this "
-                         f"run has {want[-1]} (the source {k} more: its skill)")
-    new = RunningMeanStd(shape=tuple(want))
-    new.mean = np.asarray(rms.mean)[:-k].copy()
-    new.var = np.asarray(rms.var)[:-k].copy()
-    new.count = rms.count
-    if isinstance(rms_all, dict):
-        rms_all[obs_key] = new
-    else:
-        venv.obs_rms = new
+    def make(rms, want):
+        if rms.mean.shape[-1] - k != want[-1]:
+            raise ValueError(f"the source normaliser has {rms.mean.shape[-1]} state entries; "
+                             f"this run has {want[-1]} (the source {k} more: its skill)")
+        new = RunningMeanStd(shape=want)
+        new.mean = np.asarray(rms.mean)[:-k].copy()
+        new.var = np.asarray(rms.var)[:-k].copy()
+        new.count = rms.count
+        return new
+
+    _replace_state_rms(venv, obs_key, make)
 
 
 def source_skills(src_cfg) -> int:
