@@ -602,8 +602,6 @@ class TrainConfig:
             method = get_mode(cfg.reward).method
             source_method = None
             if method is None and cfg.needs_intrinsic():
-                from misc.intrinsic import estimator_method
-
                 source_method = estimator_method(cfg)  # a frozen estimator: its source's
             if cfg.needs_intrinsic() and method not in (None, "misc"):
                 from misc.rewards.registry import BuildContext, spec
@@ -644,6 +642,53 @@ class TrainConfig:
         finally:
             env.close()
         return cfg
+
+
+#: the file of a run directory that holds its resolved config (= misc.checkpoint.CONFIG_FILE)
+RUN_CONFIG_FILE = "config.yaml"
+#: how many runs deep estimator_method follows estimator_from / policy_from
+_MAX_SOURCE_DEPTH = 8
+
+
+def source_config(cfg: "TrainConfig") -> Optional["TrainConfig"]:
+    """The config of the run whose estimator ``cfg``'s reward mode loads frozen
+    (``estimator_from`` / ``policy_from``), or None: a mode that loads none, or a source
+    directory without a config.yaml (moved, or not shared with the run)."""
+    from misc.modes import FROM_RUN, get_mode
+
+    mode = get_mode(cfg.reward)
+    source = getattr(cfg, mode.source, None) if mode.intrinsic == FROM_RUN else None
+    path = Path(source) / RUN_CONFIG_FILE if source else None
+    if path is None or not path.is_file():
+        return None
+    try:
+        return TrainConfig.from_yaml(path)
+    except ValueError as e:
+        raise ValueError(f"corrupt run config {path}: {e}") from None
+
+
+def estimator_method(cfg: "TrainConfig", _depth: int = 0) -> Optional[str]:
+    """The registry name of the intrinsic reward a run trains or loads (``misc``, ``icm``,
+    ``constant`` ...): its mode's method, else (a frozen estimator) the method of its
+    source run, followed through chains of runs; ``intrinsic.cls`` when given. None when
+    the run has none, or its source run is not there to ask."""
+    from misc.modes import FRESH, FROM_RUN, get_mode
+    from misc.rewards.registry import canonical_name
+
+    mode = get_mode(cfg.reward)
+    if mode.intrinsic == FRESH:
+        if mode.method == "misc" and (cfg.intrinsic or {}).get("cls") is not None:
+            return canonical_name(cfg.intrinsic["cls"])
+        return mode.method
+    if mode.intrinsic != FROM_RUN:
+        return None
+    src = source_config(cfg)
+    if src is not None and _depth < _MAX_SOURCE_DEPTH:
+        found = estimator_method(src, _depth + 1)
+        if found is not None:
+            return found
+    cls = (cfg.intrinsic or {}).get("cls")
+    return canonical_name(cls) if cls is not None else None
 
 
 def _method_needs(method: str, what: str) -> bool:
@@ -713,4 +758,5 @@ def check_objective(spec: str, layout, action_dim: Optional[int] = None,
 
 
 __all__ = ["TrainConfig", "PRESETS", "ALGOS", "REWARDS", "FIELD_RULES", "FieldRule",
-           "LEGACY_FIELDS", "upgrade_legacy_fields", "check_fields", "check_objective", "check_device_available", "read_config_file"]
+           "LEGACY_FIELDS", "upgrade_legacy_fields", "source_config", "estimator_method",
+           "check_fields", "check_objective", "check_device_available", "read_config_file"]

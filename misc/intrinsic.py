@@ -6,7 +6,7 @@ import warnings
 from typing import Optional
 
 from misc import checkpoint as ck
-from misc.config import TrainConfig
+from misc.config import TrainConfig, estimator_method, source_config  # noqa: F401 (re-exported)
 from misc.rewards.base import IntrinsicReward
 
 
@@ -160,45 +160,6 @@ def make_intrinsic(cfg: TrainConfig, layout, action_dim) -> Optional[IntrinsicRe
 
 #: how many runs deep template_for follows estimator_from / policy_from (misc-r of misc-r ...)
 _MAX_SOURCE_DEPTH = 8
-
-
-def source_config(cfg: TrainConfig) -> Optional[TrainConfig]:
-    """The config of the run whose estimator ``cfg``'s reward mode loads frozen
-    (``estimator_from`` / ``policy_from``), or None: a mode that loads none, or a source
-    directory without a config.yaml (moved, or not shared with the run)."""
-    from pathlib import Path
-
-    from misc.modes import FROM_RUN, get_mode
-
-    mode = get_mode(cfg.reward)
-    source = getattr(cfg, mode.source, None) if mode.intrinsic == FROM_RUN else None
-    if not source or not (Path(source) / ck.CONFIG_FILE).is_file():
-        return None
-    return ck.load_config(source)
-
-
-def estimator_method(cfg: TrainConfig, _depth: int = 0) -> Optional[str]:
-    """The registry name of the intrinsic reward a run trains or loads (``misc``, ``icm``,
-    ``constant`` ...): its mode's method, else (a frozen estimator) the method of its
-    source run, followed through chains of runs; ``intrinsic.cls`` when given. None when
-    the run has none, or its source run is not there to ask."""
-    from misc.modes import FRESH, FROM_RUN, get_mode
-    from misc.rewards.registry import canonical_name
-
-    mode = get_mode(cfg.reward)
-    if mode.intrinsic == FRESH:
-        if mode.method == "misc" and (cfg.intrinsic or {}).get("cls") is not None:
-            return canonical_name(cfg.intrinsic["cls"])
-        return mode.method
-    if mode.intrinsic != FROM_RUN:
-        return None
-    src = source_config(cfg)
-    if src is not None and _depth < _MAX_SOURCE_DEPTH:
-        found = estimator_method(src, _depth + 1)
-        if found is not None:
-            return found
-    cls = (cfg.intrinsic or {}).get("cls")
-    return canonical_name(cls) if cls is not None else None
 
 
 def template_for(cfg, layout, action_dim, _depth: int = 0):

@@ -398,16 +398,27 @@ def narrow_sb3_normalizer(venv, obs_key: Optional[str], k: int) -> None:
 
 def source_skills(src_cfg) -> int:
     """K, the number of skills the source run's env appends (0: none)."""
-    from misc.envs import probe_env
+    import gymnasium as gym
 
-    layout, _, _ = probe_env(src_cfg)
-    return skill_size(layout)
+    import bullet_envs  # noqa: F401  (registers the ids)
+    from bullet_envs.skills import obs_layout_of
+
+    wrap = method_wrapper(src_cfg)
+    if wrap is None:
+        return 0
+    env = wrap(gym.make(src_cfg.env_id))
+    try:
+        return skill_size(obs_layout_of(env))
+    finally:
+        env.close()
 
 
-def choose_skill(src_run, settings: Dict[str, Any], seed: int, run_dir=None) -> int:
+def choose_skill(src_cfg, src_dir, policy: Callable[[Any], Any], make_env: Callable[[], Any],
+                 settings: Dict[str, Any], seed: int, run_dir=None) -> int:
     """DIAYN-init's skill: ``settings["skill"]`` when it is an index, else (``best``) the
-    skill whose ``select_episodes`` deterministic episodes of the source policy (in the
-    source run's env, skill fixed; episode seeds ``seed + i``, the same for every skill)
+    skill whose ``select_episodes`` deterministic episodes of the source run's policy
+    (``policy``: one raw observation -> action, in ``make_env()``, the source run's env
+    with its SkillWrapper, skill fixed; episode seeds ``seed + i``, the same for every skill)
     score the highest mean task reward, the lowest index among ties. With ``run_dir`` the
     choice and the per-skill scores are written to :data:`DIAYN_INIT_FILE` there. Raises
     ValueError for an index that is not one of the source's skills."""
@@ -417,28 +428,27 @@ def choose_skill(src_run, settings: Dict[str, Any], seed: int, run_dir=None) -> 
     from bullet_envs.skills import SkillWrapper
     from misc.evaluate import evaluate
 
-    k = source_skills(src_run.config)
+    k = source_skills(src_cfg)
     if k == 0:
-        raise ValueError(f"reward 'diayn-f': the policy_from run {src_run.run_dir} has no "
+        raise ValueError(f"reward 'diayn-f': the policy_from run {src_dir} has no "
                          "skill inputs (train it with --reward diayn)")
-    record: Dict[str, Any] = {"source": str(src_run.run_dir), "n_skills": k,
-                              "source_step": src_run.step}
+    record: Dict[str, Any] = {"source": str(src_dir), "n_skills": k}
     if settings["skill"] != "best":
         skill = int(settings["skill"])
         one_hot(skill, k)  # range check
         record.update(skill=skill, chosen_by="the skill setting")
     else:
         scores = []
-        env = src_run.make_env()
+        env = make_env()
         try:
             wrapper = env
             while not isinstance(wrapper, SkillWrapper):
                 wrapper = getattr(wrapper, "env", None)
                 if wrapper is None:
-                    raise ValueError(f"the env of {src_run.run_dir} has no SkillWrapper")
+                    raise ValueError(f"the env of {src_dir} has no SkillWrapper")
             for z in range(k):
                 wrapper.fixed_skill = z
-                res = evaluate(src_run.predict, env, settings["select_episodes"], seed=seed)
+                res = evaluate(policy, env, settings["select_episodes"], seed=seed)
                 scores.append(float(res["mean_task_reward"]))
         finally:
             env.close()

@@ -219,7 +219,9 @@ def _copy_policy(model, cfg: TrainConfig, venv) -> None:
 
         obs_key = probe_env(cfg)[1]
         narrowed = source_skills(src.config)
-        skill = choose_skill(src, diayn_init_settings(cfg.intrinsic),
+        skill = choose_skill(src.config, src.run_dir, src.predict,
+                             lambda: make_env(src.config, monitor=False),
+                             diayn_init_settings(cfg.intrinsic),
                              seed=SKILL_SELECT_SEED_BASE + 1000 * cfg.seed, run_dir=cfg.run_dir)
         z = sb3_skill_values(src.normalizer, obs_key, skill, narrowed)
         state = narrow_sb3_policy(state, src.model.observation_space, model, obs_key, z)

@@ -175,13 +175,17 @@ def test_best_skill_is_the_one_with_the_highest_task_reward(tmp_path, monkeypatc
         return {"mean_task_reward": {0: -5.0, 1: -2.0, 2: -3.0}[w.fixed_skill]}
 
     monkeypatch.setattr(misc.evaluate, "evaluate", fake_evaluate)
-    assert choose_skill(loaded, {"skill": "best", "select_episodes": 4}, 77, tmp_path / "r") == 1
+    def choose(settings, run_dir=None):
+        return choose_skill(loaded.config, loaded.run_dir, loaded.predict, loaded.make_env,
+                            settings, 77, run_dir=run_dir)
+
+    assert choose({"skill": "best", "select_episodes": 4}, tmp_path / "r") == 1
     assert seen == [(0, 4, 77), (1, 4, 77), (2, 4, 77)]
     record = json.loads((tmp_path / "r" / DIAYN_INIT_FILE).read_text())
     assert record["skill"] == 1 and record["scores"] == [-5.0, -2.0, -3.0]
-    assert choose_skill(loaded, {"skill": 2, "select_episodes": 4}, 77) == 2
+    assert choose({"skill": 2, "select_episodes": 4}) == 2
     with pytest.raises(ValueError, match="3 skills"):
-        choose_skill(loaded, {"skill": 5, "select_episodes": 4}, 77)
+        choose({"skill": 5, "select_episodes": 4})
 
 
 def test_cli_diayn_f_on_fetchpush_trains_resumes_and_evaluates(tmp_path, capsys):

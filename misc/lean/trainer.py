@@ -591,11 +591,13 @@ class LeanRun:
         if k:  # misc+diayn: zero-weight skill inputs added to the source policy
             state = widen_lean_agent(state, self.spec.obs_dim, k)
         elif get_mode(self.cfg.reward).fixed_skill:  # diayn-f: the skill fixed, folded in
-            from misc.runs import load_run
+            from misc.envs import make_env
             from misc.skills import (SKILL_SELECT_SEED_BASE, choose_skill, diayn_init_settings,
                                      narrow_lean_agent)
 
-            skill = choose_skill(load_run(run_dir), diayn_init_settings(self.cfg.intrinsic),
+            policy = load_policy(src_cfg, ck._file(c, st, "model"))
+            skill = choose_skill(src_cfg, run_dir, policy, lambda: make_env(src_cfg, monitor=False),
+                                 diayn_init_settings(self.cfg.intrinsic),
                                  seed=SKILL_SELECT_SEED_BASE + 1000 * self.cfg.seed,
                                  run_dir=self.cfg.run_dir)
             state = narrow_lean_agent(state, self.spec.obs_dim, skill)
