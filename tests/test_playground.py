@@ -529,6 +529,7 @@ def test_bad_options_raise_clear_errors():
                           (dict(substeps=0), "substeps"),
                           (dict(failure_distance=-1.0), "failure_distance"),
                           (dict(render_mode="human"), "render_mode"),
+                          (dict(overview="top"), "unknown overview"),
                           (dict(width=4), "width"), (dict(height=1.5), "height")):
         with pytest.raises(ValueError, match=match):
             PlayGroundEnv(**kwargs)
@@ -580,6 +581,131 @@ def test_image_observation_size_and_content():
     assert obs["states"][2] == 0.0 and obs["states"][5] == 0.0  # stopped
     assert env.observation_space.contains(obs)
     env.close()
+
+
+def whole_scene(u):
+    """The robot camera frame as TinyRenderer draws it with the floor and the robot shown
+    (how the camera rendered before it filled the floor in itself)."""
+    side = u.image_size
+    with u.camera.visuals_shown():
+        _, _, rgba, _, _ = pybullet.getCameraImage(
+            side, side, viewMatrix=u.robot.camera_matrices(*u.robot.pose()),
+            projectionMatrix=u.camera.projection, renderer=pybullet.ER_TINY_RENDERER,
+            shadow=0, flags=pybullet.ER_NO_SEGMENTATION_MASK, physicsClientId=u._cid)
+    return np.asarray(rgba, np.uint8).reshape(side, side, 4)[:, :, :3]
+
+
+def place_robot(u, x, y, yaw):
+    orn = pybullet.getQuaternionFromEuler((0, 0, yaw))
+    com = pybullet.multiplyTransforms((x, y, ROBOT.spawn_pos[2]), orn, *u.robot._inertial)
+    pybullet.resetBasePositionAndOrientation(u.robot.body, *com, physicsClientId=u._cid)
+
+
+@pytest.mark.parametrize("arena", ["closed", "open"])
+def test_camera_floor_fill_equals_whole_scene_render(arena):
+    """The camera fills the floor in itself; its frames equal TinyRenderer's frames of the
+    whole scene pixel for pixel, along a random rollout and where the floor's edge or the
+    far plane shows. The whole-scene render returns some frames all black (here at step
+    274, and by the floor's edge at (14.9, -3)); without the floor it does not, and the
+    camera must not either."""
+    env = gym.make(IDS[2], arena=arena, **({} if arena == "closed" else {"blue_ball": True}))
+    u = env.unwrapped
+    env.reset(seed=7)
+    rng = np.random.default_rng(123)
+    compared = black = 0
+    for k, a in enumerate(rng.uniform(-1.2, 1.2, (280, 2)).astype(np.float32)):
+        obs, _, terminated, truncated, _ = env.step(a)
+        assert obs["image"].any(), f"all-black camera frame at step {k}"
+        ref = whole_scene(u)
+        if not ref.any():
+            black += 1
+            continue
+        np.testing.assert_array_equal(obs["image"], ref, err_msg=f"step {k}")
+        compared += 1
+        if terminated or truncated:
+            env.reset(seed=1000 + k)
+    assert compared >= 270, (compared, black)
+    for x, y, yaw in ((12.0, 0.0, 0.0), (13.5, 13.5, math.pi / 4), (-10.0, 3.0, math.pi),
+                      (0.0, -14.0, -math.pi / 2), (4.8, 4.8, math.pi / 4),
+                      (-5.3, 0.0, 2.0), (14.9, -3.0, -0.3)):
+        place_robot(u, x, y, yaw)
+        img, ref = u.camera_image(), whole_scene(u)
+        assert img.any(), (x, y)
+        if ref.any():
+            np.testing.assert_array_equal(img, ref, err_msg=str((x, y)))
+            compared += 1
+    assert compared >= 275, (compared, black)
+    env.close()
+
+
+def test_image_shows_balls_walls_and_floor():
+    env = PlayGroundEnv(observation="image", blue_ball=True)
+    env.reset(seed=0)
+    put(env, env.ball, (0.8, 0.25))   # ahead, to the left (+y)
+    put(env, env.blue, (0.8, -0.25))  # ahead, to the right
+    img = env.camera_image().astype(int)
+    r, g, b = img[..., 0], img[..., 1], img[..., 2]
+    red = (r > 100) & (g < 60) & (b < 60)
+    blue = (b > 100) & (r < 60) & (g < 100)
+    assert red.sum() > 40 and blue.sum() > 40
+    assert np.nonzero(red)[1].mean() < 28 and np.nonzero(blue)[1].mean() > 36
+    floor = (img == env.camera.floor_rgb).all(-1)
+    assert floor[40:].mean() > 0.8 and not floor[:28].any()  # floor below the horizon only
+    wall = (b > r + 8) & (r > 70) & (r < 160) & ~blue          # grey-blue walls
+    assert wall[:32].sum() > 50
+    assert (img[0] == 255).all()  # sky (TinyRenderer's white background) above the walls
+    obs, *_ = env.step(np.zeros(2, np.float32))
+    np.testing.assert_array_equal(obs["image"], env.camera_image())
+    env.close()
+
+
+def test_rendering_leaves_physics_bit_identical():
+    """Hiding and showing visuals (robot camera, overview renders) never moves the physics:
+    an image env that also renders overviews steps exactly as a state env that renders
+    nothing."""
+    rng = np.random.default_rng(5)
+    actions = rng.uniform(-1, 1, (60, 2)).astype(np.float32)
+    plain = PlayGroundEnv()
+    seen = PlayGroundEnv(observation="image", render_mode="rgb_array", width=32, height=32,
+                         overview="follow")
+    plain.reset(seed=4)
+    seen.reset(seed=4)
+    for k, a in enumerate(actions):
+        o1, r1, t1, _, i1 = plain.step(a)
+        o2, r2, t2, _, i2 = seen.step(a)
+        if k % 7 == 0:
+            seen.render()
+        assert (r1, t1, i1) == (r2, t2, i2)
+        assert o1[-6:].tobytes() == o2["states"].tobytes()
+        for env_a, env_b, body_a, body_b in ((plain, seen, plain.robot.body, seen.robot.body),
+                                             (plain, seen, plain.ball, seen.ball)):
+            assert pybullet.getBasePositionAndOrientation(body_a, physicsClientId=env_a._cid) \
+                == pybullet.getBasePositionAndOrientation(body_b, physicsClientId=env_b._cid)
+            assert pybullet.getBaseVelocity(body_a, physicsClientId=env_a._cid) \
+                == pybullet.getBaseVelocity(body_b, physicsClientId=env_b._cid)
+    plain.close()
+    seen.close()
+
+
+def test_overview_follow_frames_robot_and_ball():
+    counts = {}
+    for mode in ("arena", "follow"):
+        env = PlayGroundEnv(observation="image", render_mode="rgb_array", overview=mode,
+                            width=160, height=120)
+        env.reset(seed=5)
+        before = env.camera_image()
+        frame = env.render().astype(int)
+        assert frame.shape == (120, 160, 3)
+        np.testing.assert_array_equal(env.camera_image(), before)  # hidden again
+        r, g, b = frame[..., 0], frame[..., 1], frame[..., 2]
+        orange = (r > 150) & (g > 70) & (g < 170) & (b < 80)  # the robot's chassis
+        red = (r > 100) & (g < 60) & (b < 60)
+        floor = (frame == env.camera.floor_rgb).all(-1)
+        counts[mode] = orange.sum(), red.sum(), floor.mean()
+        env.close()
+    assert min(counts["arena"][:2]) > 0 and counts["arena"][2] > 0.3
+    assert counts["follow"][0] > 10 * counts["arena"][0]
+    assert counts["follow"][1] > 10 * counts["arena"][1] and counts["follow"][2] > 0.5
 
 
 # --------------------------------------------------------------------- scripted

@@ -25,6 +25,7 @@ import pybullet
 from gymnasium import spaces
 
 from bullet_envs.layout import ObsLayout
+from bullet_envs.playground.camera import RobotCamera
 from bullet_envs.playground.quiet import quiet_stdout
 from bullet_envs.playground.robot import CONTROLS, ROBOT, Pioneer, load_pd_plugin
 from bullet_envs.playground.scene import (BALL, DISTRACTIONS, FELL_OFF_DEPTH, FLOOR_HALF,
@@ -37,6 +38,8 @@ ENV_STEP = 0.1            # seconds per env step
 SPEC_SUBSTEPS = 40        # the original: 40 physics steps of 2.5 ms
 DEFAULT_SUBSTEPS = 20     # default here: 20 steps of 5 ms (same behaviour, see tests)
 OBSERVATIONS = ("state", "image")
+OVERVIEWS = ("arena", "follow")
+FOLLOW_MIN_DISTANCE = 3.0  # metres from the "follow" overview camera to its target
 
 ROBOT_FIELDS = (("robot_pos", 3), ("robot_rpy", 3), ("robot_vel", 3), ("robot_angvel", 3),
                 ("left_wheel", 3), ("right_wheel", 3))
@@ -56,8 +59,9 @@ class PlayGroundEnv(SimEnvMixin, gym.Env):
     left_wheel(3) right_wheel(3)``; a wheel's 3 numbers are ``sin q, cos q, qdot``.
     ``robot_pos`` is the chassis centre (z = 0.16 on flat ground). Named slices:
     ``self.obs_layout`` (``self.obs_key`` is None). With ``observation="image"``: a Dict
-    with ``image`` (uint8, (image_size, image_size, 3), robot camera, 120 deg FOV) and
-    ``states`` (float32 (6,), the two wheels; ``obs_key == "states"``).
+    with ``image`` (uint8, (image_size, image_size, 3), robot camera, 120 deg FOV, drawn by
+    :class:`~bullet_envs.playground.camera.RobotCamera`) and ``states`` (float32 (6,), the
+    two wheels; ``obs_key == "states"``).
 
     Args:
         observation: "state" or "image".
@@ -94,6 +98,10 @@ class PlayGroundEnv(SimEnvMixin, gym.Env):
             2.5 ms at half the speed).
         render_mode: None or "rgb_array" (an overview camera of the arena, for videos).
         width, height: size in pixels of ``render()`` frames (as for the Fetch envs).
+        overview: what ``render()`` shows: "arena" (default; the whole arena steeply from
+            above, the robot about 10 px long in a 480 px frame) or "follow" (centred
+            between the robot and the red ball, 65 deg from above, +x up as well, as close
+            as holds both with 0.6 m to spare but at least 3 m away: the robot 25-70 px).
         timeout_steps: the episode length that ``timeout_reward`` refers to.
         use_pd_plugin: evaluate the wheel controller in PyBullet's pdControlPlugin (fast);
             False runs the same controller in a Python loop over sub-steps (reference).
@@ -110,8 +118,10 @@ class PlayGroundEnv(SimEnvMixin, gym.Env):
                  success_reward: float = 1.0, image_size: int = 64,
                  substeps: int = DEFAULT_SUBSTEPS, render_mode: Optional[str] = None,
                  width: int = 480, height: int = 480,
-                 timeout_steps: Optional[int] = None, use_pd_plugin: bool = True):
+                 timeout_steps: Optional[int] = None, use_pd_plugin: bool = True,
+                 overview: str = "arena"):
         _choice("observation", observation, OBSERVATIONS)
+        _choice("overview", overview, OVERVIEWS)
         _choice("control", control, CONTROLS)
         _choice("placement", placement, PLACEMENTS)
         _choice("reward_type", reward_type, REWARD_TYPES)
@@ -157,6 +167,7 @@ class PlayGroundEnv(SimEnvMixin, gym.Env):
         self.substeps = int(substeps)
         self.render_mode = render_mode
         self.render_size = (int(width), int(height))
+        self.overview = overview
         self._timeout_steps = timeout_steps
 
         # ------------------------------------------------------------ spaces
@@ -183,10 +194,9 @@ class PlayGroundEnv(SimEnvMixin, gym.Env):
                                  renderer="tiny")
         cid = self._cid = self.sim.client._client
         self._pd_plugin = load_pd_plugin(cid) if use_pd_plugin else -1
+        self.camera = RobotCamera(cid, self.image_size, ROBOT.camera_fov_deg,
+                                  ROBOT.camera_near, ROBOT.camera_far, FLOOR_HALF)
         self._build_world()
-        self._cam_proj = pybullet.computeProjectionMatrixFOV(
-            fov=ROBOT.camera_fov_deg, aspect=1.0, nearVal=ROBOT.camera_near,
-            farVal=ROBOT.camera_far, physicsClientId=cid)
         self._facing_limit = math.radians(TASK.facing_angle_deg)
         self._steps = 0
         self._initial_distance = 1.0
@@ -277,28 +287,33 @@ class PlayGroundEnv(SimEnvMixin, gym.Env):
 
     def render_overview(self, width: Optional[int] = None, height: Optional[int] = None,
                         shadow: bool = False) -> np.ndarray:
-        """The whole arena seen steeply from above, +x (the robot's start heading) up in the
+        """The overview camera (see ``overview``), +x (the robot's start heading) up in the
         image: uint8 (height, width, 3). TinyRenderer (or EGL if the sim loaded it)."""
         self._check_open()
         w, h = width or self.render_size[0], height or self.render_size[1]
-        view, proj = self.sim.orbit_camera(target=(0.0, 0.0, 0.0), distance=14.0, yaw=-90.0,
-                                           pitch=-72.0, fov=55.0, aspect=w / h, far=40.0)
-        return self.sim.render(w, h, view, proj, shadow=shadow)
+        if self.overview == "arena":
+            target, distance, pitch = (0.0, 0.0, 0.0), 14.0, -72.0
+        else:  # "follow": hold the robot and the red ball, at least 0.6 m inside the frame
+            rx, ry, _ = self.robot.pose()[0]
+            bx, by, _ = pybullet.getBasePositionAndOrientation(self.ball,
+                                                               physicsClientId=self._cid)[0]
+            target, pitch = (0.5 * (rx + bx), 0.5 * (ry + by), 0.0), -65.0
+            half = 0.5 * math.hypot(rx - bx, ry - by) + 0.6
+            distance = max(FOLLOW_MIN_DISTANCE,
+                           half / (math.tan(math.radians(27.5)) * min(1.0, w / h)))
+        view, proj = self.sim.orbit_camera(target=target, distance=distance, yaw=-90.0,
+                                           pitch=pitch, fov=55.0, aspect=w / h, far=40.0)
+        with self.camera.visuals_shown():  # the robot camera hides the floor and the robot
+            return self.sim.render(w, h, view, proj, shadow=shadow)
 
     def camera_image(self) -> np.ndarray:
-        """The robot camera now: uint8 (image_size, image_size, 3), TinyRenderer, no
-        shadows (the cheapest renderer for small images)."""
+        """The robot camera now: uint8 (image_size, image_size, 3), TinyRenderer without
+        shadows, the floor filled in exactly (see :mod:`bullet_envs.playground.camera`)."""
         self._check_open()
         return self._camera(*self.robot.pose())
 
     def _camera(self, pos, orn) -> np.ndarray:
-        side = self.image_size
-        view = self.robot.camera_matrices(pos, orn)
-        _, _, rgba, _, _ = pybullet.getCameraImage(
-            side, side, viewMatrix=view, projectionMatrix=self._cam_proj,
-            renderer=pybullet.ER_TINY_RENDERER, shadow=0,
-            flags=pybullet.ER_NO_SEGMENTATION_MASK, physicsClientId=self._cid)
-        return np.asarray(rgba, dtype=np.uint8).reshape(side, side, 4)[:, :, :3].copy()
+        return self.camera.render(*self.robot.camera_frame(pos, orn))
 
     def _check_action(self, action) -> Tuple[float, float]:
         """(left, right) as floats clipped to [-1, 1]; ValueError for a wrong shape or
@@ -382,6 +397,7 @@ class PlayGroundEnv(SimEnvMixin, gym.Env):
         for x, (body, _, _) in enumerate(self._objects):  # parked apart until placed
             pybullet.resetBasePositionAndOrientation(body, (100.0 + 10.0 * x, 100.0, 10.0),
                                                      (0, 0, 0, 1), physicsClientId=cid)
+        self.camera.attach(self.arena_body, self.robot.body)
 
     def _place_objects(self, robot_xy: Tuple[float, float], only_goal: bool = False) -> None:
         """Place the ball(s) and distractions (at rest, random yaw for distractions).

@@ -228,15 +228,19 @@ class Pioneer:
             self.body, self.wheels, physicsClientId=self.client)
         return (ql, vl), (qr, vr)
 
-    def camera_matrices(self, pos, orn):
-        """View matrix of the robot camera for the chassis pose ``(pos, orn)``."""
+    def camera_frame(self, pos, orn):
+        """``(eye, forward, up)`` of the robot camera for the chassis pose ``(pos, orn)``:
+        the camera position and the chassis x (forward) and z (up) axes, world frame."""
         rot = pybullet.getMatrixFromQuaternion(orn)
         mx, my, mz = self.camera_mount
         # columns of rot: chassis x (forward), y (left), z (up) axes in the world frame
-        fx, fy, fz = rot[0], rot[3], rot[6]
-        ux, uy, uz = rot[2], rot[5], rot[8]
-        ex = pos[0] + rot[0] * mx + rot[1] * my + rot[2] * mz
-        ey = pos[1] + rot[3] * mx + rot[4] * my + rot[5] * mz
-        ez = pos[2] + rot[6] * mx + rot[7] * my + rot[8] * mz
+        eye = (pos[0] + rot[0] * mx + rot[1] * my + rot[2] * mz,
+               pos[1] + rot[3] * mx + rot[4] * my + rot[5] * mz,
+               pos[2] + rot[6] * mx + rot[7] * my + rot[8] * mz)
+        return eye, (rot[0], rot[3], rot[6]), (rot[2], rot[5], rot[8])
+
+    def camera_matrices(self, pos, orn):
+        """View matrix of the robot camera for the chassis pose ``(pos, orn)``."""
+        (ex, ey, ez), (fx, fy, fz), up = self.camera_frame(pos, orn)
         return pybullet.computeViewMatrix([ex, ey, ez], [ex + fx, ey + fy, ez + fz],
-                                          [ux, uy, uz], physicsClientId=self.client)
+                                          list(up), physicsClientId=self.client)
