@@ -53,8 +53,8 @@ from bullet_envs.layout import ObsLayout
 from bullet_envs.skills import SKILL, SkillWrapper, check_n_skills
 from misc.lean.normalizer import Normalizer
 from misc.rewards.base import IntrinsicReward
-from misc.rewards.icm import (check_saved, checked, default_chunk, finite_float, mlp,
-                              positive_int, restore_generator, select_state, take, widths)
+from misc.rewards.common import (check_saved, checked, default_chunk, finite_float, mlp,
+                                 positive_int, restore_generator, select_state, take, widths)
 from misc.rewards.registry import BuildContext, RewardSpec, register_spec
 
 FORMAT = "diayn-reward-v1"

@@ -83,8 +83,8 @@ from torch.nn import functional as F
 
 from bullet_envs.layout import ObsLayout
 from misc.rewards.base import IntrinsicReward
-from misc.rewards.icm import (check_saved, checked, default_chunk, finite_float, mlp,
-                              positive_int, restore_generator, select_state, take, widths)
+from misc.rewards.common import (check_saved, checked, default_chunk, finite_float, mlp,
+                                 positive_int, restore_generator, select_state, take, widths)
 from misc.rewards.registry import BuildContext, RewardSpec, register_spec
 
 FORMAT = "discern-reward-v1"

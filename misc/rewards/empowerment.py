@@ -84,8 +84,9 @@ from torch.func import functional_call
 
 from bullet_envs.layout import ObsLayout
 from misc.rewards.base import IntrinsicReward
-from misc.rewards.icm import (check_saved, checked, default_chunk, finite_float, mlp,
-                              positive_int, restore_generator, select_state, take, widths)
+from misc.rewards.common import (SettingsMixin, checked, checked_episodes, default_chunk,
+                                 finite_float, mlp, positive_int, restore_nets, select_state,
+                                 take, widths)
 from misc.rewards.registry import BuildContext, RewardSpec, register_spec
 
 FORMAT = "empowerment-reward-v1"
@@ -111,7 +112,7 @@ def _gauss_logp(x, mean, log_std) -> torch.Tensor:
     return (-0.5 * z * z - log_std - 0.5 * LOG_2PI).sum(dim=-1)
 
 
-class EmpowermentReward(IntrinsicReward):
+class EmpowermentReward(SettingsMixin, IntrinsicReward):
     """Variational one-step empowerment ``I(A; S^g | context)`` (module docstring).
 
     Args:
@@ -213,9 +214,6 @@ class EmpowermentReward(IntrinsicReward):
         self._gen = torch.Generator(device=self.device)
         self._gen.manual_seed(self.seed)
 
-    def settings(self) -> Dict[str, Any]:
-        return {k: getattr(self, k) for k in self.SETTINGS}
-
     # ------------------------------------------------------------------ distributions
     def _source(self, c) -> Tuple[torch.Tensor, torch.Tensor]:
         """Mean and log-std of ``w``: over ``u`` (tanh source) or over ``a`` (gaussian)."""
@@ -265,15 +263,10 @@ class EmpowermentReward(IntrinsicReward):
         return checked(x, name, 2, self.obs_dim, self.device)
 
     def _trajectories(self, trajectories, traj_actions):
-        tr = checked(trajectories, "trajectories", 3, self.obs_dim, self.device)
-        if traj_actions is None:
-            raise ValueError("empowerment needs the actions of the trajectories "
-                             "(traj_actions=None) to learn its dynamics model")
-        acts = checked(traj_actions, "traj_actions", 3, self.action_dim, self.device)
-        if tr.shape[1] < 2 or acts.shape[:2] != (tr.shape[0], tr.shape[1] - 1):
-            raise ValueError(f"trajectories must be (B, T+1, {self.obs_dim}) with T >= 1 and "
-                             f"traj_actions (B, T, {self.action_dim}); got {tuple(tr.shape)} "
-                             f"and {tuple(acts.shape)}")
+        tr, acts = checked_episodes(trajectories, traj_actions, self.obs_dim, self.action_dim,
+                                    self.device, "empowerment needs the actions of the "
+                                                 "trajectories (traj_actions=None) to learn "
+                                                 "its dynamics model")
         d = self.obs_dim
         return (tr[:, :-1].reshape(-1, d), tr[:, 1:].reshape(-1, d),
                 acts.reshape(-1, self.action_dim))
@@ -417,14 +410,7 @@ class EmpowermentReward(IntrinsicReward):
         what differs). This object's other settings and frozen flag are kept (note that
         ``action_bound``, ``power``, ``min_std`` and ``seed`` change what the weights mean
         or which samples the rewards use: keep them as saved to reproduce rewards)."""
-        check_saved(state, FORMAT, self._sizes(), "empowerment reward")
-        for k, m in self.nets.items():
-            m.load_state_dict(state["nets"][k])
-        self.optimizer.load_state_dict(state["optimizer"])
-        for group in self.optimizer.param_groups:
-            group["lr"] = self.lr
-        self.n_updates = int(state["n_updates"])
-        restore_generator(self._gen, state["generator"], self.seed + self.n_updates)
+        restore_nets(self, state, FORMAT, "empowerment reward")
 
 
 @dataclass

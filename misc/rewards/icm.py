@@ -31,14 +31,14 @@ prediction-LR scale 10), beta = 0.2. The encoder's 256-unit hidden layer stands 
 convolutional stack, which has no counterpart on state vectors (our choice).
 
 All inputs are flat, raw state vectors laid out as ``layout`` (numpy arrays or torch
-tensors of any float dtype; NaN/inf raise ValueError). This module also holds the small
-helpers the other state-based methods share (:func:`select_state`, :func:`checked`).
+tensors of any float dtype; NaN/inf raise ValueError). The small helpers the state-based
+methods share (:func:`~misc.rewards.common.select_state`, ``checked`` ...) live in
+:mod:`misc.rewards.common` and are importable from here as before.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
-from typing import Any, Dict, Optional, Sequence, Tuple, Union
+from typing import Any, Dict, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
@@ -46,133 +46,16 @@ from torch import nn
 
 from bullet_envs.layout import ObsLayout
 from misc.rewards.base import IntrinsicReward
+from misc.rewards.common import (Index, SettingsMixin, check_saved, checked,  # noqa: F401
+                                 checked_episodes, checked_transitions, default_chunk,
+                                 finite_float, mlp, positive_int, restore_generator,
+                                 restore_nets, select_state, take, widths)
 from misc.rewards.registry import BuildContext, RewardSpec, register_spec
 
 FORMAT = "icm-reward-v1"
 
-Index = Union[slice, torch.Tensor]
-
-
-# ---------------------------------------------------------------------- shared helpers
-def select_state(layout: ObsLayout, names: Optional[str], what: str = "state"
-                 ) -> Tuple[Optional[Tuple[str, ...]], Index, int]:
-    """Parse a ``'+'``-joined list of slice names of ``layout`` (``','`` is accepted as
-    well, as in objective specs); ``None`` means the whole flat state.
-
-    Returns ``(names or None, index, size)``: ``index`` is a slice when the named fields
-    are one contiguous range, else a LongTensor of positions. ValueError for a malformed
-    list, an unknown name (listing the valid ones) or a repeated one."""
-    if not isinstance(layout, ObsLayout):
-        raise ValueError(f"{what}: needs the env's obs_layout (a bullet_envs.layout.ObsLayout), "
-                         f"got {type(layout).__name__}")
-    if names is None:
-        return None, slice(0, layout.size), layout.size
-    if not isinstance(names, str):
-        raise ValueError(f"{what} must be a '+'-joined list of state names or None, got "
-                         f"{type(names).__name__} {names!r}")
-    parts = [p.strip() for p in names.replace(",", "+").split("+")]
-    if not parts or any(not p for p in parts):
-        raise ValueError(f"{what} {names!r}: empty state name; valid names: "
-                         f"{', '.join(layout.names)}")
-    unknown = [p for p in parts if p not in layout]
-    if unknown:
-        raise ValueError(f"{what} {names!r}: unknown state name(s) {', '.join(map(repr, unknown))}; "
-                         f"valid names: {', '.join(layout.names)}")
-    if len(set(parts)) != len(parts):
-        raise ValueError(f"{what} {names!r}: a state name is repeated")
-    idx = layout.indices(parts).astype(np.int64)
-    if np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx))):
-        return tuple(parts), slice(int(idx[0]), int(idx[0]) + len(idx)), len(idx)
-    return tuple(parts), torch.as_tensor(idx), len(idx)
-
-
-def take(x: torch.Tensor, index: Index) -> torch.Tensor:
-    """``x[..., index]`` for a slice or an index tensor (moved to ``x``'s device)."""
-    if isinstance(index, slice):
-        return x[..., index]
-    return x.index_select(-1, index.to(x.device))
-
-
-def checked(x, name: str, ndim: int, last: int, device) -> torch.Tensor:
-    """``x`` as a float32 tensor on ``device`` with ``ndim`` dimensions and last size
-    ``last``; ValueError for a missing input, a wrong shape, or NaN/inf entries."""
-    if x is None:
-        raise ValueError(f"{name} is required")
-    t = torch.as_tensor(x, dtype=torch.float32, device=device)
-    if t.dim() != ndim or t.shape[-1] != last:
-        want = {2: "(N, {})", 3: "(B, T, {})"}[ndim].format(last)
-        raise ValueError(f"{name}: expected shape {want}, got {tuple(t.shape)}")
-    if not bool(torch.isfinite(t.sum())) and not bool(torch.isfinite(t).all()):
-        raise ValueError(f"{name} contains NaN or inf")
-    return t
-
-
-def positive_int(value, name: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or int(value) <= 0:
-        raise ValueError(f"{name} must be a positive int, got {value!r}")
-    return int(value)
-
-
-def widths(value, name: str) -> Tuple[int, ...]:
-    """A non-empty list of positive layer widths."""
-    if isinstance(value, (int, np.integer)) and not isinstance(value, bool):
-        value = (value,)
-    if not isinstance(value, (list, tuple)) or not value:
-        raise ValueError(f"{name} must be a non-empty list of positive widths, got {value!r}")
-    return tuple(positive_int(v, f"{name} entry") for v in value)
-
-
-def finite_float(value, name: str, low: Optional[float] = None, high: Optional[float] = None,
-                 low_open: bool = False) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number, got {value!r}") from None
-    if not math.isfinite(v) or (low is not None and (v <= low if low_open else v < low)) \
-            or (high is not None and v > high):
-        rng = f"{'(' if low_open else '['}{low}, {high if high is not None else 'inf'}]"
-        raise ValueError(f"{name} must be finite and in {rng}, got {value!r}")
-    return v
-
-
-def mlp(sizes: Sequence[int], activation=nn.ReLU, last_activation: bool = False) -> nn.Sequential:
-    layers = []
-    for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
-        layers.append(nn.Linear(a, b))
-        if i < len(sizes) - 2 or last_activation:
-            layers.append(activation())
-    return nn.Sequential(*layers)
-
-
-def default_chunk(device: torch.device, chunk_size: Optional[int]) -> int:
-    if chunk_size is None:
-        return 2048 if device.type == "cpu" else 1 << 18
-    return positive_int(chunk_size, "chunk_size")
-
-
-def restore_generator(gen: torch.Generator, state, fallback_seed: int) -> None:
-    try:
-        gen.set_state(state)
-    except (RuntimeError, TypeError, ValueError):
-        # e.g. a CPU generator state loaded onto CUDA: reproducible, not the same stream
-        gen.manual_seed(fallback_seed)
-
-
-def check_saved(state, fmt: str, mine: Dict[str, Any], what: str) -> None:
-    """ValueError unless ``state`` is a state dict of format ``fmt`` whose sizes equal
-    ``mine`` (naming each difference)."""
-    if not isinstance(state, dict) or state.get("format") != fmt:
-        got = state.get("format") if isinstance(state, dict) else type(state).__name__
-        raise ValueError(f"not a {what} state (expected format {fmt!r}, got {got!r})")
-    norm = lambda v: [norm(x) for x in v] if isinstance(v, (list, tuple)) else v  # noqa: E731
-    diffs = [f"{k}: saved {state.get(k)!r}, this one {v!r}" for k, v in mine.items()
-             if norm(state.get(k)) != norm(v)]
-    if diffs:
-        raise ValueError(f"saved {what} does not fit this one: " + "; ".join(diffs))
-
-
 # -------------------------------------------------------------------------------- ICM
-class ICMReward(IntrinsicReward):
+class ICMReward(SettingsMixin, IntrinsicReward):
     """ICM intrinsic reward (module docstring).
 
     Args:
@@ -235,31 +118,15 @@ class ICMReward(IntrinsicReward):
         self._gen = torch.Generator(device=self.device)
         self._gen.manual_seed(self.seed)
 
-    def settings(self) -> Dict[str, Any]:
-        return {k: getattr(self, k) for k in self.SETTINGS}
-
     # ----------------------------------------------------------------------- inputs
     def _transitions(self, obs, next_obs, actions):
-        o = checked(obs, "obs", 2, self.obs_dim, self.device)
-        o1 = checked(next_obs, "next_obs", 2, self.obs_dim, self.device)
-        if actions is None:
-            raise ValueError("ICM needs the actions of the transitions (actions=None)")
-        a = checked(actions, "actions", 2, self.action_dim, self.device)
-        if not o.shape[0] == o1.shape[0] == a.shape[0]:
-            raise ValueError(f"obs, next_obs and actions have different lengths: "
-                             f"{o.shape[0]}, {o1.shape[0]}, {a.shape[0]}")
-        return o, o1, a
+        return checked_transitions(obs, next_obs, actions, self.obs_dim, self.action_dim,
+                                   self.device, "ICM")
 
     def _trajectories(self, trajectories, traj_actions):
-        tr = checked(trajectories, "trajectories", 3, self.obs_dim, self.device)
-        if traj_actions is None:
-            raise ValueError("ICM needs the actions of the trajectories (traj_actions=None)")
-        acts = checked(traj_actions, "traj_actions", 3, self.action_dim, self.device)
-        if tr.shape[1] < 2 or acts.shape[:2] != (tr.shape[0], tr.shape[1] - 1):
-            raise ValueError(f"trajectories must be (B, T+1, {self.obs_dim}) with T >= 1 and "
-                             f"traj_actions (B, T, {self.action_dim}); got {tuple(tr.shape)} "
-                             f"and {tuple(acts.shape)}")
-        return tr, acts
+        return checked_episodes(trajectories, traj_actions, self.obs_dim, self.action_dim,
+                                self.device, "ICM needs the actions of the trajectories "
+                                             "(traj_actions=None)")
 
     # -------------------------------------------------------------------- the model
     def _features(self, tr, acts, pick=None):
@@ -361,14 +228,7 @@ class ICMReward(IntrinsicReward):
     def load_state_dict(self, state: Dict[str, Any]) -> None:
         """Restore from :meth:`state_dict`; the sizes must match (ValueError naming what
         differs). This object's lr, beta, eta, batch size and frozen flag are kept."""
-        check_saved(state, FORMAT, self._sizes(), "ICM reward")
-        for k, m in self.nets.items():
-            m.load_state_dict(state["nets"][k])
-        self.optimizer.load_state_dict(state["optimizer"])
-        for group in self.optimizer.param_groups:
-            group["lr"] = self.lr
-        self.n_updates = int(state["n_updates"])
-        restore_generator(self._gen, state["generator"], self.seed + self.n_updates)
+        restore_nets(self, state, FORMAT, "ICM reward")
 
 
 @dataclass

@@ -26,7 +26,7 @@ from typing import Any, Dict
 
 from misc.presets import PAPER_MISC
 from misc.rewards.discern import DiscernReward, DiscernSettings, build_discern
-from misc.rewards.icm import finite_float
+from misc.rewards.common import finite_float
 from misc.rewards.registry import BuildContext, RewardSpec, register_spec
 from misc.rewards.sum import SumReward
 

@@ -50,7 +50,6 @@ it from a run with ``--estimator-from`` (by its registry name ``misc-v``).
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Dict, Optional, Sequence, Tuple
@@ -64,7 +63,8 @@ from misc.mine import _ACTIVATIONS
 from misc.objective import Objective
 from misc.presets import PAPER_MISC
 from misc.rewards.base import IntrinsicReward
-from misc.rewards.icm import finite_float, positive_int, widths
+from misc.rewards.common import (ObjectiveInputs, SettingsMixin, finite_float, positive_int,
+                                 save_state, widths)
 from misc.rewards.registry import BuildContext, RewardSpec, register_spec
 
 FORMAT = "misc-v-reward-v1"
@@ -169,7 +169,7 @@ def action_pair_nce(critic: InfoNCECritic, c: torch.Tensor, g0: torch.Tensor,
     return _h(critic.score(u, critic.embed_g(g0)) - critic.score(u, critic.embed_g(g1)))
 
 
-class MISCVReward(IntrinsicReward):
+class MISCVReward(SettingsMixin, ObjectiveInputs, IntrinsicReward):
     """MISC(v) intrinsic reward (module docstring).
 
     Args:
@@ -241,35 +241,8 @@ class MISCVReward(IntrinsicReward):
     def n_goals(self) -> int:
         return self.objective.n_goals
 
-    def settings(self) -> Dict[str, Any]:
-        """The :data:`SETTINGS` of this estimator, as the constructor took them."""
-        return {k: getattr(self, k) for k in self.SETTINGS}
 
     # ---------------------------------------------------------------------- inputs
-    def _tensor(self, x, name: str, ndim: int, last: int) -> torch.Tensor:
-        if x is None:
-            raise ValueError(f"{name} is required for objective {self.objective.spec!r}")
-        t = torch.as_tensor(x, dtype=torch.float32, device=self.device)
-        if t.dim() != ndim or t.shape[-1] != last:
-            want = {2: "(N, {})", 3: "(B, T, {})"}[ndim].format(last)
-            raise ValueError(f"{name}: expected shape {want}, got {tuple(t.shape)}")
-        if not bool(torch.isfinite(t.sum())) and not bool(torch.isfinite(t).all()):
-            raise ValueError(f"{name} contains NaN or inf")
-        return t
-
-    def _transition_inputs(self, obs, next_obs, actions):
-        d = self.objective.obs_dim
-        o = self._tensor(obs, "obs", 2, d)
-        o1 = self._tensor(next_obs, "next_obs", 2, d)
-        if o.shape[0] != o1.shape[0]:
-            raise ValueError(f"obs and next_obs have different lengths: {o.shape[0]} vs {o1.shape[0]}")
-        a = None
-        if self.objective.uses_action:
-            a = self._tensor(actions, "actions", 2, self.objective.action_dim)
-            if a.shape[0] != o.shape[0]:
-                raise ValueError(f"actions have {a.shape[0]} rows, obs {o.shape[0]}")
-        return o, o1, a
-
     def _trajectory_inputs(self, trajectories, traj_actions):
         tr = self._tensor(trajectories, "trajectories", 3, self.objective.obs_dim)
         acts = None
@@ -419,19 +392,7 @@ class MISCVReward(IntrinsicReward):
 
     def save(self, path) -> Path:
         """Write :meth:`state_dict` to ``path`` atomically (temp file + ``os.replace``)."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-        try:
-            with open(tmp, "wb") as f:
-                torch.save(self.state_dict(), f)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        finally:
-            if tmp.exists():
-                tmp.unlink()
-        return path
+        return save_state(self.state_dict(), path)
 
     @classmethod
     def load(cls, path, layout: ObsLayout, action_dim: Optional[int] = None,

@@ -59,7 +59,6 @@ noise from a fixed seed, so the same inputs give the same rewards and nothing ch
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
@@ -71,8 +70,9 @@ from torch import nn
 
 from bullet_envs.layout import ObsLayout
 from misc.rewards.base import IntrinsicReward
-from misc.rewards.icm import (check_saved, checked, finite_float, positive_int,
-                              restore_generator, select_state, take, widths)
+from misc.rewards.common import (SettingsMixin, check_saved, checked_episodes,
+                                 checked_transitions, finite_float, positive_int,
+                                 restore_generator, save_state, select_state, take, widths)
 from misc.rewards.registry import BuildContext, RewardSpec, register_spec
 
 FORMAT = "vime-reward-v1"
@@ -231,7 +231,7 @@ class BayesianMLP(nn.Module):
 
 
 # ----------------------------------------------------------------------------- VIME
-class VIMEReward(IntrinsicReward):
+class VIMEReward(SettingsMixin, IntrinsicReward):
     """VIME intrinsic reward (module docstring).
 
     Args:
@@ -304,30 +304,15 @@ class VIMEReward(IntrinsicReward):
         self.out_stats = RunningStats(self.state_dim, self.device)
         self.recent_medians: List[float] = []
 
-    def settings(self) -> Dict[str, Any]:
-        return {k: getattr(self, k) for k in self.SETTINGS}
-
     # ----------------------------------------------------------------------- inputs
     def _transitions(self, obs, next_obs, actions):
-        o = checked(obs, "obs", 2, self.obs_dim, self.device)
-        o1 = checked(next_obs, "next_obs", 2, self.obs_dim, self.device)
-        if actions is None:
-            raise ValueError("VIME needs the actions of the transitions (actions=None)")
-        a = checked(actions, "actions", 2, self.action_dim, self.device)
-        if not o.shape[0] == o1.shape[0] == a.shape[0]:
-            raise ValueError(f"obs, next_obs and actions have different lengths: "
-                             f"{o.shape[0]}, {o1.shape[0]}, {a.shape[0]}")
-        return o, o1, a
+        return checked_transitions(obs, next_obs, actions, self.obs_dim, self.action_dim,
+                                   self.device, "VIME")
 
     def _trajectories(self, trajectories, traj_actions):
-        tr = checked(trajectories, "trajectories", 3, self.obs_dim, self.device)
-        if traj_actions is None:
-            raise ValueError("VIME needs the actions of the trajectories (traj_actions=None)")
-        acts = checked(traj_actions, "traj_actions", 3, self.action_dim, self.device)
-        if tr.shape[1] < 2 or acts.shape[:2] != (tr.shape[0], tr.shape[1] - 1):
-            raise ValueError(f"trajectories must be (B, T+1, {self.obs_dim}) with T >= 1 and "
-                             f"traj_actions (B, T, {self.action_dim}); got {tuple(tr.shape)} "
-                             f"and {tuple(acts.shape)}")
+        tr, acts = checked_episodes(trajectories, traj_actions, self.obs_dim, self.action_dim,
+                                    self.device, "VIME needs the actions of the trajectories "
+                                                 "(traj_actions=None)")
         d = self.obs_dim
         return (tr[:, :-1].reshape(-1, d), tr[:, 1:].reshape(-1, d),
                 acts.reshape(-1, self.action_dim))
@@ -537,19 +522,7 @@ class VIMEReward(IntrinsicReward):
         """Write :meth:`state_dict` to ``path`` atomically (temp file + ``os.replace``): a
         self-describing file, so a run that loaded this reward frozen (misc-r) can be
         loaded back by :meth:`load` without the source run's config."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-        try:
-            with open(tmp, "wb") as f:
-                torch.save(self.state_dict(), f)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        finally:
-            if tmp.exists():
-                tmp.unlink()
-        return path
+        return save_state(self.state_dict(), path)
 
     @classmethod
     def load(cls, path, layout: ObsLayout, action_dim: Optional[int] = None,
