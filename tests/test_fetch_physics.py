@@ -25,19 +25,19 @@ def success_rate(task, episodes, first_seed=0):
     return float(np.mean(wins))
 
 
-# Slide: the scripted strike (its travel table measured on Fetch-v4) wins 44% of seeds
-# 0..99 and 1000..1099 here and 31% on FetchSlide-v4, whose puck curves off the strike
-# line (benchmarks/fidelity.py). The controller it replaced reached 85% only on the
-# earlier Slide physics (12% on Fetch-v4, 7% on today's).
+# Slide: the scripted strike (its travel table measured on Fetch-v4, no aim correction)
+# wins 31% on FetchSlide-v4, whose puck curves off the strike line. Ours curves likewise
+# now (MuJoCo's pyramidal friction, tasks.SLIDE_PYRAMID_U0): 20% of seeds 0..99, 13% of
+# 1000..1099 and 3 of 1000..1019 (it won 44% while our puck went straight).
 @pytest.mark.parametrize("task,episodes,minimum", [
-    ("Reach", 10, 1.0), ("PickAndPlace", 20, 0.95), ("Push", 20, 0.8), ("Slide", 20, 0.3)])
+    ("Reach", 10, 1.0), ("PickAndPlace", 20, 0.95), ("Push", 20, 0.8), ("Slide", 20, 0.1)])
 def test_scripted_controllers_succeed(task, episodes, minimum):
     assert success_rate(task, episodes, first_seed=1000) >= minimum
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("task,minimum", [
-    ("Reach", 1.0), ("PickAndPlace", 0.95), ("Push", 0.8), ("Slide", 0.35)])
+    ("Reach", 1.0), ("PickAndPlace", 0.95), ("Push", 0.8), ("Slide", 0.15)])
 def test_scripted_controllers_succeed_100_episodes(task, minimum):
     assert success_rate(task, 100) >= minimum
 
@@ -159,3 +159,41 @@ def test_dropped_cube_lands_without_bouncing_or_sinking():
     assert heights[landed:].max() < rest + 0.01   # no bounce (penetration recovery)
     assert abs(heights[-1] - rest) < 1e-3         # at rest on the table again
     env.close()
+
+
+def _slide_puck(heading_deg, speed=0.8, steps=40):
+    """Launch FetchSlide's puck freely (away from the fingers) at ``speed`` m/s along
+    ``heading_deg`` from the x axis; returns (travel m, final direction - heading rad)."""
+    from bullet_envs.fetch import FetchSlideEnv
+    env = FetchSlideEnv()
+    env.reset(seed=0)
+    p, puck = env.sim.p, env.object
+    start = (1.15, 0.55, env.task.height_offset)
+    p.resetBasePositionAndOrientation(puck, start, (0, 0, 0, 1))
+    p.resetBaseVelocity(puck, (0, 0, 0), (0, 0, 0))
+    for _ in range(5):
+        env.step(np.zeros(4))
+    start = np.array(p.getBasePositionAndOrientation(puck)[0][:2])
+    th = np.radians(heading_deg)
+    p.resetBaseVelocity(puck, (speed * np.cos(th), speed * np.sin(th), 0.0), (0, 0, 0))
+    for _ in range(steps):
+        env.step(np.zeros(4))
+    d = np.array(p.getBasePositionAndOrientation(puck)[0][:2]) - start
+    env.close()
+    return float(np.linalg.norm(d)), float(np.arctan2(d[1], d[0]) - th)
+
+
+def test_slide_puck_friction_is_mujocos_pyramidal_cone():
+    # Fetch-v4's puck (MuJoCo's pyramidal friction cone, corners on the world axes; see
+    # tasks.SLIDE_PYRAMID_U0), launched freely at 0.8 m/s: straight along an axis or a
+    # diagonal, curving out towards the diagonal in between, and sliding further along a
+    # diagonal (friction 0.98 / sqrt 2 there). An isotropic friction does neither.
+    travel0, dev0 = _slide_puck(0.0)
+    travel45, dev45 = _slide_puck(45.0)
+    _, dev20 = _slide_puck(20.0)
+    _, dev_20 = _slide_puck(-20.0)
+    _, dev70 = _slide_puck(70.0)
+    assert abs(dev0) < 0.02 and abs(dev45) < 0.02
+    assert dev20 > 0.08 and dev_20 < -0.08       # away from the x axis
+    assert dev70 < -0.08                         # away from the y axis
+    assert travel45 > 1.2 * travel0

@@ -26,7 +26,7 @@ import pybullet
 from gymnasium import spaces
 
 from bullet_envs.fetch.robot import FetchRobot
-from bullet_envs.fetch.tasks import FetchTask
+from bullet_envs.fetch.tasks import PYRAMID_CREEP_SPEED, FetchTask
 from bullet_envs.layout import ObsLayout
 from bullet_envs.sim import RENDERERS, BulletSim, SimEnvMixin
 
@@ -34,6 +34,8 @@ FINGER_TIP_BELOW_GRIP = 0.0185  # fingertips below the grip site (assets/fetch/b
 CUBE_HALF = 0.025
 PUCK_RADIUS, PUCK_HALF_HEIGHT = 0.025, 0.02
 TARGET_RADIUS = 0.02
+GRAVITY = 9.81
+PYRAMID_ON_TABLE = 0.005   # object height within this of its resting height: on the table
 
 OBJECT_FIELDS = (("grip_pos", 3), ("object_pos", 3), ("object_rel_pos", 3),
                  ("gripper_state", 2), ("object_rot", 3), ("object_velp", 3),
@@ -209,6 +211,9 @@ class FetchEnv(SimEnvMixin, gym.Env):
             speeds, mus = zip(*task.table_friction_law)
             self._friction_law = (np.array(speeds), np.array(mus) / task.object_friction)
         self._table_mu = None
+        self._pyramid = task.table_friction_pyramid
+        if self._pyramid is not None:
+            self._pyramid_k = task.table_friction * GRAVITY / math.sqrt(2.0)
 
         self.object = None
         if task.has_object:
@@ -245,6 +250,7 @@ class FetchEnv(SimEnvMixin, gym.Env):
         self._base_state = pybullet.getBasePositionAndOrientation
         self._base_vel = pybullet.getBaseVelocity
         self._change_dynamics = pybullet.changeDynamics
+        self._reset_vel = pybullet.resetBaseVelocity
         self._obj_speed = 0.0
 
     def _make_object(self) -> int:
@@ -350,7 +356,9 @@ class FetchEnv(SimEnvMixin, gym.Env):
         ay = -1.0 if ay < -1.0 else (1.0 if ay > 1.0 else ay)
         az = -1.0 if az < -1.0 else (1.0 if az > 1.0 else az)
         ag = -1.0 if ag < -1.0 else (1.0 if ag > 1.0 else ag)
-        if self._friction_law is not None:
+        if self._pyramid is not None:
+            self._pyramid_friction()
+        elif self._friction_law is not None:
             self._set_table_friction(self._obj_speed)
         self.robot.step(self._grip, ax, ay, az, ag, self._substeps)
         obs, d = self._get_obs()
@@ -369,6 +377,47 @@ class FetchEnv(SimEnvMixin, gym.Env):
         if mu != self._table_mu:
             self._table_mu = mu
             self._change_dynamics(self.table, -1, lateralFriction=mu, physicsClientId=self._cid)
+
+    def _pyramid_friction(self) -> None:
+        """MuJoCo's pyramidal friction cone between the table and the object, for the next
+        step (``FetchTask.table_friction_pyramid``; ``tasks.SLIDE_PYRAMID_U0`` has the
+        measurements). The friction per unit mass: in the diagonal frame ``p = (v_x +
+        v_y) / sqrt 2``, ``q = (v_x - v_y) / sqrt 2`` each component is ``-(mu g / sqrt 2)
+        clip(. / u0, -1, 1)``, so a fast object is braked towards the nearest world axis;
+        below ``PYRAMID_CREEP_SPEED`` its magnitude is the ``table_friction_law``'s.
+        PyBullet's friction is isotropic: the table's friction is set to the part against
+        the object's velocity, and the part across it is given to the object as a
+        velocity change (friction times ``dt``; the object resting on the table only)."""
+        cid, obj = self._cid, self.object
+        (vx, vy, vz), _ = self._base_vel(obj, physicsClientId=cid)
+        speed = math.sqrt(vx * vx + vy * vy)
+        if speed < 1e-6:
+            if self._friction_law is not None:
+                self._set_table_friction(0.0)
+            elif self._table_mu != self.task.table_friction:
+                self._table_mu = self.task.table_friction
+                self._change_dynamics(self.table, -1, lateralFriction=self._table_mu,
+                                      physicsClientId=cid)
+            return
+        k, u0, r2 = self._pyramid_k, self._pyramid, math.sqrt(0.5)
+        cp = min(max((vx + vy) * r2 / u0, -1.0), 1.0)
+        cq = min(max((vx - vy) * r2 / u0, -1.0), 1.0)
+        fx, fy = -k * (cp + cq) * r2, -k * (cp - cq) * r2
+        if speed < PYRAMID_CREEP_SPEED and self._friction_law is not None:
+            speeds, mus = self._friction_law
+            mag = float(np.interp(speed, speeds, mus)) * self.task.object_friction * GRAVITY
+            f = math.sqrt(fx * fx + fy * fy)
+            fx, fy = fx * mag / f, fy * mag / f
+        ex, ey = vx / speed, vy / speed
+        along, across = -(fx * ex + fy * ey), fy * ex - fx * ey
+        mu = max(along, 0.0) / (GRAVITY * self.task.object_friction)
+        if mu != self._table_mu:
+            self._table_mu = mu
+            self._change_dynamics(self.table, -1, lateralFriction=mu, physicsClientId=cid)
+        z = self._base_state(obj, physicsClientId=cid)[0][2]
+        if abs(z - self.task.height_offset) < PYRAMID_ON_TABLE and across != 0.0:
+            dv = across * self.dt
+            self._reset_vel(obj, (vx - ey * dv, vy + ex * dv, vz), physicsClientId=cid)
 
     def _get_obs(self):
         """The observation dict and the goal distance (m)."""

@@ -28,6 +28,10 @@ class FetchTask:
     ``table_friction_law``, when given, replaces ``table_friction`` by a function of the
     object's horizontal speed: ``(speed m/s, friction)`` points, interpolated linearly and
     applied before every step.
+    ``table_friction_pyramid``, when given (a speed ``u0`` in m/s), makes the object-table
+    friction that of MuJoCo's pyramidal friction cone (see ``SLIDE_PYRAMID_U0``), with
+    ``table_friction`` its coefficient; ``table_friction_law`` then sets the friction's
+    magnitude below ``PYRAMID_CREEP_SPEED`` only.
     """
 
     name: str
@@ -49,6 +53,7 @@ class FetchTask:
     object_friction: float = 1.0
     object_mass: float = 2.0
     table_friction_law: Optional[Tuple[Tuple[float, float], ...]] = None
+    table_friction_pyramid: Optional[float] = None
 
 
 REACH = FetchTask(
@@ -71,16 +76,31 @@ PICK_AND_PLACE = FetchTask(
     initial_gripper_xpos=(1.34194, 0.74910, 0.53472), height_offset=0.42470,
     object_shape="box")
 
-# Fetch-v4's puck does not slow down at the 0.1 * g of its table friction. Over 80 corner
-# strikes (benchmarks/fidelity.py's strike set) its mean deceleration, binned by speed, is
-# 0.98 m/s^2 above 0.8 m/s, 0.8 between 0.25 and 0.6 m/s, falls steeply between 0.13 and
-# 0.06 m/s and is almost nil below (the puck creeps on for seconds): MuJoCo's soft,
-# single-point cylinder contact. PyBullet's Coulomb friction would stop the puck at a
-# constant 0.98 m/s^2, a third short of Fetch-v4's travel; so the Slide table's friction
-# follows that measured deceleration (friction = deceleration / g).
+# Fetch-v4's puck-table friction is MuJoCo's default pyramidal cone (condim 3): the
+# friction force lies in a diamond |f_x| + |f_y| <= mu N whose corners point along the
+# world x and y axes (the contact frame's tangents for a vertical normal). A puck sliding
+# faster than about 0.2 m/s is braked towards the nearest corner, mu g = 0.98 m/s^2 along
+# -x (or -y) whatever its heading: at an angle theta to the x axis it is slowed by
+# 0.98 cos(theta) and pulled sideways, towards the nearest diagonal, by 0.98 sin(theta);
+# near a diagonal it slides along it at 0.98 / sqrt(2) = 0.69 m/s^2. (With MuJoCo's
+# elliptic cone instead, freely launched pucks go straight and travel equally far in
+# every direction.) Model: in the diagonal frame p = (v_x + v_y) / sqrt(2),
+# q = (v_x - v_y) / sqrt(2), each friction component is -(mu g / sqrt(2)) clip(p / u0,
+# -1, 1) (the same for q), u0 = 0.18 m/s, fit to the per-step accelerations of 80 struck
+# pucks (benchmarks/fidelity.py's strike set) binned by speed (0.2-1.0 m/s) and direction
+# (5 degrees): rms error 0.06 m/s^2 over 40 bins, where an isotropic friction by speed
+# (this table's old law) is off by 0.21. The puck then curves away from the x axis as
+# Fetch-v4's does, instead of going where it was struck.
+SLIDE_PYRAMID_U0 = 0.18
+# Below ``PYRAMID_CREEP_SPEED`` the friction's magnitude follows the puck's measured
+# deceleration by speed instead (its direction still as above): MuJoCo's soft,
+# single-point cylinder contact brakes a slow puck less than Coulomb friction would,
+# steeply less between 0.13 and 0.06 m/s and almost not at all below (the puck creeps on
+# for seconds). Points: (speed m/s, deceleration m/s^2), 80 struck pucks.
+PYRAMID_CREEP_SPEED = 0.2
 SLIDE_DECELERATION = ((0.0, 0.0), (0.01, 0.005), (0.03, 0.02), (0.055, 0.04), (0.065, 0.09),
                       (0.075, 0.24), (0.09, 0.37), (0.10, 0.43), (0.12, 0.53), (0.145, 0.67),
-                      (0.2, 0.73), (0.3, 0.78), (0.5, 0.80), (0.7, 0.89), (1.0, 0.98))
+                      (0.2, 0.73))
 
 SLIDE = FetchTask(
     name="Slide", has_object=True, block_gripper=True, gripper_extra_height=-0.02,
@@ -89,6 +109,7 @@ SLIDE = FetchTask(
     initial_gripper_xpos=(0.99273, 0.74904, 0.41266), height_offset=0.41354,
     robot_base=SLIDE_ROBOT_BASE, table_center=SLIDE_TABLE_CENTER, table_half=SLIDE_TABLE_HALF,
     table_friction=0.1, object_shape="cylinder", object_friction=1.0,
-    table_friction_law=tuple((v, a / 9.81) for v, a in SLIDE_DECELERATION))
+    table_friction_law=tuple((v, a / 9.81) for v, a in SLIDE_DECELERATION),
+    table_friction_pyramid=SLIDE_PYRAMID_U0)
 
 TASKS = {t.name: t for t in (REACH, PUSH, PICK_AND_PLACE, SLIDE)}
