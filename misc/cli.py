@@ -352,6 +352,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the trained run an analysis reads (mi-before-after / mi-trajectory: "
                         "default seed 0 of pickandplace-table's MISC pre-training; "
                         "wheel-balance / two-ball: default none, the random policy only)")
+    r.add_argument("--baseline-run", default=None, metavar="RUN_DIR",
+                   help="the run an analysis compares with (wheel-balance: a task-reward "
+                        "PPO run on PlayGround-v0; two-ball: MISC on the red ball only, "
+                        "robot_pos:ball_pos, on PlayGroundTwoBalls-v0)")
     r.add_argument("--quick", action="store_true",
                    help="a small budget that finishes in minutes (a first look; not the "
                         "paper's figures)")
@@ -615,7 +619,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     reproduce(args.name, quick=args.quick, seeds=args.seeds, runs=args.runs,
               results=args.results, dry_run=args.dry_run, cpus=args.cpus,
               address=args.address, threads=args.threads, interval=args.interval,
-              command=command, from_run=args.from_run)
+              command=command, from_run=args.from_run, baseline_run=args.baseline_run)
     return 0
 
 

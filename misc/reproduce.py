@@ -130,10 +130,12 @@ ANALYSES: Dict[str, str] = {
                      "frames of the episode",
     "wheel-balance": "heading drift and path straightness on PlayGround of a PPO policy "
                      "trained with the MI reward of right_wheel:left_wheel only, against a "
-                     "random policy (--from-run: that run; without it, the random policy only)",
+                     "task-reward policy and a random policy (--from-run: the MI run, "
+                     "--baseline-run: the task run; without them, the random policy only)",
     "two-ball": "contacts with each ball on PlayGroundTwoBalls of a policy trained with "
-                "robot_pos:ball_pos+blue_ball_pos, against a random policy (--from-run: that "
-                "run; without it, the random policy only)",
+                "robot_pos:ball_pos+blue_ball_pos, against MISC on the red ball only and a "
+                "random policy (--from-run: the two-ball run, --baseline-run: the one-ball "
+                "run; without them, the random policy only)",
 }
 
 
@@ -317,15 +319,20 @@ def reproduce(name: str, *, quick: bool = False, seeds: Optional[int] = None,
               dry_run: bool = False, cpus: Optional[int] = None,
               address: Optional[str] = None, threads: int = 1, interval: float = 60.0,
               command: str = "", from_run: Optional[str] = None,
-              print_fn=print) -> Optional[Path]:
+              baseline_run: Optional[str] = None, print_fn=print) -> Optional[Path]:
     """Run experiment ``name`` (skipping finished runs) and write its report; returns the
-    report's path (None for a dry run). ``name`` may also be one of :data:`ANALYSES`."""
+    report's path (None for a dry run). ``name`` may also be one of :data:`ANALYSES`
+    (``from_run`` / ``baseline_run``: the runs an analysis reads)."""
     from misc.sweep import run_sweep
 
     if name in ANALYSES:
         return analysis(name, quick=quick, from_run=from_run, runs=runs, results=results,
                         dry_run=dry_run, cpus=cpus, address=address, threads=threads,
-                        interval=interval, command=command, print_fn=print_fn)
+                        interval=interval, command=command, baseline_run=baseline_run,
+                        print_fn=print_fn)
+    if baseline_run is not None:
+        raise ValueError(f"--baseline-run is for the analyses wheel-balance and two-ball, "
+                         f"not {name!r}")
     exp = get(name)
     n = int(seeds if seeds is not None else (2 if quick else 5))
     if n < 1:
@@ -377,9 +384,13 @@ def _source_run(quick: bool, from_run: Optional[str], runs: Optional[str], dry_r
 def analysis(name: str, *, quick: bool = False, from_run: Optional[str] = None,
              runs: Optional[str] = None, results: Optional[str] = None, dry_run: bool = False,
              cpus: Optional[int] = None, address: Optional[str] = None, threads: int = 1,
-             interval: float = 60.0, command: str = "", print_fn=print) -> Optional[Path]:
+             interval: float = 60.0, command: str = "", baseline_run: Optional[str] = None,
+             print_fn=print) -> Optional[Path]:
     """One of the paper's analyses (:data:`ANALYSES`), written to ``results/NAME.md``
-    (``--quick``: a small budget, ``NAME-quick.md``)."""
+    (``--quick``: a small budget, ``NAME-quick.md``).
+
+    ``baseline_run``: the run an analysis compares with (wheel-balance: a task-reward
+    run on PlayGround-v0; two-ball: MISC on the red ball only, on PlayGroundTwoBalls-v0)."""
     from misc import analyses as an
 
     if name not in ANALYSES:
@@ -390,6 +401,8 @@ def analysis(name: str, *, quick: bool = False, from_run: Optional[str] = None,
     command = command or f"misc reproduce {name}{' --quick' if quick else ''}"
     lines = [f"# {name}{' (quick budget)' if quick else ''}", "", ANALYSES[name] + ".", "",
              f"Command: `{command}`", ""]
+    if baseline_run is not None and name not in ("wheel-balance", "two-ball"):
+        raise ValueError(f"--baseline-run is for wheel-balance and two-ball, not {name!r}")
     if name == "controllable-states":
         if dry_run:
             print_fn(f"reproduce {name}: random rollouts on {an.DEFAULT_ENV}, one estimator "
@@ -401,19 +414,21 @@ def analysis(name: str, *, quick: bool = False, from_run: Optional[str] = None,
         lines += [an.to_markdown(rows), "", f"Suggested objective: `{sug.spec}`. "
                   f"{sug.reasoning}"]
     elif name in ("wheel-balance", "two-ball"):
-        if from_run is not None and not Path(from_run).is_dir():
-            raise FileNotFoundError(f"--from-run {from_run}: no such run directory")
+        for flag, d in (("--from-run", from_run), ("--baseline-run", baseline_run)):
+            if d is not None and not Path(d).is_dir():
+                raise FileNotFoundError(f"{flag} {d}: no such run directory")
         if dry_run:
             return None
         episodes = 3 if quick else 20
         if name == "wheel-balance":
-            rows = an.wheel_balance(from_run, episodes=episodes)
+            rows = an.wheel_balance(from_run, episodes=episodes, task_run_dir=baseline_run)
             lines += [an.wheel_balance_markdown(rows)]
         else:
-            rows = an.two_ball(from_run, episodes=episodes)
+            rows = an.two_ball(from_run, baseline_run, episodes=episodes)
             lines += [an.two_ball_markdown(rows)]
-        if from_run is None:
-            lines += ["", "No trained run given (--from-run): the random policy only."]
+        if from_run is None and baseline_run is None:
+            lines += ["", "No trained run given (--from-run, --baseline-run): the random "
+                      "policy only."]
     else:
         run = _source_run(quick, from_run, runs, dry_run, cpus=cpus, address=address,
                           threads=threads, interval=interval, print_fn=print_fn)

@@ -239,18 +239,32 @@ def test_reproduce_playground_analyses_pass_the_run(tmp_path, monkeypatch):
     from misc import analyses as an
 
     seen = {}
-    monkeypatch.setattr(an, "wheel_balance", lambda run, episodes: seen.update(
-        wheel=(run, episodes)) or [])
+    monkeypatch.setattr(an, "wheel_balance", lambda run, episodes, task_run_dir: seen.update(
+        wheel=(run, episodes, task_run_dir)) or [])
     monkeypatch.setattr(an, "wheel_balance_markdown", lambda rows: "| wheel table |")
-    monkeypatch.setattr(an, "two_ball", lambda run, episodes: seen.update(
-        two=(run, episodes)) or [])
+    monkeypatch.setattr(an, "two_ball", lambda run, one, episodes: seen.update(
+        two=(run, one, episodes)) or [])
     monkeypatch.setattr(an, "two_ball_markdown", lambda rows: "| ball table |")
     out = rp.reproduce("wheel-balance", quick=True, results=str(tmp_path), print_fn=print)
-    assert seen["wheel"] == (None, 3) and "| wheel table |" in out.read_text()
+    assert seen["wheel"] == (None, 3, None) and "| wheel table |" in out.read_text()
     assert "random policy only" in out.read_text()
-    run = tmp_path / "run"
+    run, base = tmp_path / "run", tmp_path / "base"
     run.mkdir()
+    base.mkdir()
+    out = rp.reproduce("wheel-balance", from_run=str(run), baseline_run=str(base),
+                       results=str(tmp_path), print_fn=print)
+    assert seen["wheel"] == (str(run), 20, str(base))
+    assert "No trained run given" not in out.read_text()
     out = rp.reproduce("two-ball", from_run=str(run), results=str(tmp_path), print_fn=print)
-    assert seen["two"] == (str(run), 20) and "| ball table |" in out.read_text()
+    assert seen["two"] == (str(run), None, 20) and "| ball table |" in out.read_text()
+    rp.reproduce("two-ball", baseline_run=str(base), results=str(tmp_path), print_fn=print)
+    assert seen["two"] == (None, str(base), 20)
+    with pytest.raises(FileNotFoundError, match="--baseline-run"):
+        rp.reproduce("wheel-balance", baseline_run=str(tmp_path / "none"),
+                     results=str(tmp_path))
+    with pytest.raises(ValueError, match="--baseline-run is for"):
+        rp.reproduce("mi-trajectory", baseline_run=str(base), results=str(tmp_path))
+    with pytest.raises(ValueError, match="--baseline-run is for"):
+        rp.reproduce("push-table", baseline_run=str(base), results=str(tmp_path))
     with pytest.raises(FileNotFoundError, match="--from-run"):
         rp.reproduce("two-ball", from_run=str(tmp_path / "none"), results=str(tmp_path))
