@@ -822,6 +822,25 @@ def _objective_of(loaded) -> Optional[str]:
     return None if obj is None else str(obj)
 
 
+def _policy_episodes(policies, env_id: str, episodes: int, seed: int, checkpoint: str):
+    """For each ``(name, run_dir)`` (run_dir None: uniform random actions): the loaded run
+    (or None), the env's observation layout and ``episodes`` flat-state trajectories of its
+    deterministic policy, episode ``i`` reset with ``seed + i``. Every run is loaded (and
+    checked to be on ``env_id``) before any episode is played."""
+    loaded = {p: _load_for(d, env_id, p, checkpoint) for p, d in policies if d is not None}
+    out = []
+    for p, d in policies:
+        run = loaded.get(p)
+        env = run.make_env() if run is not None else _make_env(env_id)
+        try:
+            layout, _ = _layout_of(env)
+            trajs = _episodes(env, episodes, seed, None if run is None else run.predict)
+        finally:
+            env.close()
+        out.append((p, d, run, layout, trajs))
+    return out
+
+
 @dataclass
 class WheelRow:
     """One row of :func:`wheel_balance`, per ``policy`` ("run", "task" or "random"), mean
@@ -901,19 +920,9 @@ def wheel_balance(run_dir: Union[str, Path, None] = None, episodes: int = 20, se
     if not todo:
         raise ValueError(f"nothing to measure: policies {tuple(policies)} without their run "
                          f"directories; add 'random' or give run_dir / task_run_dir")
-    loaded = {p: _load_for(dirs[p], PLAYGROUND, p, checkpoint) for p in todo if p != "random"}
-    rows = []
-    for p in todo:
-        run = loaded.get(p)
-        env = run.make_env() if run is not None else _make_env(PLAYGROUND)
-        try:
-            layout, _ = _layout_of(env)
-            trajs = _episodes(env, episodes, seed, None if run is None else run.predict)
-        finally:
-            env.close()
-        rows.append(wheel_rows(p, trajs, layout, dirs[p],
-                               None if run is None else _objective_of(run)))
-    return rows
+    return [wheel_rows(p, trajs, layout, d, None if run is None else _objective_of(run))
+            for p, d, run, layout, trajs in _policy_episodes(
+                [(p, dirs[p]) for p in todo], PLAYGROUND, episodes, seed, checkpoint)]
 
 
 def _pm(mean: float, std: float, fmt: str = ".3f") -> str:
@@ -1012,20 +1021,11 @@ def two_ball(run_dir_two: Union[str, Path, None], run_dir_one: Union[str, Path, 
             and math.isfinite(radius) and radius > 0):
         raise ValueError(f"radius must be a positive number of metres, got {radius!r}")
     todo = [(p, d) for p, d in (("two", run_dir_two), ("one", run_dir_one)) if d is not None]
-    loaded = {p: _load_for(d, PLAYGROUND_TWO, p, checkpoint) for p, d in todo}
     todo.append(("random", None))
-    rows = []
-    for p, d in todo:
-        run = loaded.get(p)
-        env = run.make_env() if run is not None else _make_env(PLAYGROUND_TWO)
-        try:
-            layout, _ = _layout_of(env)
-            trajs = _episodes(env, episodes, seed, None if run is None else run.predict)
-        finally:
-            env.close()
-        rows.append(two_ball_rows(p, trajs, layout, radius, d,
-                                  None if run is None else _objective_of(run)))
-    return rows
+    return [two_ball_rows(p, trajs, layout, radius, d,
+                          None if run is None else _objective_of(run))
+            for p, d, run, layout, trajs in _policy_episodes(
+                todo, PLAYGROUND_TWO, episodes, seed, checkpoint)]
 
 
 def two_ball_markdown(rows: Sequence[TwoBallRow]) -> str:

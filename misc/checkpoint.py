@@ -40,6 +40,8 @@ from typing import Any, Dict, List, Optional, Union
 
 import numpy as np
 
+from misc.fsio import atomic_open
+
 CKPT_DIR = "checkpoints"
 CONFIG_FILE = "config.yaml"
 EVAL_FILE = "eval.csv"
@@ -375,9 +377,8 @@ def save_normalizer(norm, path: Path) -> Path:
                         if isinstance(obs_rms, dict) else _rms_to_json(obs_rms)),
             "ret_rms": _rms_to_json(norm.ret_rms)}
     path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data))
-    os.replace(tmp, path)
+    with atomic_open(path, "w") as f:
+        f.write(json.dumps(data))
     return path
 
 

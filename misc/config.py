@@ -429,14 +429,14 @@ class TrainConfig:
         return _to_plain(dataclasses.asdict(self))
 
     def to_yaml(self, path: Union[str, Path]) -> Path:
-        """Write atomically (tmp file + os.replace)."""
+        """Write atomically (:func:`misc.fsio.atomic_open`)."""
         import yaml
 
+        from misc.fsio import atomic_open
+
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(yaml.safe_dump(self.to_dict(), sort_keys=False))
-        os.replace(tmp, path)
+        with atomic_open(path, "w") as f:
+            f.write(yaml.safe_dump(self.to_dict(), sort_keys=False))
         return path
 
     def replace(self, **changes) -> "TrainConfig":

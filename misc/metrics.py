@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import csv
 import math
-import os
 from collections import deque
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Tuple
 
 import numpy as np
 
+from misc.fsio import atomic_open
 from misc.rewards.base import IntrinsicReward
 from misc.sb3.onpolicy import raw_step_states
 
@@ -150,12 +150,10 @@ class EvalCSV:
                             rows.append(row)
                     except (KeyError, ValueError):
                         continue
-        tmp = self.path.with_name(self.path.name + ".tmp")
-        with open(tmp, "w", newline="") as f:
+        with atomic_open(self.path, "w", newline="") as f:
             w = csv.DictWriter(f, fieldnames=EVAL_COLUMNS, extrasaction="ignore")
             w.writeheader()
             w.writerows(rows)
-        os.replace(tmp, self.path)
         self.rows = len(rows)
 
     def append(self, row: Dict[str, Any]) -> None:

@@ -25,6 +25,8 @@ from typing import Dict, Iterable, List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from misc.fsio import atomic_open
+
 EVAL_FILE = "eval.csv"
 CONFIG_FILE = "config.yaml"
 
@@ -284,10 +286,8 @@ def plot_runs(patterns: Sequence[str], out, metrics: Sequence[str] = ("success_r
         axes[0, 0].set_title(head, fontsize="medium")
         fig.tight_layout()
         out = Path(out)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.with_name(out.name + ".part.png")
-        fig.savefig(tmp, format="png")
-        os.replace(tmp, out)
+        with atomic_open(out) as f:
+            fig.savefig(f, format="png")
     finally:
         plt.close(fig)
     return out

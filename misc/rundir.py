@@ -30,10 +30,11 @@ import shutil
 import signal
 import sys
 from pathlib import Path
-from typing import Any, Dict, Optional, Tuple
+from typing import Any, Dict, List, Optional, Tuple
 
 from misc import checkpoint as ck
 from misc.config import TrainConfig
+from misc.fsio import leftovers
 
 LOCK_FILE = ".lock"
 
@@ -126,10 +127,16 @@ def clean_leftovers(run_dir: Path) -> list:
         elif d.name.startswith(".tmp-"):
             shutil.rmtree(d, ignore_errors=True)
             done.append(f"removed incomplete save {d.name}")
-    tmp_csv = Path(run_dir) / (ck.EVAL_FILE + ".tmp")
-    if tmp_csv.is_file():
+    for tmp_csv in _eval_temps(Path(run_dir)):
         tmp_csv.unlink()
     return done
+
+
+def _eval_temps(run_dir: Path) -> List[Path]:
+    """Temp files of a killed rewrite of eval.csv (today's name and the older
+    ``eval.csv.tmp``)."""
+    old = run_dir / (ck.EVAL_FILE + ".tmp")
+    return [p for p in leftovers(run_dir / ck.EVAL_FILE) + [old] if p.is_file()]
 
 
 def _has_results(run_dir: Path) -> Optional[str]:
@@ -151,8 +158,7 @@ def _has_results(run_dir: Path) -> Optional[str]:
 
 
 def _wipe_results(run_dir: Path) -> None:
-    for name in (ck.EVAL_FILE, ck.EVAL_FILE + ".tmp"):
-        p = run_dir / name
+    for p in [run_dir / ck.EVAL_FILE] + _eval_temps(run_dir):
         if p.is_file():
             p.unlink()
     for name in ("tb", ck.CKPT_DIR):

@@ -130,9 +130,13 @@ def test_clean_leftovers_restores_a_checkpoint_moved_aside(tmp_path):
     old.mkdir(parents=True)
     (old / ck.STATE_FILE).write_text("{}")
     (root / ".tmp-step_0000000200-123").mkdir()
+    for name in (".eval.csv.tmp4321", "eval.csv.tmp"):   # a killed eval.csv rewrite
+        (tmp_path / name).write_text("step\n")
+    (tmp_path / ck.EVAL_FILE).write_text("step\n100\n")
     done = clean_leftovers(tmp_path)
     assert sorted(p.name for p in root.iterdir()) == ["step_0000000100"]
     assert len(done) == 2
+    assert sorted(p.name for p in tmp_path.iterdir()) == [ck.CKPT_DIR, ck.EVAL_FILE]
 
 
 SIGTERM_SCRIPT = textwrap.dedent("""

@@ -7,7 +7,6 @@ before the move)."""
 from __future__ import annotations
 
 import math
-import os
 from pathlib import Path
 from typing import Any, Dict, Optional, Sequence, Tuple, Union
 
@@ -16,6 +15,7 @@ import torch
 from torch import nn
 
 from bullet_envs.layout import ObsLayout
+from misc.fsio import atomic_open
 
 Index = Union[slice, torch.Tensor]
 
@@ -188,17 +188,8 @@ def save_state(state: Dict[str, Any], path) -> Path:
     """``torch.save(state)`` to ``path`` atomically (a temp file beside it, fsync, then
     ``os.replace``); the temp file is removed on failure."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        with open(tmp, "wb") as f:
-            torch.save(state, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    with atomic_open(path) as f:
+        torch.save(state, f)
     return path
 
 

@@ -10,11 +10,12 @@ buffer's contents are dropped.
 """
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Dict, Iterator, Tuple
 
 import numpy as np
+
+from misc.fsio import atomic_open
 
 FORMAT = "misc-replay-v1"
 _SCALARS = ("pos", "full", "_add_count")
@@ -52,16 +53,8 @@ def save_buffer(buffer, path) -> Path:
     for name in _SCALARS:
         if hasattr(buffer, name):
             out[f"__scalar__/{name}"] = np.array(getattr(buffer, name))
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        with open(tmp, "wb") as f:
-            np.savez(f, **out)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    with atomic_open(path) as f:
+        np.savez(f, **out)
     return path
 
 
