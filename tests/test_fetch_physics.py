@@ -161,39 +161,48 @@ def test_dropped_cube_lands_without_bouncing_or_sinking():
     env.close()
 
 
-def _slide_puck(heading_deg, speed=0.8, steps=40):
-    """Launch FetchSlide's puck freely (away from the fingers) at ``speed`` m/s along
-    ``heading_deg`` from the x axis; returns (travel m, final direction - heading rad)."""
-    from bullet_envs.fetch import FetchSlideEnv
-    env = FetchSlideEnv()
+def _launch(task, heading_deg, speed=0.8, steps=40):
+    """Launch the object of ``task`` ("Slide": the puck, "Push" / "PickAndPlace": the
+    cube) freely, away from the fingers, at ``speed`` m/s along ``heading_deg`` from the x
+    axis; returns (travel m, final direction - heading rad)."""
+    from bullet_envs.fetch import FetchPickAndPlaceEnv, FetchPushEnv, FetchSlideEnv
+    env = {"Slide": FetchSlideEnv, "Push": FetchPushEnv,
+           "PickAndPlace": FetchPickAndPlaceEnv}[task]()
     env.reset(seed=0)
-    p, puck = env.sim.p, env.object
-    start = (1.15, 0.55, env.task.height_offset)
-    p.resetBasePositionAndOrientation(puck, start, (0, 0, 0, 1))
-    p.resetBaseVelocity(puck, (0, 0, 0), (0, 0, 0))
+    p, obj = env.sim.p, env.object
+    start = (1.15, 0.55, env.task.height_offset) if task == "Slide" else (
+        1.2, 0.65, env.task.height_offset)
+    p.resetBasePositionAndOrientation(obj, start, (0, 0, 0, 1))
+    p.resetBaseVelocity(obj, (0, 0, 0), (0, 0, 0))
     for _ in range(5):
         env.step(np.zeros(4))
-    start = np.array(p.getBasePositionAndOrientation(puck)[0][:2])
+    start = np.array(p.getBasePositionAndOrientation(obj)[0][:2])
     th = np.radians(heading_deg)
-    p.resetBaseVelocity(puck, (speed * np.cos(th), speed * np.sin(th), 0.0), (0, 0, 0))
+    p.resetBaseVelocity(obj, (speed * np.cos(th), speed * np.sin(th), 0.0), (0, 0, 0))
     for _ in range(steps):
         env.step(np.zeros(4))
-    d = np.array(p.getBasePositionAndOrientation(puck)[0][:2]) - start
+    d = np.array(p.getBasePositionAndOrientation(obj)[0][:2]) - start
     env.close()
     return float(np.linalg.norm(d)), float(np.arctan2(d[1], d[0]) - th)
 
 
-def test_slide_puck_friction_is_mujocos_pyramidal_cone():
-    # Fetch-v4's puck (MuJoCo's pyramidal friction cone, corners on the world axes; see
-    # tasks.SLIDE_PYRAMID_U0), launched freely at 0.8 m/s: straight along an axis or a
-    # diagonal, curving out towards the diagonal in between, and sliding further along a
-    # diagonal (friction 0.98 / sqrt 2 there). An isotropic friction does neither.
-    travel0, dev0 = _slide_puck(0.0)
-    travel45, dev45 = _slide_puck(45.0)
-    _, dev20 = _slide_puck(20.0)
-    _, dev_20 = _slide_puck(-20.0)
-    _, dev70 = _slide_puck(70.0)
+@pytest.mark.parametrize("task", ["Slide", "Push", "PickAndPlace"])
+def test_object_table_friction_is_mujocos_pyramidal_cone(task):
+    # Fetch-v4's puck and cube (MuJoCo's pyramidal friction cone, corners on the world
+    # axes; see tasks.SLIDE_PYRAMID_U0 and CUBE_PYRAMID_U0), launched freely: straight
+    # along an axis or a diagonal, curving out towards the diagonal in between, and
+    # sliding further along a diagonal (friction mu g / sqrt 2 there). Fetch-v4's cube
+    # launched at 1 m/s: 4.46 cm along x, 7.17 cm along a diagonal. An isotropic friction
+    # does neither.
+    speed, turn = (0.8, 0.08) if task == "Slide" else (1.0, 0.05)
+    travel0, dev0 = _launch(task, 0.0, speed)
+    travel45, dev45 = _launch(task, 45.0, speed)
+    _, dev20 = _launch(task, 20.0, speed)
+    _, dev_20 = _launch(task, -20.0, speed)
+    _, dev70 = _launch(task, 70.0, speed)
     assert abs(dev0) < 0.02 and abs(dev45) < 0.02
-    assert dev20 > 0.08 and dev_20 < -0.08       # away from the x axis
-    assert dev70 < -0.08                         # away from the y axis
+    assert dev20 > turn and dev_20 < -turn       # away from the x axis
+    assert dev70 < -turn                         # away from the y axis
     assert travel45 > 1.2 * travel0
+    if task != "Slide":
+        assert 0.035 < travel0 < 0.06 and 0.06 < travel45 < 0.085

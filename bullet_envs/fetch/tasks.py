@@ -62,20 +62,6 @@ REACH = FetchTask(
     target_range=0.15, distance_threshold=0.05,
     initial_gripper_xpos=(1.34184, 0.74910, 0.53472), height_offset=None)
 
-PUSH = FetchTask(
-    name="Push", has_object=True, block_gripper=True, gripper_extra_height=0.0,
-    target_in_the_air=False, target_offset=(0.0, 0.0, 0.0), obj_range=0.15,
-    target_range=0.15, distance_threshold=0.05,
-    initial_gripper_xpos=(1.34554, 0.74902, 0.41362), height_offset=0.42470,
-    object_shape="box")
-
-PICK_AND_PLACE = FetchTask(
-    name="PickAndPlace", has_object=True, block_gripper=False, gripper_extra_height=0.2,
-    target_in_the_air=True, target_offset=(0.0, 0.0, 0.0), obj_range=0.15,
-    target_range=0.15, distance_threshold=0.05,
-    initial_gripper_xpos=(1.34194, 0.74910, 0.53472), height_offset=0.42470,
-    object_shape="box")
-
 # Fetch-v4's puck-table friction is MuJoCo's default pyramidal cone (condim 3): the
 # friction force lies in a diamond |f_x| + |f_y| <= mu N whose corners point along the
 # world x and y axes (the contact frame's tangents for a vertical normal). A puck sliding
@@ -92,6 +78,13 @@ PICK_AND_PLACE = FetchTask(
 # (this table's old law) is off by 0.21. The puck then curves away from the x axis as
 # Fetch-v4's does, instead of going where it was struck.
 SLIDE_PYRAMID_U0 = 0.18
+# Fetch-v4's cube sits on the same kind of contact (push.xml / pick_and_place.xml: the
+# default pyramidal cone, condim 3, friction 1): launched freely at 1 m/s it travels
+# 4.46 cm along x and 7.17 cm along a diagonal, and a cube pushed at 7.5-30 degrees to
+# the x axis ends 0.13-0.18 rad further towards the diagonal. The puck's u0 gives 4.89 /
+# 6.97 cm and 0.20-0.26 rad on ours (an isotropic friction: 4.85 cm in every direction,
+# straight on), so the cube uses it too.
+CUBE_PYRAMID_U0 = SLIDE_PYRAMID_U0
 # Below ``PYRAMID_CREEP_SPEED`` the friction's magnitude follows the puck's measured
 # deceleration by speed instead (its direction still as above): MuJoCo's soft,
 # single-point cylinder contact brakes a slow puck less than Coulomb friction would,
@@ -101,6 +94,20 @@ PYRAMID_CREEP_SPEED = 0.2
 SLIDE_DECELERATION = ((0.0, 0.0), (0.01, 0.005), (0.03, 0.02), (0.055, 0.04), (0.065, 0.09),
                       (0.075, 0.24), (0.09, 0.37), (0.10, 0.43), (0.12, 0.53), (0.145, 0.67),
                       (0.2, 0.73))
+
+PUSH = FetchTask(
+    name="Push", has_object=True, block_gripper=True, gripper_extra_height=0.0,
+    target_in_the_air=False, target_offset=(0.0, 0.0, 0.0), obj_range=0.15,
+    target_range=0.15, distance_threshold=0.05,
+    initial_gripper_xpos=(1.34554, 0.74902, 0.41362), height_offset=0.42470,
+    object_shape="box", table_friction_pyramid=CUBE_PYRAMID_U0)
+
+PICK_AND_PLACE = FetchTask(
+    name="PickAndPlace", has_object=True, block_gripper=False, gripper_extra_height=0.2,
+    target_in_the_air=True, target_offset=(0.0, 0.0, 0.0), obj_range=0.15,
+    target_range=0.15, distance_threshold=0.05,
+    initial_gripper_xpos=(1.34194, 0.74910, 0.53472), height_offset=0.42470,
+    object_shape="box", table_friction_pyramid=CUBE_PYRAMID_U0)
 
 SLIDE = FetchTask(
     name="Slide", has_object=True, block_gripper=True, gripper_extra_height=-0.02,
