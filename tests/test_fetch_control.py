@@ -135,3 +135,52 @@ def test_visual_arm_tracks_gripper_over_random_motion():
     errors = np.array(errors)
     assert np.median(errors) < 1e-3 and errors.max() < 0.02
     env.close()
+
+
+SUBSTEPS = os.path.join(os.path.dirname(__file__), "data", "fetch_v4_grip_substeps.json")
+
+
+def _substep_x(env, amp, steps):
+    """The grip's x after set-up and after every physics sub-step of ``steps`` steps of
+    action (amp, 0, 0, 0) followed by three zero steps."""
+    env.reset(seed=0)
+    r = env.robot
+    out = [r.read()[0][0]]
+    real = r._step_sim
+
+    def record(**kw):
+        real(**kw)
+        out.append(r._base_state(r.body, physicsClientId=r.cid)[0][0])
+
+    r._step_sim = record
+    try:
+        for k in range(steps + 3):
+            env.step(np.array([amp if k < steps else 0.0, 0.0, 0.0, 0.0]))
+    finally:
+        r._step_sim = real
+    return np.array(out) - out[0], env.sim.timestep, env.sim.substeps
+
+
+@pytest.mark.parametrize("amp", ["0.3", "0.6", "1.0"])
+def test_grip_speeds_up_and_slows_down_inside_a_step_as_fetch_v4s(amp):
+    # Fetch-v4's mocap target jumps at the start of a step and its soft weld pulls the
+    # arm after it (tests/data/fetch_v4_grip_substeps.json, recorded by
+    # benchmarks/grip_dynamics.py): the grip starts each step slow, is fastest a
+    # quarter of the way in and slows towards the end (at action 0.6: 0.44, 0.58, 0.38
+    # m/s), and brakes within one step after a stop. Ours must follow the same speed at
+    # every one of its sub-steps, not move at one speed through the step.
+    with open(SUBSTEPS) as fh:
+        ref = json.load(fh)
+    tr = np.asarray(ref["profiles"][amp])[:, 0]
+    tr = tr - tr[0]
+    env = FetchReachEnv()
+    ours, h, n = _substep_x(env, float(amp), steps=len(tr) // ref["substeps_per_step"] - 3)
+    env.close()
+    t = np.arange(len(ours)) * h
+    v4 = np.interp(t, np.arange(len(tr)) * ref["substep_s"], tr)
+    sv, so = np.diff(v4) / h, np.diff(ours) / h
+    scale = float(amp) * 0.05 / 0.04        # the commanded speed, m/s
+    assert np.sqrt(np.mean((sv - so) ** 2)) < 0.06 * scale, (sv.round(2), so.round(2))
+    for s in range(1, 5):                   # steady steps: slow - fast - slower
+        seg = so[s * n:(s + 1) * n]
+        assert seg.max() > 1.2 * seg[0] and seg.max() > 1.2 * seg[-1], seg.round(3)

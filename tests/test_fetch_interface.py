@@ -236,12 +236,16 @@ def test_object_rot_and_velocities_in_observation():
     np.testing.assert_allclose(o[17:20], np.array([0.4, 0.5, -0.6]) * 0.04, atol=1e-9)
     np.testing.assert_allclose(o[14:17], np.array([0.1, -0.2, 0.3]) * 0.04 - o[20:23],
                                atol=1e-9)
-    # grip_velp is the grip's velocity times dt: about its per-step displacement.
+    # grip_velp is the grip's velocity at the end of the step times dt. The grip slows
+    # down towards the end of each step (Fetch-v4's soft weld), so under a steady full
+    # action it is 0.67-0.71 of the step's displacement on FetchPush-v4, not 1.
     env.reset(seed=0)
-    for _ in range(3):
+    ratios = []
+    for _ in range(5):
         prev = env._get_obs()[0]["observation"][:3]
         o = env.step(np.array([0.0, 1.0, 0.0, 0.0]))[0]["observation"]
-    assert o[21] == pytest.approx(o[1] - prev[1], rel=0.1)
+        ratios.append(o[21] / (o[1] - prev[1]))
+    assert all(0.6 < r < 0.9 for r in ratios[1:]), ratios
     env.close()
 
 

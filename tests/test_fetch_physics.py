@@ -27,8 +27,9 @@ def success_rate(task, episodes, first_seed=0):
 
 # Slide: the scripted strike (its travel table measured on Fetch-v4, no aim correction)
 # wins 31% on FetchSlide-v4, whose puck curves off the strike line. Ours curves likewise
-# now (MuJoCo's pyramidal friction, tasks.SLIDE_PYRAMID_U0): 20% of seeds 0..99, 13% of
-# 1000..1099 and 3 of 1000..1019 (it won 44% while our puck went straight).
+# (MuJoCo's pyramidal friction, tasks.SLIDE_PYRAMID_U0) and its strikes launch the puck
+# as Fetch-v4's do (the spring weld and tasks.SLIDE_FINGER_CONTACT): 35% of seeds 0..99,
+# 29% of 1000..1099 and 5 of 1000..1019.
 @pytest.mark.parametrize("task,episodes,minimum", [
     ("Reach", 10, 1.0), ("PickAndPlace", 20, 0.95), ("Push", 20, 0.8), ("Slide", 20, 0.1)])
 def test_scripted_controllers_succeed(task, episodes, minimum):

@@ -56,11 +56,21 @@ class FetchPhysics:
       ~ ERP: a 0.4 m drop rebounds 0.4 m at ERP 0.6). At 0.2 a puck struck from above
       (restitution below) sank up to 7 mm into the table under random actions, at 0.3
       under 3 mm, and a dropped cube still lands without a bounce.
-    * The gripper weld (ERP ``weld_erp``) is led ``weld_follow`` of the way to Fetch's
-      target ``grip + 0.05 a`` in each step plus ``weld_carry`` times the grip's last
-      displacement. Fit to Fetch-v4's grip (60 free-space episodes, per-step residual
-      0.3-0.5 mm): a full action moves it 0.0305 m in the first step and 0.033 m per step
-      after, and it coasts 2 mm past a stop.
+    * The gripper weld (ERP ``weld_erp``). Fetch-v4 puts its mocap target at ``grip + 0.05
+      a`` at the start of a step and a soft weld pulls the arm after it: its grip follows
+      ``x'' = omega^2 (target - x) - c x'`` with ``weld_omega`` = 51.5 1/s and
+      ``weld_damping`` c = 106.6 1/s (damping ratio 1.04), fit per axis to Fetch-v4's grip
+      at every 2 ms MuJoCo sub-step of random free-space actions (residual 7% of the
+      acceleration; ``benchmarks/grip_dynamics.py``). Here the weld's pivot runs along
+      that spring's path from the grip's position and velocity at the start of each
+      step, so the grip starts a step slowly, is fastest a quarter of the way in and
+      slows towards its end, as Fetch-v4's (at action 0.6: 0.40, 0.58, 0.38 m/s; Fetch-v4
+      0.44, 0.58, 0.38), and brakes within a step after a stop. Per-step displacement
+      residual against Fetch-v4 on random actions: 0.54 mm median. With ``weld_omega``
+      None the older lead is used instead: ``weld_follow`` of the way to the target in
+      each step plus ``weld_carry`` times the last displacement, at constant speed
+      through the step (residual 2.0 mm on the same actions); that lead also makes the
+      first step from a set-up that pressed the fingers into the table.
     * Over the table the pivot stops ``tip_clearance`` above where the fingertips touch
       it: Fetch-v4's geom margin (0.001) holds unloaded fingers that far up. Push and Slide
       start with the fingertips 5 mm in the table, where Fetch-v4's set-up pressed them;
@@ -74,12 +84,15 @@ class FetchPhysics:
       1, torsional 0.05 (PyBullet's ``spinningFriction``, a length as MuJoCo's torsional
       coefficient; the objects have none, so the pair gets 0.05 * 1).
     * Restitution (PyBullet multiplies the two bodies' values): fingers 1.0 times object
-      0.5 makes a finger-object impact give back 0.5 of the approach speed, and the
+      0.4 makes a finger-object impact give back 0.4 of the approach speed, and the
       table and floor (0) keep every object-table contact plastic. Fetch-v4 sets no
-      restitution, but its soft contacts against a gripper held by a stiff weld act so: a
-      strike launches the puck at a median 1.12 m/s per unit of strike action, where a
-      plastic contact gives about 0.8 (30 strikes of benchmarks/fidelity.py; 0.5 gives
-      1.10). PyBullet ignores restitution below ``restitution_threshold`` (m/s).
+      restitution, but its soft contacts act so: over 80 strikes of benchmarks/
+      fidelity.py a strike launches the puck at a median peak speed of 1.094 m/s per
+      unit of strike action; rigid fingers on the spring weld give 1.077 at 0.4 (1.14 at
+      0.5, 1.01 at 0.3). FetchSlide itself now uses spring-damper fingers instead
+      (``tasks.SLIDE_FINGER_CONTACT``, puck restitution 0), which also get the launch's
+      dependence on the strike right; the cube keeps the rigid fingers, which hold a
+      grasped cube. PyBullet ignores restitution below ``restitution_threshold`` (m/s).
     """
 
     timestep: float = 0.005
@@ -98,8 +111,10 @@ class FetchPhysics:
     finger_friction: float = 1.0
     finger_spinning_friction: float = 0.05
     finger_restitution: float = 1.0
-    object_restitution: float = 0.5
+    object_restitution: float = 0.4
     restitution_threshold: float = 0.01
+    weld_omega: Optional[float] = 51.5
+    weld_damping: float = 106.6
 
 
 def quat_to_euler_xyz(x: float, y: float, z: float, w: float):
@@ -231,7 +246,13 @@ class FetchEnv(SimEnvMixin, gym.Env):
                                 finger_close_speed=ph.finger_close_speed,
                                 finger_friction=ph.finger_friction,
                                 finger_spinning_friction=ph.finger_spinning_friction,
-                                finger_restitution=ph.finger_restitution)
+                                finger_restitution=ph.finger_restitution,
+                                weld_omega=ph.weld_omega, weld_damping=ph.weld_damping)
+        if task.finger_contact is not None:
+            k, c = task.finger_contact
+            for link in (-1, 0, 1):
+                p.changeDynamics(self.robot.body, link, contactStiffness=float(k),
+                                 contactDamping=float(c))
         self.robot.set_table(task.table_center, task.table_half, self.table_top,
                              FINGER_TIP_BELOW_GRIP + ph.tip_clearance)
         self.target = p.createMultiBody(
@@ -289,7 +310,9 @@ class FetchEnv(SimEnvMixin, gym.Env):
         body = p.createMultiBody(task.object_mass, col, vis,
                                  basePosition=[x, y, task.height_offset])
         p.changeDynamics(body, -1, lateralFriction=task.object_friction, spinningFriction=0.0,
-                         rollingFriction=0.0, restitution=self.physics.object_restitution,
+                         rollingFriction=0.0,
+                         restitution=(0.0 if task.finger_contact is not None
+                                      else self.physics.object_restitution),
                          linearDamping=0.0, angularDamping=0.0)
         if inertia is not None:
             p.changeDynamics(body, -1, localInertiaDiagonal=inertia)

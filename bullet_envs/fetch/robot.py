@@ -4,10 +4,11 @@ Physics: the gripper (``assets/fetch/fetch_gripper.urdf``: a palm whose base fra
 grip site, and two prismatic fingers) is a free body held pointing down by a fixed
 constraint (the "weld") to the world. Fetch's target is ``grip_pos + 0.05 * a[:3]``
 (clipped to the arm's reach); like MuJoCo's soft mocap weld on Fetch's arm, the grip
-covers 0.61 of the way in one step, plus a little of its last step's motion (0.0305 m
-for a first full action in free space, 0.033 m per step after): the weld's pivot slides
-along that path over the physics sub-steps, and its force is capped, so contacts (table,
-object) stop the gripper. The fingers are position motors (0..0.05 m each), kept
+follows a damped spring towards it from its position and velocity at the start of the
+step (``weld_omega``, ``weld_damping``: 0.029 m in a first full-action step in free
+space, 0.032 m per step after, fastest early in each step): the weld's pivot runs along
+the spring's path over the physics sub-steps, and its force is capped, so contacts
+(table, object) stop the gripper. The fingers are position motors (0..0.05 m each), kept
 symmetric by a gear.
 
 Visuals: when an env renders, the full Fetch (``assets/fetch/fetch.urdf``: base, torso
@@ -17,6 +18,7 @@ fingers copied from the simulation. The arm costs nothing while an env does not 
 """
 from __future__ import annotations
 
+import cmath
 import math
 from typing import Optional, Sequence, Tuple
 
@@ -50,6 +52,29 @@ _ROLL_LIMITS = {"upperarm_roll_joint": (-1.2, 1.2), "forearm_roll_joint": (-1.2,
                 "wrist_roll_joint": (-math.pi, math.pi)}
 
 
+def spring_transition(omega: float, damping: float, h: float):
+    """The exact transition over ``h`` seconds of ``x'' = -omega^2 x - damping x'``:
+    ``((a, b), (c, d))`` with ``(x, x')(t + h) = ((a, b), (c, d)) (x, x')(t)``."""
+    if not (omega > 0 and damping >= 0 and h > 0):
+        raise ValueError(f"spring needs omega > 0, damping >= 0, h > 0; got {omega}, "
+                         f"{damping}, {h}")
+    w2 = omega * omega
+    disc = cmath.sqrt(damping * damping - 4.0 * w2)
+    r1, r2 = (-damping + disc) / 2.0, (-damping - disc) / 2.0
+    if abs(r1 - r2) < 1e-9 * omega:   # critically damped: e^{rh} (I + (A - r I) h)
+        r = r1.real
+        e = math.exp(r * h)
+        return ((e * (1.0 - r * h), e * h), (-w2 * e * h, e * (1.0 + (-damping - r) * h)))
+    e1, e2 = cmath.exp(r1 * h), cmath.exp(r2 * h)
+    # Sylvester: e^{Ah} = (e1 (A - r2 I) - e2 (A - r1 I)) / (r1 - r2), A = ((0, 1), (-w2, -c))
+    k = 1.0 / (r1 - r2)
+    a = (e1 * (-r2) - e2 * (-r1)) * k
+    b = (e1 - e2) * k
+    c = (e1 - e2) * (-w2) * k
+    d = (e1 * (-damping - r2) - e2 * (-damping - r1)) * k
+    return ((a.real, b.real), (c.real, d.real))
+
+
 class FetchRobot:
     """Fetch gripper control on one :class:`BulletSim`.
 
@@ -68,6 +93,11 @@ class FetchRobot:
         finger_open_speed, finger_close_speed: finger speed limits, m/s.
         finger_friction, finger_spinning_friction: PyBullet friction coefficients.
         finger_restitution: PyBullet restitution of the palm and fingers.
+        weld_omega, weld_damping: when ``weld_omega`` is given, the grip follows a
+            second-order spring instead of ``follow`` / ``carry``: within each step the
+            weld's pivot runs along ``x'' = weld_omega^2 (target - x) - weld_damping x'``
+            from the grip's position and velocity at the start of the step, as MuJoCo's
+            soft mocap weld moves Fetch-v4's grip (1/s^2 and 1/s).
     """
 
     FINGER_MAX = 0.05
@@ -83,7 +113,8 @@ class FetchRobot:
                  weld_force: float = 300.0, finger_force: float = 200.0,
                  finger_open_speed: float = 1.0, finger_close_speed: float = 0.5,
                  finger_friction: float = 1.0, finger_spinning_friction: float = 0.0,
-                 finger_restitution: float = 0.0):
+                 finger_restitution: float = 0.0, weld_omega: Optional[float] = None,
+                 weld_damping: float = 0.0):
         self.sim = sim
         self.cid = sim.client._client
         self.base_pos = tuple(float(v) for v in base_pos)
@@ -98,6 +129,10 @@ class FetchRobot:
         self.finger_force = float(finger_force)
         self.finger_open_speed = float(finger_open_speed)
         self.finger_close_speed = float(finger_close_speed)
+        self.weld_omega = None if weld_omega is None else float(weld_omega)
+        self.weld_damping = float(weld_damping)
+        self._spring = (None if weld_omega is None else
+                        spring_transition(self.weld_omega, self.weld_damping, sim.timestep))
 
         p = sim.p
         self.body = sim.load_urdf("fetch/fetch_gripper.urdf", base_pos=self.initial_grip_pos,
@@ -262,6 +297,9 @@ class FetchRobot:
             l = min(max(q[1] + ag, 0.0), fmax)
             speed = self.finger_open_speed if ag > 0.0 else self.finger_close_speed
             self._set_fingers(r, l, speed)
+        if self._spring is not None and not lift_at_once:
+            self._spring_path(gx, gy, gz, tx, ty, tz, substeps)
+            return
         change, step, weld, cid = self._change_constraint, self._step_sim, self.weld, self.cid
         force = self.weld_force
         if lift_at_once:   # out of the table in the first sub-step, then along the path
@@ -270,6 +308,27 @@ class FetchRobot:
         for k in range(1, substeps + 1):
             change(weld, (gx + dx * k, gy + dy * k, gz + dz * k), IDENTITY, maxForce=force,
                    physicsClientId=cid)
+            step(physicsClientId=cid)
+
+    def _spring_path(self, gx, gy, gz, tx, ty, tz, substeps: int) -> None:
+        """Lead the weld's pivot along the spring's free path from the grip's position and
+        velocity towards the step's target (kept above the table top), one point per
+        sub-step."""
+        (a, b), (c, d) = self._spring
+        vx, vy, vz = self._base_vel(self.body, physicsClientId=self.cid)[0]
+        ex, ey, ez = gx - tx, gy - ty, gz - tz
+        change, step, weld, cid = self._change_constraint, self._step_sim, self.weld, self.cid
+        force = self.weld_force
+        tb = self.table
+        for _ in range(substeps):
+            ex, vx = a * ex + b * vx, c * ex + d * vx
+            ey, vy = a * ey + b * vy, c * ey + d * vy
+            ez, vz = a * ez + b * vz, c * ez + d * vz
+            px, py, pz = tx + ex, ty + ey, tz + ez
+            if (tb is not None and pz < tb[4] and abs(px - tb[0]) < tb[2]
+                    and abs(py - tb[1]) < tb[3]):
+                pz = tb[4]
+            change(weld, (px, py, pz), IDENTITY, maxForce=force, physicsClientId=cid)
             step(physicsClientId=cid)
 
     # ------------------------------------------------------------------- state

@@ -32,6 +32,10 @@ class FetchTask:
     friction that of MuJoCo's pyramidal friction cone (see ``SLIDE_PYRAMID_U0``), with
     ``table_friction`` its coefficient; ``table_friction_law`` then sets the friction's
     magnitude below ``PYRAMID_CREEP_SPEED`` only.
+    ``finger_contact``, when given (stiffness N/m, damping N s/m), makes every contact of
+    the palm and fingers a spring-damper (PyBullet's ``contactStiffness`` /
+    ``contactDamping``) and the object's restitution 0, like MuJoCo's soft contacts (see
+    ``SLIDE_FINGER_CONTACT``).
     """
 
     name: str
@@ -54,6 +58,7 @@ class FetchTask:
     object_mass: float = 2.0
     table_friction_law: Optional[Tuple[Tuple[float, float], ...]] = None
     table_friction_pyramid: Optional[float] = None
+    finger_contact: Optional[Tuple[float, float]] = None
 
 
 REACH = FetchTask(
@@ -109,6 +114,17 @@ PICK_AND_PLACE = FetchTask(
     initial_gripper_xpos=(1.34194, 0.74910, 0.53472), height_offset=0.42470,
     object_shape="box", table_friction_pyramid=CUBE_PYRAMID_U0)
 
+# How a strike launches Fetch-v4's puck. MuJoCo's contacts are soft (default solref
+# 0.02 s, damping ratio 1): against the 2 kg puck a finger acts as a spring of about
+# 2 kg / (0.95 * 0.02 s)^2 = 5,500 N/m. Over 80 strikes (benchmarks/fidelity.py's strike
+# set, action s = 0.3-1.0) Fetch-v4's peak puck speed is 1.23 s - 0.075 m/s; rigid
+# fingers with restitution give 0.99 s + 0.07 (rms 0.108 m/s per strike: soft strikes
+# too fast, hard ones too slow) however the restitution is set. Spring-damper fingers
+# of 6,000 N/m and 80 N s/m give 1.18 s - 0.068 (rms 0.048; of a grid of 3,000-12,000
+# N/m and 20-80 N s/m, 3,000 / 40 is as close, 0.046). On the fingers, not the puck: a
+# soft puck is soft against the table too and hops and slides too far.
+SLIDE_FINGER_CONTACT = (6000.0, 80.0)
+
 SLIDE = FetchTask(
     name="Slide", has_object=True, block_gripper=True, gripper_extra_height=-0.02,
     target_in_the_air=False, target_offset=(0.4, 0.0, 0.0), obj_range=0.1,
@@ -117,6 +133,6 @@ SLIDE = FetchTask(
     robot_base=SLIDE_ROBOT_BASE, table_center=SLIDE_TABLE_CENTER, table_half=SLIDE_TABLE_HALF,
     table_friction=0.1, object_shape="cylinder", object_friction=1.0,
     table_friction_law=tuple((v, a / 9.81) for v, a in SLIDE_DECELERATION),
-    table_friction_pyramid=SLIDE_PYRAMID_U0)
+    table_friction_pyramid=SLIDE_PYRAMID_U0, finger_contact=SLIDE_FINGER_CONTACT)
 
 TASKS = {t.name: t for t in (REACH, PUSH, PICK_AND_PLACE, SLIDE)}
