@@ -179,7 +179,7 @@ def main(argv=None) -> int:
         for s in (0, 1, MOVE_STEPS - 1, MOVE_STEPS):
             seg = slice(s * no, (s + 1) * no)
             print(f"     step {s}  v4  " + " ".join(f"{v:+.2f}" for v in sv[seg]))
-            print(f"             ours " + " ".join(f"{v:+.2f}" for v in so[seg]))
+            print("             ours " + " ".join(f"{v:+.2f}" for v in so[seg]))
     step_err, sub_err = residuals(args.episodes)
     print(f"\n   random actions, {args.episodes} episodes: per-step displacement residual "
           f"median {1000 * np.median(step_err):.2f} mm (90th pct "
