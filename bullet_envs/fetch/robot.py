@@ -84,8 +84,10 @@ class FetchRobot:
         grip_pos: grip-site position after set-up, metres.
         block_gripper: hold the fingers closed (Reach, Push, Slide).
         move_scale: metres of target offset per unit action (0.05 in Fetch).
-        follow: fraction of the way to the target the grip is led in one step.
-        carry: fraction of the last step's grip displacement added to the lead.
+        follow: fraction of the way to the target the grip is led in one step (the
+            constant-speed lead: without ``weld_omega``, and for the first step from a
+            set-up that pressed the fingers into the table).
+        carry: fraction of the last step's grip displacement added to that lead.
         press_hold: sideways travel (m) held back in the first step when the set-up leaves
             the fingertips below the table top (:meth:`set_table`).
         weld_force: force limit of the gripper constraint, N.
