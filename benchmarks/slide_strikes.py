@@ -1,0 +1,195 @@
+"""Slide strikes in detail: why ``SlideV4`` succeeds less often on ours than on Fetch-v4.
+
+``benchmarks/fidelity.py`` strikes a puck put at rest in front of the still fingers (its
+"strike set"). ``SlideV4``'s own strikes start otherwise: the controller lowers the grip
+onto the table beside the puck and strikes as soon as it is lined up, while the grip is
+still coming down (about 0.13 m/s). This script measures, over ``SlideV4`` episodes on
+the same seeds in both simulators:
+
+- the puck's travel from the strike to the end of the episode, and its launch speed (the
+  largest per-step speed along the strike);
+- the same with the controller holding still for ``--hold`` steps before it strikes
+  (the grip settled on the table, as in the strike set);
+- the strike set's travel (``fidelity.strike_travel``);
+- on ours, the number of contact points PyBullet's manifold holds between the fingers and
+  the puck during the strike, and the launch by that number (each point is a spring of
+  the task's ``finger_contact`` stiffness and damping).
+
+``--finger-contact K D`` runs ours with another finger stiffness (N/m) and damping
+(N s/m), to see how the figures move with it. ``--ours-only`` skips Fetch-v4 (no bench
+extra needed; no ratios then). Needs the ``bench`` extra otherwise. Prints figures only.
+
+    OMP_NUM_THREADS=1 python benchmarks/slide_strikes.py --episodes 60 --strikes 60
+    OMP_NUM_THREADS=1 python benchmarks/slide_strikes.py --finger-contact 6000 60
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import importlib.util
+import math
+import shlex
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _fidelity():
+    spec = importlib.util.spec_from_file_location("fidelity", ROOT / "benchmarks" / "fidelity.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def set_slide_task(task) -> object:
+    """Make ``bullet_envs/FetchSlide-v0`` (built after this call) use the ``FetchTask``
+    ``task``; returns the one it replaces."""
+    import bullet_envs.fetch as bf
+    from bullet_envs.fetch import tasks
+    old = tasks.SLIDE
+    bf.SLIDE = tasks.SLIDE = tasks.TASKS["Slide"] = task
+    return old
+
+
+class _PointCounter:
+    """Counts, over each env step, the largest number of contact points between our
+    fingers and the puck (wraps the robot's sub-step call)."""
+
+    def __init__(self, env):
+        import pybullet
+        u = env.unwrapped
+        self._contacts, self._cid = pybullet.getContactPoints, u._cid
+        self._body, self._obj = u.robot.body, u.object
+        self._step = u.robot._step_sim
+        u.robot._step_sim = self
+        self.most = 0
+
+    def __call__(self, **kw):
+        self._step(**kw)
+        n = len(self._contacts(self._body, self._obj, physicsClientId=self._cid))
+        if n > self.most:
+            self.most = n
+
+
+def episode_strikes(F, sim, seeds, hold=0, count_points=False):
+    """Per ``SlideV4`` episode: (travel m, launch m/s, won, most contact points or 0).
+    ``hold``: steps the controller stays still once lined up, before its strike."""
+    env = F.make("Slide", sim)
+    counter = _PointCounter(env) if count_points else None
+    rows = []
+    for seed in seeds:
+        pol = F.SlideV4()
+        obs, _ = env.reset(seed=seed)
+        held, start, prev, launch, won, most = 0, None, None, 0.0, 0.0, 0
+        for _ in range(F.STEPS):
+            a = pol(obs)
+            if pol.strike is not None and held < hold:
+                held += 1
+                pol.strike = (pol.strike[0], pol.strike[1], F.SlideV4.STRIKE_STEPS)
+                a = np.zeros(4)
+            elif pol.strike is not None and start is None:
+                start = obs["observation"][3:5].copy()
+                prev = start
+                if counter is not None:
+                    counter.most = 0
+            obs, _, _, _, info = env.step(a)
+            won = float(info["is_success"])
+            if start is not None:
+                p = obs["observation"][3:5]
+                launch = max(launch, float((p - prev) @ pol.strike[0]) / F.DT)
+                prev = p.copy()
+                if counter is not None:
+                    most = counter.most
+        if start is None:
+            rows.append((math.nan, math.nan, won, 0))
+            continue
+        rows.append((float(np.linalg.norm(obs["observation"][3:5] - start)), launch, won, most))
+    env.close()
+    return np.array(rows)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--episodes", type=int, default=60, help="SlideV4 episodes (seeds 0..N-1)")
+    ap.add_argument("--strikes", type=int, default=60, help="strikes of fidelity's strike set")
+    ap.add_argument("--hold", type=int, default=3,
+                    help="still steps before the strike in the held variant")
+    ap.add_argument("--finger-contact", type=float, nargs=2, metavar=("K", "C"),
+                    help="our finger stiffness (N/m) and damping (N s/m)")
+    ap.add_argument("--ours-only", action="store_true", help="skip Fetch-v4")
+    args = ap.parse_args(argv)
+    if args.episodes < 1 or args.strikes < 0 or args.hold < 1:
+        ap.error("--episodes must be >= 1, --strikes >= 0 and --hold >= 1")
+    if args.finger_contact is not None and min(args.finger_contact) <= 0:
+        ap.error("--finger-contact K C must both be positive")
+    from bullet_envs.fetch import tasks
+    old = tasks.SLIDE
+    if args.finger_contact is not None:
+        set_slide_task(dataclasses.replace(old, finger_contact=tuple(args.finger_contact)))
+    try:
+        return _run(args, argv)
+    finally:
+        set_slide_task(old)
+
+
+def _run(args, argv) -> int:
+    t0 = time.perf_counter()
+    F = _fidelity()
+    sims = ("ours",) if args.ours_only else ("v4", "ours")
+    if not args.ours_only:
+        F.load_fetch_v4()
+    seeds = range(args.episodes)
+    res = {}
+    for sim in sims:
+        res[sim] = {
+            "strike": episode_strikes(F, sim, seeds, 0, count_points=sim == "ours"),
+            "held": episode_strikes(F, sim, seeds, args.hold),
+            "set": F.strike_travel(sim, args.strikes) if args.strikes else np.zeros(0)}
+    from bullet_envs.fetch import tasks
+    print("$ " + shlex.join(["python", "benchmarks/slide_strikes.py",
+                             *(sys.argv[1:] if argv is None else argv)]))
+    print(f"finger contact on ours: {tasks.SLIDE.finger_contact}; {args.episodes} SlideV4 "
+          f"episodes, {args.strikes} strike-set strikes, {time.perf_counter() - t0:.0f} s")
+    print("\n| strikes | sim | travel, median | launch, median | won |")
+    print("|---|---|---:|---:|---:|")
+    labels = {"strike": "SlideV4, as it strikes",
+              "held": f"SlideV4, held {args.hold} steps first"}
+    for key, label in labels.items():
+        for sim in sims:
+            r = res[sim][key]
+            print(f"| {label} | {sim} | {np.nanmedian(r[:, 0]) * 100:.1f} cm | "
+                  f"{np.nanmedian(r[:, 1]):.3f} m/s | {np.mean(r[:, 2]) * 100:.1f}% |")
+    if args.strikes:
+        for sim in sims:
+            print(f"| strike set (puck put at rest) | {sim} | "
+                  f"{np.median(res[sim]['set']) * 100:.1f} cm | - | - |")
+    if not args.ours_only:
+        print("\nours / Fetch-v4, per seed (10th, 50th, 90th percentile):")
+        for key, label in labels.items():
+            ratio = res["ours"][key][:, 0] / res["v4"][key][:, 0]
+            lr = res["ours"][key][:, 1] / res["v4"][key][:, 1]
+            print(f"  {label}: travel {np.round(np.nanpercentile(ratio, [10, 50, 90]), 3)}, "
+                  f"launch {np.round(np.nanpercentile(lr, [10, 50, 90]), 3)}")
+        if args.strikes:
+            a, b = res["v4"]["set"], res["ours"]["set"]
+            print(f"  strike set: median travel {np.median(b) / np.median(a):.3f}, per strike "
+                  f"{np.round(np.percentile(b / a, [10, 50, 90]), 3)}")
+    r = res["ours"]["strike"]
+    print("\nours, SlideV4 strikes by the most finger-puck contact points during the strike:")
+    for n in sorted(set(int(x) for x in r[:, 3])):
+        m = r[:, 3] == n
+        extra = ""
+        if not args.ours_only:
+            lr = r[m, 1] / res["v4"]["strike"][m, 1]
+            extra = f", launch / Fetch-v4's {np.nanmedian(lr):.3f}"
+        print(f"  {n} points: {m.sum()} strikes, launch median {np.nanmedian(r[m, 1]):.3f} m/s"
+              + extra)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

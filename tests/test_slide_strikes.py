@@ -1,0 +1,55 @@
+"""benchmarks/slide_strikes.py runs on small data on ours alone (no bench extra needed),
+and its --finger-contact override reaches the env and is undone afterwards."""
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+from bullet_envs.fetch import tasks
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def slide_strikes():
+    spec = importlib.util.spec_from_file_location(
+        "slide_strikes", ROOT / "benchmarks" / "slide_strikes.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_runs_on_ours_alone(slide_strikes, capsys):
+    before = tasks.SLIDE
+    args = ["--episodes", "2", "--strikes", "1", "--ours-only", "--finger-contact", "3000", "40"]
+    assert slide_strikes.main(args) == 0
+    out = capsys.readouterr().out
+    assert "python benchmarks/slide_strikes.py --episodes 2" in out
+    assert "finger contact on ours: (3000.0, 40.0)" in out
+    for row in ("| SlideV4, as it strikes | ours |", "| SlideV4, held 3 steps first | ours |",
+                "| strike set (puck put at rest) | ours |", "points:"):
+        assert row in out
+    assert tasks.SLIDE is before and tasks.TASKS["Slide"] is before
+
+
+def test_overridden_contact_is_what_the_env_uses(slide_strikes):
+    import dataclasses
+
+    import gymnasium as gym
+    import pybullet
+    old = slide_strikes.set_slide_task(dataclasses.replace(tasks.SLIDE, finger_contact=(1234.0, 5.0)))
+    try:
+        env = gym.make("bullet_envs/FetchSlide-v0")
+        u = env.unwrapped
+        info = pybullet.getDynamicsInfo(u.robot.body, 0, physicsClientId=u._cid)
+        env.close()
+    finally:
+        slide_strikes.set_slide_task(old)
+    assert info[9] == pytest.approx(1234.0) and info[8] == pytest.approx(5.0)
+
+
+@pytest.mark.parametrize("args", [["--episodes", "0"], ["--finger-contact", "0", "10"],
+                                  ["--hold", "0"]])
+def test_bad_input_is_refused(slide_strikes, args):
+    with pytest.raises(SystemExit):
+        slide_strikes.main(args)
