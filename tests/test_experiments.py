@@ -55,3 +55,19 @@ def test_export_run_and_reproduction_table(tmp_path, capsys):
                                      "--paper", "1.0"])
     table = capsys.readouterr().out
     assert "| tiny MISC | 1 | 0.00 M" in table and "| 1.0% |" in table
+
+
+def test_pnp_goal_height_splits_goals_and_sees_the_lift():
+    gh = load("pnp_goal_height")
+    from bullet_envs.fetch.scripted import pick_and_place_policy
+
+    env = gym.make("bullet_envs/FetchPickAndPlace-v0")
+    still = gh.rollout(env, lambda o: np.zeros(4, np.float32), 6, 0)
+    carried = gh.rollout(env, pick_and_place_policy, 6, 0)
+    env.close()
+    assert np.array_equal(still[:, 0], carried[:, 0])          # same seeds, same goals
+    air = still[:, 0] > gh.AIR
+    assert air.any() and (~air).any()                          # both kinds among seeds 0-5
+    assert np.all(still[air, 1] == 0.0) and np.all(still[:, 2] < gh.LIFT)
+    assert np.all(carried[air, 2] > gh.LIFT)                   # lifted to reach the air goals
+    assert carried[:, 1].mean() > still[:, 1].mean()
