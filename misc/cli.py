@@ -305,6 +305,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="group label for the runs of each RUN_DIR_OR_GLOB, one per "
                         "pattern in order (default: from each run's config)")
     p.add_argument("--title", default=None, help="figure title")
+    p.add_argument("--band", default="t95", choices=("t95", "range", "none"),
+                   help="band round each mean: 95%% t-interval, lowest to highest seed, "
+                        "or none (with 2 seeds the t-interval is 12.7 standard errors wide)")
+    p.add_argument("--seeds", action="store_true", help="also draw each seed's curve")
     p.set_defaults(parser=p, func=cmd_plot)
     # ------------------------------------------------------------------ sweep
     w = sub.add_parser(
@@ -556,7 +560,8 @@ def cmd_plot(args: argparse.Namespace) -> int:
     from misc.plot import metrics_arg, plot_runs
 
     metrics = metrics_arg(args.metric or ["success_rate"])
-    out = plot_runs(args.runs, args.out, metrics=metrics, labels=args.label, title=args.title)
+    out = plot_runs(args.runs, args.out, metrics=metrics, labels=args.label, title=args.title,
+                    band=args.band, seeds=args.seeds)
     print(f"plot: {out}")
     return 0
 

@@ -170,20 +170,31 @@ def load_runs(patterns: Sequence[str], labels: Optional[Sequence[str]] = None) -
 
 @dataclass
 class Band:
-    """Mean curve over seeds and its 95% t-interval. All arrays have shape (len(steps),)."""
+    """Mean curve over seeds and a band round it (``BANDS``: the 95% t-interval by
+    default). ``steps``, ``mean``, ``low``, ``high`` have shape (len(steps),); ``seeds``
+    holds each seed's curve on those steps, shape (n, len(steps))."""
 
     steps: np.ndarray
     mean: np.ndarray
     low: np.ndarray
     high: np.ndarray
     n: int
+    seeds: Optional[np.ndarray] = None
 
 
-def mean_band(curves: Sequence[Tuple[np.ndarray, np.ndarray]]) -> Band:
-    """Mean and 95% Student-t band of several ``(steps, values)`` curves (one per seed).
+#: the bands ``mean_band`` draws round the mean: what each is, for the figure's title
+BANDS = {"t95": "95% t-interval", "range": "band: lowest to highest seed", "none": ""}
+
+
+def mean_band(curves: Sequence[Tuple[np.ndarray, np.ndarray]], band: str = "t95") -> Band:
+    """Mean and band of several ``(steps, values)`` curves (one per seed): ``band`` is
+    ``"t95"`` (95% Student-t interval of the mean), ``"range"`` (lowest to highest seed)
+    or ``"none"``.
 
     Curves are interpolated onto the union of their steps within the range covered by
     all of them. With one curve the band collapses onto the mean."""
+    if band not in BANDS:
+        raise ValueError(f"band must be one of {sorted(BANDS)}, got {band!r}")
     curves = [(np.asarray(s, float), np.asarray(v, float)) for s, v in curves if len(s)]
     if not curves:
         raise ValueError("no data points to plot")
@@ -196,13 +207,15 @@ def mean_band(curves: Sequence[Tuple[np.ndarray, np.ndarray]]) -> Band:
     values = np.stack([np.interp(steps, s, v) for s, v in curves])  # (n_seeds, n_steps)
     n = values.shape[0]
     mean = values.mean(axis=0)
-    if n == 1:
-        return Band(steps, mean, mean.copy(), mean.copy(), 1)
+    if n == 1 or band == "none":
+        return Band(steps, mean, mean.copy(), mean.copy(), n, values)
+    if band == "range":
+        return Band(steps, mean, values.min(axis=0), values.max(axis=0), n, values)
     half = t_quantile_975(n - 1) * values.std(axis=0, ddof=1) / math.sqrt(n)
-    return Band(steps, mean, mean - half, mean + half, n)
+    return Band(steps, mean, mean - half, mean + half, n, values)
 
 
-def group_bands(runs: Sequence[RunCurves], metric: str) -> Dict[str, Band]:
+def group_bands(runs: Sequence[RunCurves], metric: str, band: str = "t95") -> Dict[str, Band]:
     """``{label: Band}`` of ``metric``, seeds of each label pooled, labels in first-seen
     order. Runs without any value of the metric are left out."""
     groups: Dict[str, list] = {}
@@ -210,7 +223,7 @@ def group_bands(runs: Sequence[RunCurves], metric: str) -> Dict[str, Band]:
         steps, values = run.curve(metric)
         if len(steps):
             groups.setdefault(run.label, []).append((steps, values))
-    return {label: mean_band(curves) for label, curves in groups.items()}
+    return {label: mean_band(curves, band) for label, curves in groups.items()}
 
 
 #: metrics that are fractions: their drawn band is clipped to [0, 1]
@@ -238,16 +251,20 @@ def baseline_bands(runs: Sequence[RunCurves], metric: str) -> Dict[str, Band]:
 
 def plot_runs(patterns: Sequence[str], out, metrics: Sequence[str] = ("success_rate",),
               labels: Optional[Sequence[str]] = None, title: Optional[str] = None,
-              width: float = 6.4, height: float = 4.0, dpi: int = 100) -> Path:
+              width: float = 6.4, height: float = 4.0, dpi: int = 100,
+              band: str = "t95", seeds: bool = False) -> Path:
     """Plot the ``metrics`` of the runs ``patterns`` name, one panel per metric stacked
     vertically, and save a PNG of ``width x (height * len(metrics))`` inches at ``dpi``
-    to ``out``. Returns the path written."""
+    to ``out``. ``band``: see :func:`mean_band`; ``seeds`` also draws each seed's curve
+    as a thin line. Returns the path written."""
     import matplotlib
     matplotlib.use("Agg", force=True)
     import matplotlib.pyplot as plt
 
     if not metrics:
         raise ValueError("give at least one metric")
+    if band not in BANDS:
+        raise ValueError(f"band must be one of {sorted(BANDS)}, got {band!r}")
     runs = load_runs(patterns, labels)
     for metric in metrics:  # every metric must be a column of every run
         for run in runs:
@@ -257,18 +274,21 @@ def plot_runs(patterns: Sequence[str], out, metrics: Sequence[str] = ("success_r
     env_ids = sorted({str(_read_config(r.run_dir).get("env_id", "")) for r in runs} - {""})
     try:
         for ax, metric in zip(axes[:, 0], metrics):
-            bands = group_bands(runs, metric)
-            for i, (label, band) in enumerate(bands.items()):
+            bands = group_bands(runs, metric, band)
+            for i, (label, b) in enumerate(bands.items()):
                 color = f"C{i % 10}"
-                name = f"{label} (n={band.n})"
-                ax.plot(band.steps, band.mean, color=color, label=name, lw=1.8)
-                if band.n > 1:
-                    low, high = band.low, band.high
+                name = f"{label} (n={b.n})"
+                ax.plot(b.steps, b.mean, color=color, label=name, lw=1.8)
+                if seeds and b.n > 1:
+                    for curve in b.seeds:
+                        ax.plot(b.steps, curve, color=color, lw=0.7, alpha=0.6)
+                if b.n > 1 and band != "none":
+                    low, high = b.low, b.high
                     if metric in BOUNDED_METRICS:  # a rate's band is drawn inside [0, 1]
                         low, high = np.clip(low, 0.0, 1.0), np.clip(high, 0.0, 1.0)
-                    ax.fill_between(band.steps, low, high, color=color, alpha=0.25, lw=0)
-            for i, (label, band) in enumerate(baseline_bands(runs, metric).items()):
-                ax.plot(band.steps, band.mean, color=f"C{list(bands).index(label) % 10}"
+                    ax.fill_between(b.steps, low, high, color=color, alpha=0.25, lw=0)
+            for label, b in baseline_bands(runs, metric).items():
+                ax.plot(b.steps, b.mean, color=f"C{list(bands).index(label) % 10}"
                         if label in bands else "gray", ls="--", lw=1.2,
                         label=f"{label}: random policy")
             ax.set_ylabel(METRIC_TITLES.get(metric, metric))
@@ -282,7 +302,10 @@ def plot_runs(patterns: Sequence[str], out, metrics: Sequence[str] = ("success_r
                 ax.legend(loc="best", fontsize="small")
         axes[-1, 0].set_xlabel("environment steps")
         head = title or (", ".join(env_ids) if env_ids else "")
-        head = (head + "  " if head else "") + "(mean over seeds, 95% t-interval)"
+        what = "mean over seeds" + (", thin lines: seeds" if seeds else "")
+        what += f", {BANDS[band]}" if BANDS[band] else ""
+        sep = "\n" if len(head) + len(what) > 60 else "  "   # a long title takes two lines
+        head = (head + sep if head else "") + f"({what})"
         axes[0, 0].set_title(head, fontsize="medium")
         fig.tight_layout()
         out = Path(out)

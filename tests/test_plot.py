@@ -63,6 +63,22 @@ def test_single_seed_band_is_the_curve():
     np.testing.assert_allclose(band.high, band.mean)
 
 
+def test_range_and_no_band_and_seed_curves():
+    steps = np.array([0, 10])
+    curves = [(steps, [0.0, 0.4]), (steps, [0.2, 1.0])]
+    rng = plot.mean_band(curves, "range")
+    np.testing.assert_allclose(rng.low, [0.0, 0.4])
+    np.testing.assert_allclose(rng.high, [0.2, 1.0])
+    np.testing.assert_allclose(rng.seeds, [[0.0, 0.4], [0.2, 1.0]])
+    none = plot.mean_band(curves, "none")
+    np.testing.assert_allclose(none.low, none.mean)
+    np.testing.assert_allclose(none.high, [0.1, 0.7])
+    t95 = plot.mean_band(curves)   # two seeds: 12.7 standard errors either side
+    assert t95.high[1] - t95.mean[1] == pytest.approx(12.706 * 0.3, abs=1e-3)
+    with pytest.raises(ValueError, match="band must be one of"):
+        plot.mean_band(curves, "iqr")
+
+
 def test_read_eval_csv_empty_cells_are_nan(tmp_path):
     run = make_run(tmp_path / "r", "task", "ddpg", 0, [0, 100], [0.0, 0.5])
     cols = plot.read_eval_csv(run / "eval.csv")
@@ -128,3 +144,9 @@ def test_cli_plot(tmp_path, capsys):
     assert "no run directory" in err and len(err.strip().splitlines()) == 1
     assert main(["plot", str(tmp_path / "r0"), "--metric", "bogus", "--out", str(out)]) == 2
     assert "bogus" in capsys.readouterr().err
+    out2 = tmp_path / "range.png"
+    assert main(["plot", str(tmp_path / "r*"), "--out", str(out2), "--band", "range",
+                 "--seeds"]) == 0
+    assert out2.is_file()
+    with pytest.raises(SystemExit):
+        main(["plot", str(tmp_path / "r*"), "--band", "iqr"])
