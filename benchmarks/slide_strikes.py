@@ -112,6 +112,27 @@ def episode_strikes(F, sim, seeds, hold=0, count_points=False):
     return np.array(rows)
 
 
+def gap_scan(F, sim, action, gaps, seed=1):
+    """Puck travel (m) of a strike along +x at ``action`` from a puck put at rest ``gap``
+    (m) in front of the still fingers, as in ``fidelity.strike_travel``, per gap."""
+    env = F.make("Slide", sim)
+    height = env.unwrapped.height_offset if sim == "v4" else env.unwrapped.task.height_offset
+    out = []
+    for gap in gaps:
+        obs, _ = env.reset(seed=seed)
+        for _ in range(F.SETTLE):
+            obs = env.step(np.zeros(4))[0]
+        grip = obs["observation"][:3]
+        start = (grip[0] + F.FINGER_PAD[0] + F.PUCK_RADIUS + gap, grip[1] + F.FINGER_PAD[1])
+        F.place_object(env, sim, (start[0], start[1], height))
+        for t in range(F.STEPS - F.SETTLE):
+            a = np.zeros(4) if t >= F.SlideV4.STRIKE_STEPS else np.array([action, 0.0, 0.0, 0.0])
+            obs = env.step(a)[0]
+        out.append(float(np.linalg.norm(obs["observation"][3:5] - np.array(start))))
+    env.close()
+    return np.array(out)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--episodes", type=int, default=60, help="SlideV4 episodes (seeds 0..N-1)")
@@ -121,6 +142,9 @@ def main(argv=None) -> int:
     ap.add_argument("--finger-contact", type=float, nargs=2, metavar=("K", "C"),
                     help="our finger stiffness (N/m) and damping (N s/m)")
     ap.add_argument("--ours-only", action="store_true", help="skip Fetch-v4")
+    ap.add_argument("--gap-scan", type=float, metavar="ACTION",
+                    help="instead: travel of strikes at ACTION from a puck at rest 8..30 mm "
+                         "in front of the fingers, 1 mm apart")
     args = ap.parse_args(argv)
     if args.episodes < 1 or args.strikes < 0 or args.hold < 1:
         ap.error("--episodes must be >= 1, --strikes >= 0 and --hold >= 1")
@@ -142,6 +166,8 @@ def _run(args, argv) -> int:
     sims = ("ours",) if args.ours_only else ("v4", "ours")
     if not args.ours_only:
         F.load_fetch_v4()
+    if args.gap_scan is not None:
+        return _scan(F, sims, args, argv, t0)
     seeds = range(args.episodes)
     res = {}
     for sim in sims:
@@ -188,6 +214,31 @@ def _run(args, argv) -> int:
             extra = f", launch / Fetch-v4's {np.nanmedian(lr):.3f}"
         print(f"  {n} points: {m.sum()} strikes, launch median {np.nanmedian(r[m, 1]):.3f} m/s"
               + extra)
+    return 0
+
+
+def _scan(F, sims, args, argv, t0) -> int:
+    from bullet_envs.fetch import tasks
+    if not 0.0 < args.gap_scan <= 1.0:
+        raise SystemExit("--gap-scan ACTION must be in (0, 1]")
+    gaps = np.arange(8, 31) / 1000.0
+    travel = {sim: gap_scan(F, sim, args.gap_scan, gaps) for sim in sims}
+    print("$ " + shlex.join(["python", "benchmarks/slide_strikes.py",
+                             *(sys.argv[1:] if argv is None else argv)]))
+    print(f"finger contact on ours: {tasks.SLIDE.finger_contact}; strikes at action "
+          f"{args.gap_scan} along +x, {time.perf_counter() - t0:.0f} s\n")
+    print("| gap | " + " | ".join(f"travel, {sim}" for sim in sims) + " |")
+    print("|---:|" + "---:|" * len(sims))
+    for i, gap in enumerate(gaps):
+        print(f"| {gap * 1000:.0f} mm | " + " | ".join(f"{travel[s][i] * 100:.1f} cm" for s in sims)
+              + " |")
+    for sim in sims:
+        x = travel[sim]
+        step = np.abs(np.diff(x)) / x[:-1]
+        mid = x[(gaps >= 0.016) & (gaps <= 0.024)].mean()
+        print(f"{sim}: change from one mm to the next, median {np.median(step) * 100:.1f}%, "
+              f"largest {step.max() * 100:.1f}%; mean travel 8-30 mm {x.mean() * 100:.1f} cm, "
+              f"16-24 mm {mid * 100:.1f} cm")
     return 0
 
 

@@ -53,3 +53,13 @@ def test_overridden_contact_is_what_the_env_uses(slide_strikes):
 def test_bad_input_is_refused(slide_strikes, args):
     with pytest.raises(SystemExit):
         slide_strikes.main(args)
+
+
+def test_gap_scan_on_ours(slide_strikes, capsys):
+    assert slide_strikes.main(["--gap-scan", "0.6", "--ours-only"]) == 0
+    out = capsys.readouterr().out
+    rows = [line for line in out.splitlines() if line.startswith("| ") and " mm |" in line]
+    assert len(rows) == 23 and rows[0].startswith("| 8 mm |") and rows[-1].startswith("| 30 mm |")
+    assert "ours: change from one mm to the next" in out
+    with pytest.raises(SystemExit):
+        slide_strikes.main(["--gap-scan", "1.5", "--ours-only"])
