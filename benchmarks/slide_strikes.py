@@ -133,6 +133,96 @@ def gap_scan(F, sim, action, gaps, seed=1):
     return np.array(out)
 
 
+def nudge_puck(env, sim, dx: float) -> None:
+    """Move the puck by ``dx`` m along x, keeping the rest of its state."""
+    u = env.unwrapped
+    if sim == "v4":
+        import mujoco
+        m, d = u.model, u.data
+        j = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "object0:joint")
+        d.qpos[m.jnt_qposadr[j]] += dx
+        mujoco.mj_forward(m, d)
+    else:
+        p = u.sim.p
+        pos, orn = p.getBasePositionAndOrientation(u.object)
+        p.resetBasePositionAndOrientation(u.object, (pos[0] + dx, pos[1], pos[2]), orn)
+
+
+def calm_puck(env, upright: bool) -> None:
+    """Fetch-v4 only: zero the puck's velocity after reset (and, with ``upright``, its
+    tilt), leaving its position."""
+    import mujoco
+    u = env.unwrapped
+    m, d = u.model, u.data
+    j = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "object0:joint")
+    a, v = m.jnt_qposadr[j], m.jnt_dofadr[j]
+    d.qvel[v:v + 6] = 0.0
+    if upright:
+        d.qpos[a + 3:a + 7] = (1.0, 0.0, 0.0, 0.0)
+    mujoco.mj_forward(m, d)
+
+
+def controller_runs(F, sim, seeds, after_reset=None):
+    """``SlideV4`` per seed, ``after_reset(env)`` applied after each reset: (won, final
+    puck xy (2,), travel from the strike m, launch m/s) arrays."""
+    env = F.make("Slide", sim)
+    won, final, travel, launch = [], [], [], []
+    for seed in seeds:
+        pol = F.SlideV4()
+        obs, _ = env.reset(seed=seed)
+        if after_reset is not None:
+            after_reset(env)
+            obs = env.unwrapped._get_obs()
+            obs = obs[0] if isinstance(obs, tuple) else obs
+        start, best, info = None, 0.0, {}
+        for _ in range(F.STEPS):
+            a = pol(obs)
+            if pol.strike is not None and start is None:
+                start = prev = obs["observation"][3:5].copy()
+            obs, _, _, _, info = env.step(a)
+            if start is not None:
+                p = obs["observation"][3:5]
+                best = max(best, float((p - prev) @ pol.strike[0]) / F.DT)
+                prev = p.copy()
+        won.append(float(info["is_success"]))
+        final.append(obs["observation"][3:5].copy())
+        travel.append(math.nan if start is None else float(np.linalg.norm(final[-1] - start)))
+        launch.append(best)
+    env.close()
+    return np.array(won), np.array(final), np.array(travel), np.array(launch)
+
+
+def _reset_state(F, sims, args, argv, t0) -> int:
+    """How Fetch-v4's ``SlideV4`` episodes depend on the puck's state after reset, and
+    how far a 1e-12 m nudge of the puck carries (both simulators)."""
+    seeds = range(args.episodes)
+    lines = []
+    for sim in sims:
+        base = controller_runs(F, sim, seeds)
+        variants = [("as reset leaves it", base)]
+        for dx in (1e-12, -1e-12):
+            variants.append((f"nudged {dx:+g} m", controller_runs(
+                F, sim, seeds, lambda env, dx=dx: nudge_puck(env, sim, dx))))
+        if sim == "v4":
+            variants.append(("velocity zeroed", controller_runs(
+                F, sim, seeds, lambda env: calm_puck(env, False))))
+            variants.append(("velocity zeroed, upright", controller_runs(
+                F, sim, seeds, lambda env: calm_puck(env, True))))
+        for name, (won, final, travel, launch) in variants:
+            moved = np.linalg.norm(final - base[1], axis=1)
+            lines.append(f"| {sim} | {name} | {won.mean() * 100:.1f}% | "
+                         f"{int((won != base[0]).sum())} | {np.median(moved) * 100:.2f} cm | "
+                         f"{np.nanmedian(travel) * 100:.1f} cm | {np.median(launch):.3f} m/s |")
+    print("$ " + shlex.join(["python", "benchmarks/slide_strikes.py",
+                             *(sys.argv[1:] if argv is None else argv)]))
+    print(f"{args.episodes} SlideV4 episodes per row, {time.perf_counter() - t0:.0f} s\n")
+    print("| sim | puck at the start | success | outcomes changed | final puck moved, median "
+          "| travel, median | launch, median |")
+    print("|---|---|---:|---:|---:|---:|---:|")
+    print("\n".join(lines))
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--episodes", type=int, default=60, help="SlideV4 episodes (seeds 0..N-1)")
@@ -142,6 +232,9 @@ def main(argv=None) -> int:
     ap.add_argument("--finger-contact", type=float, nargs=2, metavar=("K", "C"),
                     help="our finger stiffness (N/m) and damping (N s/m)")
     ap.add_argument("--ours-only", action="store_true", help="skip Fetch-v4")
+    ap.add_argument("--reset-state", action="store_true",
+                    help="instead: SlideV4 with the puck nudged by 1e-12 m after reset, and "
+                         "on Fetch-v4 with its velocity (and tilt) after reset zeroed")
     ap.add_argument("--gap-scan", type=float, metavar="ACTION",
                     help="instead: travel of strikes at ACTION from a puck at rest 8..30 mm "
                          "in front of the fingers, 1 mm apart")
@@ -168,6 +261,8 @@ def _run(args, argv) -> int:
         F.load_fetch_v4()
     if args.gap_scan is not None:
         return _scan(F, sims, args, argv, t0)
+    if args.reset_state:
+        return _reset_state(F, sims, args, argv, t0)
     seeds = range(args.episodes)
     res = {}
     for sim in sims:

@@ -63,3 +63,10 @@ def test_gap_scan_on_ours(slide_strikes, capsys):
     assert "ours: change from one mm to the next" in out
     with pytest.raises(SystemExit):
         slide_strikes.main(["--gap-scan", "1.5", "--ours-only"])
+
+
+def test_reset_state_on_ours(slide_strikes, capsys):
+    assert slide_strikes.main(["--reset-state", "--episodes", "2", "--ours-only"]) == 0
+    out = capsys.readouterr().out
+    assert "| ours | as reset leaves it |" in out and "| ours | nudged +1e-12 m |" in out
+    assert "| ours | as reset leaves it | " in out and " | 0 | 0.00 cm |" in out
