@@ -45,6 +45,11 @@ def _fidelity():
     return mod
 
 
+def _command(argv) -> str:
+    return "$ " + shlex.join(["python", "benchmarks/slide_strikes.py",
+                              *(sys.argv[1:] if argv is None else argv)])
+
+
 def set_slide_task(task) -> object:
     """Make ``bullet_envs/FetchSlide-v0`` (built after this call) use the ``FetchTask``
     ``task``; returns the one it replaces."""
@@ -75,16 +80,24 @@ class _PointCounter:
             self.most = n
 
 
-def episode_strikes(F, sim, seeds, hold=0, count_points=False):
-    """Per ``SlideV4`` episode: (travel m, launch m/s, won, most contact points or 0).
-    ``hold``: steps the controller stays still once lined up, before its strike."""
+def slide_episodes(F, sim, seeds, hold=0, after_reset=None, count_points=False):
+    """``SlideV4`` on each seed. ``hold``: steps the controller stays still once lined up,
+    before its strike; ``after_reset(env)``: applied after each reset; ``count_points``
+    (ours only): count the finger-puck contact points. Returns a dict of arrays: ``won``,
+    ``final`` (puck xy at the end, (n, 2)), ``travel`` (m from the strike, nan without
+    one), ``launch`` (largest per-step speed along the strike, m/s), ``points`` (most
+    contact points during the strike, 0 when not counted)."""
     env = F.make("Slide", sim)
     counter = _PointCounter(env) if count_points else None
-    rows = []
+    out = {k: [] for k in ("won", "final", "travel", "launch", "points")}
     for seed in seeds:
         pol = F.SlideV4()
         obs, _ = env.reset(seed=seed)
-        held, start, prev, launch, won, most = 0, None, None, 0.0, 0.0, 0
+        if after_reset is not None:
+            after_reset(env)
+            obs = env.unwrapped._get_obs()
+            obs = obs[0] if isinstance(obs, tuple) else obs
+        held, start, prev, launch, most, info = 0, None, None, 0.0, 0, {}
         for _ in range(F.STEPS):
             a = pol(obs)
             if pol.strike is not None and held < hold:
@@ -92,24 +105,30 @@ def episode_strikes(F, sim, seeds, hold=0, count_points=False):
                 pol.strike = (pol.strike[0], pol.strike[1], F.SlideV4.STRIKE_STEPS)
                 a = np.zeros(4)
             elif pol.strike is not None and start is None:
-                start = obs["observation"][3:5].copy()
-                prev = start
+                start = prev = obs["observation"][3:5].copy()
                 if counter is not None:
                     counter.most = 0
             obs, _, _, _, info = env.step(a)
-            won = float(info["is_success"])
             if start is not None:
                 p = obs["observation"][3:5]
                 launch = max(launch, float((p - prev) @ pol.strike[0]) / F.DT)
                 prev = p.copy()
                 if counter is not None:
                     most = counter.most
-        if start is None:
-            rows.append((math.nan, math.nan, won, 0))
-            continue
-        rows.append((float(np.linalg.norm(obs["observation"][3:5] - start)), launch, won, most))
+        final = obs["observation"][3:5].copy()
+        out["won"].append(float(info["is_success"]))
+        out["final"].append(final)
+        out["travel"].append(math.nan if start is None else float(np.linalg.norm(final - start)))
+        out["launch"].append(launch if start is not None else math.nan)
+        out["points"].append(most)
     env.close()
-    return np.array(rows)
+    return {k: np.array(v) for k, v in out.items()}
+
+
+def episode_strikes(F, sim, seeds, hold=0, count_points=False):
+    """Per ``SlideV4`` episode: (travel m, launch m/s, won, most contact points or 0)."""
+    r = slide_episodes(F, sim, seeds, hold=hold, count_points=count_points)
+    return np.stack([r["travel"], r["launch"], r["won"], r["points"]], axis=1)
 
 
 def gap_scan(F, sim, action, gaps, seed=1):
@@ -162,59 +181,30 @@ def calm_puck(env, upright: bool) -> None:
     mujoco.mj_forward(m, d)
 
 
-def controller_runs(F, sim, seeds, after_reset=None):
-    """``SlideV4`` per seed, ``after_reset(env)`` applied after each reset: (won, final
-    puck xy (2,), travel from the strike m, launch m/s) arrays."""
-    env = F.make("Slide", sim)
-    won, final, travel, launch = [], [], [], []
-    for seed in seeds:
-        pol = F.SlideV4()
-        obs, _ = env.reset(seed=seed)
-        if after_reset is not None:
-            after_reset(env)
-            obs = env.unwrapped._get_obs()
-            obs = obs[0] if isinstance(obs, tuple) else obs
-        start, best, info = None, 0.0, {}
-        for _ in range(F.STEPS):
-            a = pol(obs)
-            if pol.strike is not None and start is None:
-                start = prev = obs["observation"][3:5].copy()
-            obs, _, _, _, info = env.step(a)
-            if start is not None:
-                p = obs["observation"][3:5]
-                best = max(best, float((p - prev) @ pol.strike[0]) / F.DT)
-                prev = p.copy()
-        won.append(float(info["is_success"]))
-        final.append(obs["observation"][3:5].copy())
-        travel.append(math.nan if start is None else float(np.linalg.norm(final[-1] - start)))
-        launch.append(best)
-    env.close()
-    return np.array(won), np.array(final), np.array(travel), np.array(launch)
-
-
 def _reset_state(F, sims, args, argv, t0) -> int:
     """How Fetch-v4's ``SlideV4`` episodes depend on the puck's state after reset, and
     how far a 1e-12 m nudge of the puck carries (both simulators)."""
     seeds = range(args.episodes)
     lines = []
     for sim in sims:
-        base = controller_runs(F, sim, seeds)
+        base = slide_episodes(F, sim, seeds)
         variants = [("as reset leaves it", base)]
         for dx in (1e-12, -1e-12):
-            variants.append((f"nudged {dx:+g} m", controller_runs(
-                F, sim, seeds, lambda env, dx=dx: nudge_puck(env, sim, dx))))
+            variants.append((f"nudged {dx:+g} m", slide_episodes(
+                F, sim, seeds, after_reset=lambda env, dx=dx: nudge_puck(env, sim, dx))))
         if sim == "v4":
-            variants.append(("velocity zeroed", controller_runs(
-                F, sim, seeds, lambda env: calm_puck(env, False))))
-            variants.append(("velocity zeroed, upright", controller_runs(
-                F, sim, seeds, lambda env: calm_puck(env, True))))
-        for name, (won, final, travel, launch) in variants:
-            moved = np.linalg.norm(final - base[1], axis=1)
-            lines.append(f"| {sim} | {name} | {won.mean() * 100:.1f}% | "
-                         f"{int((won != base[0]).sum())} | {np.median(moved) * 100:.2f} cm | "
-                         f"{np.nanmedian(travel) * 100:.1f} cm | {np.median(launch):.3f} m/s |")
-    print("$ " + shlex.join(["python", "benchmarks/slide_strikes.py",
-                             *(sys.argv[1:] if argv is None else argv)]))
+            variants.append(("velocity zeroed", slide_episodes(
+                F, sim, seeds, after_reset=lambda env: calm_puck(env, False))))
+            variants.append(("velocity zeroed, upright", slide_episodes(
+                F, sim, seeds, after_reset=lambda env: calm_puck(env, True))))
+        for name, r in variants:
+            moved = np.linalg.norm(r["final"] - base["final"], axis=1)
+            lines.append(f"| {sim} | {name} | {r['won'].mean() * 100:.1f}% | "
+                         f"{int((r['won'] != base['won']).sum())} | "
+                         f"{np.median(moved) * 100:.2f} cm | "
+                         f"{np.nanmedian(r['travel']) * 100:.1f} cm | "
+                         f"{np.nanmedian(r['launch']):.3f} m/s |")
+    print(_command(argv))
     print(f"{args.episodes} SlideV4 episodes per row, {time.perf_counter() - t0:.0f} s\n")
     print("| sim | puck at the start | success | outcomes changed | final puck moved, median "
           "| travel, median | launch, median |")
@@ -271,8 +261,7 @@ def _run(args, argv) -> int:
             "held": episode_strikes(F, sim, seeds, args.hold),
             "set": F.strike_travel(sim, args.strikes) if args.strikes else np.zeros(0)}
     from bullet_envs.fetch import tasks
-    print("$ " + shlex.join(["python", "benchmarks/slide_strikes.py",
-                             *(sys.argv[1:] if argv is None else argv)]))
+    print(_command(argv))
     print(f"finger contact on ours: {tasks.SLIDE.finger_contact}; {args.episodes} SlideV4 "
           f"episodes, {args.strikes} strike-set strikes, {time.perf_counter() - t0:.0f} s")
     print("\n| strikes | sim | travel, median | launch, median | won |")
@@ -318,8 +307,7 @@ def _scan(F, sims, args, argv, t0) -> int:
         raise SystemExit("--gap-scan ACTION must be in (0, 1]")
     gaps = np.arange(8, 31) / 1000.0
     travel = {sim: gap_scan(F, sim, args.gap_scan, gaps) for sim in sims}
-    print("$ " + shlex.join(["python", "benchmarks/slide_strikes.py",
-                             *(sys.argv[1:] if argv is None else argv)]))
+    print(_command(argv))
     print(f"finger contact on ours: {tasks.SLIDE.finger_contact}; strikes at action "
           f"{args.gap_scan} along +x, {time.perf_counter() - t0:.0f} s\n")
     print("| gap | " + " | ".join(f"travel, {sim}" for sim in sims) + " |")
