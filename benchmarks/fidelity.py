@@ -15,7 +15,8 @@ against the MuJoCo original three ways, plus speed:
 3. **Slide strikes.** The puck is put at rest in front of a corner of the closed fingers
    and struck: action ``s`` along a direction for 4 steps, then still. Puck travel at the
    end of the 50-step episode, ours against Fetch-v4, over a set of (speed, direction)
-   pairs.
+   pairs: the target is on the geometric mean of the per-strike ratio (the same strike
+   in both simulators); the ratio of the two medians is shown too.
 4. **Throughput.** Env steps/s of ours and Fetch-v4, random actions
    (``benchmarks/env_throughput.py``'s measurement).
 
@@ -25,7 +26,7 @@ notes below ``NOTES_MARKER`` in that file. ``--json`` saves the figures, ``--bef
 shows a saved run's beside them.
 
     OMP_NUM_THREADS=1 python benchmarks/fidelity.py
-    OMP_NUM_THREADS=1 python benchmarks/fidelity.py --episodes 200 --replays 50 --write
+    OMP_NUM_THREADS=1 python benchmarks/fidelity.py --episodes 200 --slide-episodes 1000 --write
 """
 from __future__ import annotations
 
@@ -308,8 +309,17 @@ def controllers_and_replay(task, episodes, replays, seed0=0, log=print):
     v4.close()
     ours.close()
     log(f"  {task}: {episodes} episodes, {time.perf_counter() - t0:.0f} s")
-    return ({k: float(np.mean(v)) for k, v in wins.items()},
+    return (success_figures(wins["v4"], wins["ours"]),
             {k: {m: np.array(v) for m, v in d.items()} for k, d in err.items()})
+
+
+def success_figures(v4_wins, ours_wins) -> dict:
+    """Success rates on the same seeds, and the standard error of their difference from
+    the episodes won in one simulator only (paired, as McNemar's test)."""
+    v4, ours = np.asarray(v4_wins, bool), np.asarray(ours_wins, bool)
+    discordant = int((v4 != ours).sum())
+    return {"v4": float(v4.mean()), "ours": float(ours.mean()), "n": int(len(v4)),
+            "diff_se": math.sqrt(discordant) / len(v4)}
 
 
 SETTLE = 5   # still steps before a strike
@@ -382,7 +392,8 @@ def figures(success, errors, travel, speed):
             "v4_p10_p90": [_pct(v4t, 10), _pct(v4t, 90)],
             "ours_p10_p90": [_pct(ourt, 10), _pct(ourt, 90)],
             "ratio_of_medians": float(np.median(ourt) / np.median(v4t)),
-            "per_strike_ratio": [_pct(per, 10), _pct(per, 50), _pct(per, 90)]}
+            "per_strike_ratio": [_pct(per, 10), _pct(per, 50), _pct(per, 90)],
+            "per_strike_geomean": float(np.exp(np.mean(np.log(per))))}
     return out
 
 
@@ -422,18 +433,23 @@ def report(args, argv, fig, elapsed, before=None):
     if before:
         lines += [f"\"before\": {before.get('label', 'an earlier run')}.", ""]
     if fig["success"]:
-        lines += [f"## Controllers tuned on Fetch-v4, run unchanged on ours "
-                  f"({args.episodes} seeded episodes each)", "",
-                  f"| task | Fetch-v4 | ours{bcol} | difference | target (within 5 points) |",
-                  f"|---|---:|---:|{bsep}---:|---|"]
+        lines += ["## Controllers tuned on Fetch-v4, run unchanged on ours (seeded episodes)",
+                  "",
+                  "\"+- s.e.\": the standard error of the difference, from the episodes won "
+                  "in one simulator only.", "",
+                  f"| task | episodes | Fetch-v4 | ours{bcol} | difference | "
+                  "target (within 5 points) |",
+                  f"|---|---:|---:|---:|{bsep}---:|---|"]
         for task, s in fig["success"].items():
             diff = 100.0 * (s["ours"] - s["v4"])
             ok = abs(diff) <= 5.0
             met.append((f"{task} controller", ok))
             old = b.get("success", {}).get(task)
             bc = (f" | {100 * old['ours']:.1f}%" if old else " | -") if before else ""
-            lines.append(f"| {task} | {100 * s['v4']:.1f}% | {100 * s['ours']:.1f}%{bc} | "
-                         f"{diff:+.1f} | {'met' if ok else 'not met'} |")
+            se = f" +- {100 * s['diff_se']:.1f}" if "diff_se" in s else ""
+            lines.append(f"| {task} | {s.get('n', args.episodes)} | {100 * s['v4']:.1f}% | "
+                         f"{100 * s['ours']:.1f}%{bc} | {diff:+.1f}{se} | "
+                         f"{'met' if ok else 'not met'} |")
         lines.append("")
     if fig["replay"]:
         lines += [f"## Open-loop replay of Fetch-v4 action sequences "
@@ -463,7 +479,7 @@ def report(args, argv, fig, elapsed, before=None):
         lines.append("")
     st = fig["strikes"]
     if st is not None:
-        ok = abs(st["ratio_of_medians"] - 1.0) <= 0.10
+        ok = abs(st["per_strike_geomean"] - 1.0) <= 0.10
         met.append(("Slide travel", ok))
         old = b.get("strikes")
         bc = " | ours, before" if old else ""
@@ -478,9 +494,14 @@ def report(args, argv, fig, elapsed, before=None):
                   f"{_cm(st['ours_p10_p90'][1])} cm" +
                   (f" | {_cm(old['ours_p10_p90'][0])}-{_cm(old['ours_p10_p90'][1])} cm"
                    if old else "") + " |",
-                  f"| median travel, ours / Fetch-v4 | | {st['ratio_of_medians']:.3f}" +
+                  f"| travel per strike, ours / Fetch-v4 (geometric mean) | | "
+                  f"{st['per_strike_geomean']:.3f}" +
+                  (f" | {old['per_strike_geomean']:.3f}" if old and "per_strike_geomean" in old
+                   else (" | -" if old else "")) + " |",
+                  f"| median travel, ours / Fetch-v4's median | | {st['ratio_of_medians']:.3f}" +
                   (f" | {old['ratio_of_medians']:.3f}" if old else "") + " |", "",
-                  f"Target 0.9-1.1: {'met' if ok else 'not met'}. Per strike, ours / "
+                  f"Target 0.9-1.1, on the travel per strike (each strike starts alike in both "
+                  f"simulators): {'met' if ok else 'not met'}. Per strike, ours / "
                   f"Fetch-v4: 10th, 50th, 90th percentile "
                   + ", ".join(f"{v:.2f}" for v in st["per_strike_ratio"]) + ".", ""]
     if fig["throughput"]:
@@ -507,9 +528,12 @@ def main(argv=None) -> int:
     ap.add_argument("--tasks", nargs="*", default=list(TASKS), choices=TASKS)
     ap.add_argument("--episodes", type=int, default=200,
                     help="seeded controller episodes per task and sim")
+    ap.add_argument("--slide-episodes", type=int, default=1000,
+                    help="seeded controller episodes for Slide, whose rates sit near 50%% "
+                         "(200 give a standard error of about 4 points on the difference)")
     ap.add_argument("--replays", type=int, default=50,
                     help="Fetch-v4 action sequences replayed per task")
-    ap.add_argument("--strikes", type=int, default=60, help="Slide strikes (0: skip)")
+    ap.add_argument("--strikes", type=int, default=200, help="Slide strikes (0: skip)")
     ap.add_argument("--steps", type=int, default=2000,
                     help="timed steps per throughput window (0: skip throughput)")
     ap.add_argument("--repeats", type=int, default=3, help="throughput windows (best kept)")
@@ -526,22 +550,23 @@ def main(argv=None) -> int:
                     help="what the --before run was (printed above the tables)")
     argv = list(sys.argv[1:] if argv is None else argv)
     args = ap.parse_args(argv)
-    if args.episodes < 1 or args.replays < 0 or args.strikes < 0 or args.steps < 0 \
-            or args.repeats < 1:
-        ap.error("--episodes and --repeats must be positive; --replays, --strikes and "
-                 "--steps at least 0")
+    if args.episodes < 1 or args.slide_episodes < 1 or args.replays < 0 or args.strikes < 0 \
+            or args.steps < 0 or args.repeats < 1:
+        ap.error("--episodes, --slide-episodes and --repeats must be positive; --replays, "
+                 "--strikes and --steps at least 0")
     try:
         load_fetch_v4()
     except ImportError:
         ap.error("needs the bench extra: pip install 'gymnasium-robotics>=1.4' "
                  "'mujoco>=3.3,<3.4'")
-    args.replays = min(args.replays, args.episodes)
+    args.replays = min(args.replays, args.episodes, args.slide_episodes)
     out = RESULTS if args.write else args.out
     t0 = time.perf_counter()
     success, errors = {}, {}
     print("controllers and replay:", flush=True)
     for task in args.tasks:
-        success[task], errors[task] = controllers_and_replay(task, args.episodes, args.replays)
+        n = args.slide_episodes if task == "Slide" else args.episodes
+        success[task], errors[task] = controllers_and_replay(task, n, args.replays)
         print(f"    success Fetch-v4 {100 * success[task]['v4']:.1f}%, ours "
               f"{100 * success[task]['ours']:.1f}%", flush=True)
     travel = None

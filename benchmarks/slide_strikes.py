@@ -19,8 +19,16 @@ the same seeds in both simulators:
 (N s/m), to see how the figures move with it. ``--ours-only`` skips Fetch-v4 (no bench
 extra needed; no ratios then). Needs the ``bench`` extra otherwise. Prints figures only.
 
+``--fit-fingers K/D ...`` is how ``tasks.SLIDE_FINGER_CONTACT`` is chosen: the launch set
+(``--launch-strikes`` strikes with random action 0.3-1.0, direction -0.6..0.6 rad, gap
+12-28 mm and grip 6-12 mm above the puck's centre, the puck put at rest) is struck once on
+Fetch-v4, then on ours with each finger contact given; each row is the launch speed
+(largest per-step speed along the strike) over Fetch-v4's, per strike, and the travel
+after 30 steps. The fit is the contact whose launch ratio is 1 with the smallest scatter.
+
     OMP_NUM_THREADS=1 python benchmarks/slide_strikes.py --episodes 60 --strikes 60
     OMP_NUM_THREADS=1 python benchmarks/slide_strikes.py --finger-contact 6000 60
+    OMP_NUM_THREADS=1 python benchmarks/slide_strikes.py --fit-fingers 6000/80 8000/65
 """
 from __future__ import annotations
 
@@ -152,6 +160,156 @@ def gap_scan(F, sim, action, gaps, seed=1):
     return np.array(out)
 
 
+LAUNCH_STEPS = 30   # steps from the strike's start to the travel of a launch-set strike
+
+
+def launch_set(n: int, seed: int = 7):
+    """``n`` strikes (action, direction rad, gap m, grip height above the puck's centre
+    m), drawn uniformly from 0.3-1.0, -0.6..0.6, 12-28 mm and 6-12 mm."""
+    rng = np.random.default_rng(seed)
+    return [(float(rng.uniform(0.3, 1.0)), float(rng.uniform(-0.6, 0.6)),
+             float(rng.uniform(0.012, 0.028)), float(rng.uniform(0.006, 0.012)))
+            for _ in range(n)]
+
+
+def launch_traces(F, sim, strikes, steps=LAUNCH_STEPS):
+    """Each strike of :func:`launch_set` on ``sim``: after ``F.SETTLE`` still steps from
+    ``reset(seed=k)`` the grip is brought to its height (6 steps, then 3 still), the puck
+    is put at rest ``gap`` in front of a corner of the fingers, and struck for
+    ``SlideV4.STRIKE_STEPS`` steps. Returns the puck's xy from the strike on, (n, steps +
+    1, 2), and the grip's height above the puck's centre at the strike (n,)."""
+    env = F.make("Slide", sim)
+    height = env.unwrapped.height_offset if sim == "v4" else env.unwrapped.task.height_offset
+    paths, above = [], []
+    for k, (s, phi, gap, dz) in enumerate(strikes):
+        obs, _ = env.reset(seed=k)
+        for _ in range(F.SETTLE):
+            obs = env.step(np.zeros(4))[0]
+        for _ in range(6):
+            err = height + dz - obs["observation"][2]
+            obs = env.step(np.array([0.0, 0.0, float(np.clip(err / 0.05, -1.0, 1.0)), 0.0]))[0]
+        for _ in range(3):
+            obs = env.step(np.zeros(4))[0]
+        grip = obs["observation"][:3]
+        u = np.array([math.cos(phi), math.sin(phi)])
+        corner = np.array([math.copysign(F.FINGER_PAD[0], u[0]),
+                           math.copysign(F.FINGER_PAD[1], u[1])])
+        start = grip[:2] + corner + u * (F.PUCK_RADIUS + gap)
+        obs = F.place_object(env, sim, (start[0], start[1], height))
+        above.append(float(obs["observation"][2] - obs["observation"][5]))
+        path = [obs["observation"][3:5].copy()]
+        for t in range(steps):
+            a = np.zeros(4) if t >= F.SlideV4.STRIKE_STEPS else np.array(
+                [s * u[0], s * u[1], 0.0, 0.0])
+            obs = env.step(a)[0]
+            path.append(obs["observation"][3:5].copy())
+        paths.append(np.array(path))
+    env.close()
+    return np.array(paths), np.array(above)
+
+
+def launch_strikes(F, sim, strikes):
+    """Per strike of :func:`launch_set` (see :func:`launch_traces`): launch (the largest
+    per-step speed along the strike, m/s), travel after ``LAUNCH_STEPS`` steps (m) and the
+    grip's height above the puck's centre (m), as an (n, 3) array."""
+    paths, above = launch_traces(F, sim, strikes)
+    u = np.array([[math.cos(phi), math.sin(phi)] for _, phi, _, _ in strikes])
+    along = np.einsum("nti,ni->nt", paths, u)
+    launch = np.diff(along, axis=1).max(axis=1) / F.DT
+    travel = np.linalg.norm(paths[:, -1] - paths[:, 0], axis=1)
+    return np.stack([launch, travel, above], axis=1)
+
+
+# --------------------------------------------------------------------------- glide fit
+GLIDE_STEPS = 45                  # the rest of a 50-step episode after the strike
+GLIDE_SEEDS = (11, 12)            # launch-set draws the glide is fit on (200 strikes each)
+LAW_KNOTS = (0.01, 0.03, 0.05, 0.07, 0.09, 0.115, 0.145, 0.18)   # m/s, below the creep speed
+# Where the fit starts: the creep law fit before on 80 struck pucks of the strike set,
+# (speed m/s, deceleration m/s^2), and no gain on the cone above the creep speed.
+START_LAW = ((0.0, 0.0), (0.01, 0.005), (0.03, 0.02), (0.055, 0.04), (0.065, 0.09),
+             (0.075, 0.24), (0.09, 0.37), (0.10, 0.43), (0.12, 0.53), (0.145, 0.67),
+             (0.2, 0.73))
+
+
+def glide_samples(paths, dt):
+    """(speed m/s, deceleration m/s^2) of every step pair from two steps after a strike's
+    fastest step on: the puck sliding free of the fingers."""
+    v = np.linalg.norm(np.diff(paths, axis=1), axis=2) / dt
+    speeds, decel = [], []
+    for row in v:
+        for t in range(int(row.argmax()) + 2, len(row) - 1):
+            speeds.append(0.5 * (row[t] + row[t + 1]))
+            decel.append((row[t] - row[t + 1]) / dt)
+    return np.array(speeds), np.array(decel)
+
+
+def _by_knot(speeds, decel, knots):
+    idx = np.abs(speeds[:, None] - np.asarray(knots)[None, :]).argmin(axis=1)
+    n = np.bincount(idx, minlength=len(knots))
+    mean = np.array([decel[idx == j].mean() if n[j] > 20 else np.nan for j in range(len(knots))])
+    return mean, n
+
+
+def glide_task(base, law, gain):
+    """``base`` with the creep law ``law`` (decelerations at ``LAW_KNOTS``, m/s^2) and the
+    cone's gain ``gain`` above the creep speed."""
+    points = ((0.0, 0.0),) + tuple((v, a / 9.81) for v, a in zip(LAW_KNOTS, law)) + (
+        (0.2, law[-1] / 9.81),)
+    return dataclasses.replace(base, table_friction_law=points,
+                               table_friction_gain=((0.0, float(gain)),))
+
+
+def fit_glide_shape(F, base, strikes, ref_paths, iterations=5, log=print):
+    """Fixed-point fit of the creep law and one cone gain to Fetch-v4's mean deceleration
+    by speed over a launch set (speeds grouped by their nearest knot: ``LAW_KNOTS`` and,
+    above the creep speed, 0.25-1.1 m/s for the gain). Each pass multiplies every value by
+    (Fetch-v4's mean / ours) ** 0.8, keeping the law non-decreasing in speed."""
+    gain_knots = (0.25, 0.35, 0.45, 0.55, 0.7, 0.9, 1.1)
+    knots = LAW_KNOTS + gain_knots
+    ref_mean, ref_n = _by_knot(*glide_samples(ref_paths, F.DT), knots)
+    law = list(np.interp(LAW_KNOTS, *zip(*START_LAW)))
+    gain = 1.0
+    nl = len(LAW_KNOTS)
+    for it in range(iterations):
+        set_slide_task(glide_task(base, law, gain))
+        ours = launch_traces(F, "ours", strikes, GLIDE_STEPS)[0]
+        mean, _ = _by_knot(*glide_samples(ours, F.DT), knots)
+        ratio = ref_mean / mean
+        log(f"  pass {it + 1}: Fetch-v4 / ours by knot {np.round(ratio, 3).tolist()}")
+        r = np.where(np.isnan(ratio), 1.0, ratio) ** 0.8
+        law = list(np.maximum.accumulate(np.array(law) * r[:nl]))
+        ok = ~np.isnan(ref_mean[nl:]) & ~np.isnan(mean[nl:])
+        w = ref_n[nl:][ok]
+        gain *= float(np.sum(w * ref_mean[nl:][ok]) / np.sum(w * mean[nl:][ok])) ** 0.8
+    set_slide_task(base)
+    return law, gain
+
+
+def fit_glide_scale(F, base, law, gain, sets, log=print):
+    """One factor on the whole law and gain such that the per-strike travel over
+    ``GLIDE_STEPS`` steps over Fetch-v4's has a geometric mean of 1 over ``sets`` (pairs
+    of strikes and Fetch-v4's paths); secant steps from 1.0 and 0.93."""
+    def log_ratio(scale):
+        set_slide_task(glide_task(base, [scale * a for a in law], scale * gain))
+        lr = []
+        for strikes, ref in sets:
+            ours = launch_traces(F, "ours", strikes, GLIDE_STEPS)[0]
+            lr.append(np.log(np.linalg.norm(ours[:, -1] - ours[:, 0], axis=1)
+                             / np.linalg.norm(ref[:, -1] - ref[:, 0], axis=1)))
+        x = float(np.concatenate(lr).mean())
+        log(f"  scale {scale:.4f}: travel per strike / Fetch-v4's {math.exp(x):.4f}")
+        return x
+    xs = [1.0, 0.93]
+    ys = [log_ratio(x) for x in xs]
+    for _ in range(3):
+        if abs(ys[-1]) < 0.002:
+            break
+        xs.append(xs[-1] - ys[-1] * (xs[-1] - xs[-2]) / (ys[-1] - ys[-2]))
+        ys.append(log_ratio(xs[-1]))
+    set_slide_task(base)
+    return xs[-1]
+
+
 def nudge_puck(env, sim, dx: float) -> None:
     """Move the puck by ``dx`` m along x, keeping the rest of its state."""
     u = env.unwrapped
@@ -228,11 +386,29 @@ def main(argv=None) -> int:
     ap.add_argument("--gap-scan", type=float, metavar="ACTION",
                     help="instead: travel of strikes at ACTION from a puck at rest 8..30 mm "
                          "in front of the fingers, 1 mm apart")
+    ap.add_argument("--fit-fingers", nargs="+", metavar="K/C",
+                    help="instead: the launch set on Fetch-v4 and on ours with each finger "
+                         "contact K/C (stiffness N/m / damping N s/m)")
+    ap.add_argument("--launch-strikes", type=int, default=200,
+                    help="strikes of the launch set (--fit-fingers)")
+    ap.add_argument("--launch-seed", type=int, default=7,
+                    help="seed of the launch set's draw (--fit-fingers)")
+    ap.add_argument("--fit-glide", action="store_true",
+                    help="instead: fit the puck's creep law and friction gain on Fetch-v4's "
+                         "struck pucks (launch sets of seeds 11 and 12)")
     args = ap.parse_args(argv)
-    if args.episodes < 1 or args.strikes < 0 or args.hold < 1:
-        ap.error("--episodes must be >= 1, --strikes >= 0 and --hold >= 1")
+    if args.episodes < 1 or args.strikes < 0 or args.hold < 1 or args.launch_strikes < 1:
+        ap.error("--episodes and --launch-strikes must be >= 1, --strikes >= 0 and "
+                 "--hold >= 1")
     if args.finger_contact is not None and min(args.finger_contact) <= 0:
         ap.error("--finger-contact K C must both be positive")
+    if args.fit_fingers is not None:
+        try:
+            args.fit_fingers = [tuple(float(x) for x in kc.split("/")) for kc in args.fit_fingers]
+        except ValueError:
+            ap.error("--fit-fingers takes K/C pairs of numbers, e.g. 8000/65")
+        if any(len(kc) != 2 or min(kc) <= 0 for kc in args.fit_fingers):
+            ap.error("--fit-fingers takes K/C pairs of positive numbers, e.g. 8000/65")
     from bullet_envs.fetch import tasks
     old = tasks.SLIDE
     if args.finger_contact is not None:
@@ -253,6 +429,12 @@ def _run(args, argv) -> int:
         return _scan(F, sims, args, argv, t0)
     if args.reset_state:
         return _reset_state(F, sims, args, argv, t0)
+    if args.fit_fingers is not None:
+        return _fit(F, sims, args, argv, t0)
+    if args.fit_glide:
+        if args.ours_only:
+            raise SystemExit("--fit-glide needs Fetch-v4 (drop --ours-only)")
+        return _fit_glide(F, args, argv, t0)
     seeds = range(args.episodes)
     res = {}
     for sim in sims:
@@ -287,7 +469,16 @@ def _run(args, argv) -> int:
         if args.strikes:
             a, b = res["v4"]["set"], res["ours"]["set"]
             print(f"  strike set: median travel {np.median(b) / np.median(a):.3f}, per strike "
-                  f"{np.round(np.percentile(b / a, [10, 50, 90]), 3)}")
+                  f"{np.round(np.percentile(b / a, [10, 50, 90]), 3)}, geometric mean "
+                  f"{math.exp(float(np.mean(np.log(b / a)))):.3f}")
+            print("\nstrike set by action (medians):\n\n| action | strikes | travel, Fetch-v4 "
+                  "| travel, ours | per strike, ours / Fetch-v4 |\n|---|---:|---:|---:|---:|")
+            acts = np.array([s for s, _ in F.strike_set(args.strikes)])
+            for lo in np.arange(0.3, 1.0, 0.1):
+                m = (acts >= lo - 1e-9) & (acts < lo + 0.1 - 1e-9)
+                if m.any():
+                    print(f"| {lo:.1f}-{lo + 0.1:.1f} | {m.sum()} | {np.median(a[m]) * 100:.1f} cm | "
+                          f"{np.median(b[m]) * 100:.1f} cm | {np.median(b[m] / a[m]):.3f} |")
     r = res["ours"]["strike"]
     print("\nours, SlideV4 strikes by the most finger-puck contact points during the strike:")
     for n in sorted(set(int(x) for x in r[:, 3])):
@@ -298,6 +489,66 @@ def _run(args, argv) -> int:
             extra = f", launch / Fetch-v4's {np.nanmedian(lr):.3f}"
         print(f"  {n} points: {m.sum()} strikes, launch median {np.nanmedian(r[m, 1]):.3f} m/s"
               + extra)
+    return 0
+
+
+def _fit(F, sims, args, argv, t0) -> int:
+    """The launch set on Fetch-v4 once, then on ours with each finger contact."""
+    from bullet_envs.fetch import tasks
+    strikes = launch_set(args.launch_strikes, args.launch_seed)
+    ref = launch_strikes(F, "v4", strikes) if "v4" in sims else None
+    base = tasks.SLIDE
+    rows = []
+    for k, c in args.fit_fingers:
+        set_slide_task(dataclasses.replace(base, finger_contact=(k, c)))
+        o = launch_strikes(F, "ours", strikes)
+        if ref is None:
+            rows.append(f"| {k:,.0f} / {c:g} | {np.median(o[:, 0]):.3f} m/s | "
+                        f"{np.median(o[:, 1]) * 100:.1f} cm | - | - | - |")
+            continue
+        lr, tr = np.log(o[:, 0] / ref[:, 0]), np.log(o[:, 1] / ref[:, 1])
+        rows.append(f"| {k:,.0f} / {c:g} | {np.median(o[:, 0]):.3f} m/s | "
+                    f"{np.median(o[:, 1]) * 100:.1f} cm | {math.exp(lr.mean()):.3f} | "
+                    f"{math.sqrt(float((lr ** 2).mean())):.3f} | {math.exp(np.median(tr)):.3f} |")
+    set_slide_task(base)
+    print(_command(argv))
+    print(f"launch set: {args.launch_strikes} strikes (seed {args.launch_seed}), "
+          f"{time.perf_counter() - t0:.0f} s")
+    if ref is not None:
+        print(f"Fetch-v4: launch median {np.median(ref[:, 0]):.3f} m/s, travel after "
+              f"{LAUNCH_STEPS} steps median {np.median(ref[:, 1]) * 100:.1f} cm")
+    print("\n| finger contact on ours (N/m / N s/m) | launch, median | travel, median "
+          "| launch / Fetch-v4's (geometric mean) | its rms log | travel / Fetch-v4's "
+          "(median) |")
+    print("|---|---:|---:|---:|---:|---:|")
+    print("\n".join(rows))
+    return 0
+
+
+def _fit_glide(F, args, argv, t0) -> int:
+    """The creep law's shape from each launch set, averaged; then one overall scale."""
+    from bullet_envs.fetch import tasks
+    base = tasks.SLIDE
+    print(_command(argv))
+    print(f"finger contact on ours: {base.finger_contact}; launch sets of seeds "
+          f"{GLIDE_SEEDS}, {args.launch_strikes} strikes each, {GLIDE_STEPS} steps")
+    sets, shapes = [], []
+    for seed in GLIDE_SEEDS:
+        strikes = launch_set(args.launch_strikes, seed)
+        ref = launch_traces(F, "v4", strikes, GLIDE_STEPS)[0]
+        sets.append((strikes, ref))
+        print(f"shape on seed {seed}:")
+        shapes.append(fit_glide_shape(F, base, strikes, ref))
+        print(f"  law {np.round(shapes[-1][0], 3).tolist()}, gain {shapes[-1][1]:.3f}")
+    law = list(np.maximum.accumulate(np.mean([sh[0] for sh in shapes], axis=0)))
+    gain = float(np.mean([sh[1] for sh in shapes]))
+    print("scale:")
+    scale = fit_glide_scale(F, base, law, gain, sets)
+    points = [(0.0, 0.0)] + [(v, round(float(scale * a), 3)) for v, a in zip(LAW_KNOTS, law)]
+    points.append((0.2, points[-1][1]))
+    print(f"\nSLIDE_DECELERATION = {tuple(points)}")
+    print(f"SLIDE_FRICTION_GAIN = {scale * gain:.3f}")
+    print(f"({time.perf_counter() - t0:.0f} s)")
     return 0
 
 

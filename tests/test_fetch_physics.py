@@ -28,8 +28,8 @@ def success_rate(task, episodes, first_seed=0):
 # Slide: the scripted strike (its travel table measured on Fetch-v4, no aim correction)
 # wins 31% on FetchSlide-v4, whose puck curves off the strike line. Ours curves likewise
 # (MuJoCo's pyramidal friction, tasks.SLIDE_PYRAMID_U0) and its strikes launch the puck
-# as Fetch-v4's do (the spring weld and tasks.SLIDE_FINGER_CONTACT): 35% of seeds 0..99,
-# 29% of 1000..1099 and 5 of 1000..1019.
+# as Fetch-v4's do (the spring weld and tasks.SLIDE_FINGER_CONTACT): 33% of seeds 0..99,
+# 20% of 1000..1099 and 5 of 1000..1019.
 @pytest.mark.parametrize("task,episodes,minimum", [
     ("Reach", 10, 1.0), ("PickAndPlace", 20, 0.95), ("Push", 20, 0.8), ("Slide", 20, 0.1)])
 def test_scripted_controllers_succeed(task, episodes, minimum):
@@ -207,3 +207,39 @@ def test_object_table_friction_is_mujocos_pyramidal_cone(task):
     assert travel45 > 1.2 * travel0
     if task != "Slide":
         assert 0.035 < travel0 < 0.06 and 0.06 < travel45 < 0.085
+
+def _free_slide(task, speed, steps):
+    """The puck of ``task`` launched freely along +x at ``speed`` m/s: its speed (m/s,
+    from the step's displacement) after each of ``steps`` steps."""
+    from bullet_envs.fetch import FetchEnv
+    env = FetchEnv(task)
+    env.reset(seed=0)
+    p, obj = env.sim.p, env.object
+    p.resetBasePositionAndOrientation(obj, (1.15, 0.55, task.height_offset), (0, 0, 0, 1))
+    p.resetBaseVelocity(obj, (0, 0, 0), (0, 0, 0))
+    for _ in range(5):
+        env.step(np.zeros(4))
+    p.resetBaseVelocity(obj, (speed, 0.0, 0.0), (0, 0, 0))
+    xs = [p.getBasePositionAndOrientation(obj)[0][0]]
+    for _ in range(steps):
+        env.step(np.zeros(4))
+        xs.append(p.getBasePositionAndOrientation(obj)[0][0])
+    env.close()
+    return np.diff(xs) / env.dt
+
+
+def test_slide_friction_gain_scales_the_fast_deceleration_only():
+    # tasks.SLIDE_FRICTION_GAIN multiplies the pyramidal cone's magnitude above the creep
+    # speed (0.2 m/s); below it the creep law (tasks.SLIDE_DECELERATION) holds alone.
+    import dataclasses
+
+    from bullet_envs.fetch import tasks
+    one = dataclasses.replace(tasks.SLIDE, table_friction_gain=None)
+    more = dataclasses.replace(tasks.SLIDE, table_friction_gain=((0.0, 1.5),))
+    v1, v2 = _free_slide(one, 0.8, 6), _free_slide(more, 0.8, 6)
+    d1, d2 = (v1[1] - v1[-1]) / 4, (v2[1] - v2[-1]) / 4    # m/s lost per step, fast
+    assert d2 == pytest.approx(1.5 * d1, rel=0.1)
+    s1, s2 = _free_slide(one, 0.15, 4), _free_slide(more, 0.15, 4)
+    np.testing.assert_allclose(s1, s2, atol=1e-9)           # slow: the creep law only
+    slow = _free_slide(tasks.SLIDE, 0.15, 4)
+    assert slow[0] > slow[-1] > 0.0                          # and it does brake

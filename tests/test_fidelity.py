@@ -24,7 +24,8 @@ def fidelity():
 
 def test_benchmark_runs_on_small_data(fidelity, tmp_path, capsys):
     out, js = tmp_path / "fidelity.md", tmp_path / "fidelity.json"
-    args = ["--episodes", "2", "--replays", "2", "--strikes", "2", "--steps", "50",
+    args = ["--episodes", "2", "--slide-episodes", "3", "--replays", "2", "--strikes", "2",
+            "--steps", "50",
             "--repeats", "1", "--out", str(out), "--json", str(js)]
     assert fidelity.main(args) == 0
     text = out.read_text()
@@ -38,13 +39,17 @@ def test_benchmark_runs_on_small_data(fidelity, tmp_path, capsys):
     assert set(fig["success"]) == set(fidelity.TASKS)
     for task, s in fig["success"].items():
         assert 0.0 <= s["v4"] <= 1.0 and 0.0 <= s["ours"] <= 1.0
-    assert fig["success"]["Reach"] == {"v4": 1.0, "ours": 1.0}
+    assert fig["success"]["Reach"] == {"v4": 1.0, "ours": 1.0, "n": 2, "diff_se": 0.0}
+    assert fig["success"]["Slide"]["n"] == 3
+    assert "| Reach | 2 | 100.0% | 100.0% | +0.0 +- 0.0 | met |" in text
     for task in ("Push", "PickAndPlace", "Slide"):
         for sim in ("ours", "v4+noise"):
             d = fig["replay"][task][sim]
             assert d["obj_final"]["n"] == 2 and d["obj_final"]["median"] >= 0.0
     assert "obj_final" not in fig["replay"]["Reach"]["ours"]   # Reach has no object
     assert fig["strikes"]["n"] == 2 and fig["strikes"]["v4_median"] > 0.0
+    assert 0.0 < fig["strikes"]["per_strike_geomean"] < 10.0
+    assert "| travel per strike, ours / Fetch-v4 (geometric mean) |" in text
     assert all(o > 0 and v > 0 for o, v in fig["throughput"].values())
 
     # An earlier run's figures appear beside ours; notes below the marker are kept.
@@ -79,3 +84,19 @@ def test_strike_set_is_fixed_and_spread(fidelity):
     s, phi = np.array(a).T
     assert s.min() >= 0.3 and s.max() <= 1.0 and phi.min() >= -0.6 and phi.max() <= 0.6
     assert np.ptp(s) > 0.5 and np.ptp(phi) > 1.0
+
+
+def test_success_figures_pair_the_seeds(fidelity):
+    f = fidelity.success_figures([1, 1, 0, 0, 1, 0, 1, 0], [1, 0, 1, 0, 1, 0, 0, 0])
+    assert f["v4"] == 0.5 and f["ours"] == 0.375 and f["n"] == 8
+    assert f["diff_se"] == pytest.approx(3 ** 0.5 / 8)   # 3 seeds won in one sim only
+    assert fidelity.success_figures([1, 0], [1, 0])["diff_se"] == 0.0
+
+
+def test_strike_figures_pair_each_strike(fidelity):
+    v4, ours = np.array([0.1, 0.2, 0.4]), np.array([0.2, 0.2, 0.2])   # ratios 2, 1, 0.5
+    st = fidelity.figures({}, {}, (v4, ours), {})["strikes"]
+    assert st["per_strike_geomean"] == pytest.approx(1.0)
+    assert st["ratio_of_medians"] == pytest.approx(1.0)
+    st = fidelity.figures({}, {}, (v4, np.array([0.2, 0.4, 0.8])), {})["strikes"]
+    assert st["per_strike_geomean"] == pytest.approx(2.0) and st["n"] == 3

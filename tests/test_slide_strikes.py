@@ -3,6 +3,7 @@ and its --finger-contact override reaches the env and is undone afterwards."""
 import importlib.util
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from bullet_envs.fetch import tasks
@@ -70,3 +71,32 @@ def test_reset_state_on_ours(slide_strikes, capsys):
     out = capsys.readouterr().out
     assert "| ours | as reset leaves it |" in out and "| ours | nudged +1e-12 m |" in out
     assert "| ours | as reset leaves it | " in out and " | 0 | 0.00 cm |" in out
+
+
+def test_launch_set_is_fixed_and_spread(slide_strikes):
+    a, b = slide_strikes.launch_set(50), slide_strikes.launch_set(50)
+    assert a == b and slide_strikes.launch_set(50, seed=8) != a
+    s, phi, gap, dz = np.array(a).T
+    assert 0.3 <= s.min() and s.max() <= 1.0 and np.ptp(s) > 0.5
+    assert -0.6 <= phi.min() and phi.max() <= 0.6 and np.ptp(phi) > 0.9
+    assert 0.012 <= gap.min() and gap.max() <= 0.028
+    assert 0.006 <= dz.min() and dz.max() <= 0.012
+
+
+def test_fit_fingers_on_ours(slide_strikes, capsys):
+    before = tasks.SLIDE
+    args = ["--fit-fingers", "3000/40", "12000/100", "--launch-strikes", "3", "--ours-only"]
+    assert slide_strikes.main(args) == 0
+    out = capsys.readouterr().out
+    rows = [line for line in out.splitlines() if line.startswith("| 3,000 / 40 |")
+            or line.startswith("| 12,000 / 100 |")]
+    assert len(rows) == 2 and "launch set: 3 strikes (seed 7)" in out
+    # A launch-set strike does launch the puck (m/s, cm as printed).
+    for row in rows:
+        launch = float(row.split("|")[2].split()[0])
+        assert 0.2 < launch < 2.0
+    assert tasks.SLIDE is before
+    with pytest.raises(SystemExit):
+        slide_strikes.main(["--fit-fingers", "8000", "--ours-only"])
+    with pytest.raises(SystemExit):
+        slide_strikes.main(["--fit-fingers", "8000/-1", "--ours-only"])

@@ -229,6 +229,10 @@ class FetchEnv(SimEnvMixin, gym.Env):
         self._pyramid = task.table_friction_pyramid
         if self._pyramid is not None:
             self._pyramid_k = task.table_friction * GRAVITY / math.sqrt(2.0)
+        self._pyramid_gain = None
+        if task.table_friction_gain is not None:
+            speeds, gains = zip(*task.table_friction_gain)
+            self._pyramid_gain = (np.array(speeds), np.array(gains))
 
         self.object = None
         if task.has_object:
@@ -431,6 +435,9 @@ class FetchEnv(SimEnvMixin, gym.Env):
             mag = float(np.interp(speed, speeds, mus)) * self.task.object_friction * GRAVITY
             f = math.sqrt(fx * fx + fy * fy)
             fx, fy = fx * mag / f, fy * mag / f
+        elif self._pyramid_gain is not None:
+            g = float(np.interp(speed, *self._pyramid_gain))
+            fx, fy = fx * g, fy * g
         ex, ey = vx / speed, vy / speed
         along, across = -(fx * ex + fy * ey), fy * ex - fx * ey
         mu = max(along, 0.0) / (GRAVITY * self.task.object_friction)

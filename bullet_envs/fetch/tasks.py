@@ -31,7 +31,9 @@ class FetchTask:
     ``table_friction_pyramid``, when given (a speed ``u0`` in m/s), makes the object-table
     friction that of MuJoCo's pyramidal friction cone (see ``SLIDE_PYRAMID_U0``), with
     ``table_friction`` its coefficient; ``table_friction_law`` then sets the friction's
-    magnitude below ``PYRAMID_CREEP_SPEED`` only.
+    magnitude below ``PYRAMID_CREEP_SPEED`` only, and ``table_friction_gain``, when given
+    (``(speed m/s, factor)`` points, interpolated linearly), scales the cone's magnitude
+    above it.
     ``finger_contact``, when given (stiffness N/m, damping N s/m), makes every contact of
     the palm and fingers a spring-damper (PyBullet's ``contactStiffness`` /
     ``contactDamping``) and the object's restitution 0, like MuJoCo's soft contacts (see
@@ -58,6 +60,7 @@ class FetchTask:
     object_mass: float = 2.0
     table_friction_law: Optional[Tuple[Tuple[float, float], ...]] = None
     table_friction_pyramid: Optional[float] = None
+    table_friction_gain: Optional[Tuple[Tuple[float, float], ...]] = None
     finger_contact: Optional[Tuple[float, float]] = None
 
 
@@ -93,12 +96,18 @@ CUBE_PYRAMID_U0 = SLIDE_PYRAMID_U0
 # Below ``PYRAMID_CREEP_SPEED`` the friction's magnitude follows the puck's measured
 # deceleration by speed instead (its direction still as above): MuJoCo's soft,
 # single-point cylinder contact brakes a slow puck less than Coulomb friction would,
-# steeply less between 0.13 and 0.06 m/s and almost not at all below (the puck creeps on
-# for seconds). Points: (speed m/s, deceleration m/s^2), 80 struck pucks.
+# steeply less below 0.1 m/s and hardly at all below 0.05 (the puck creeps on for
+# seconds). Points: (speed m/s, deceleration m/s^2). Above the creep speed the cone's
+# magnitude is scaled by ``SLIDE_FRICTION_GAIN``. Both are fit on Fetch-v4's struck pucks
+# (benchmarks/slide_strikes.py --fit-glide: two launch sets of 200 strikes, 45 steps
+# each): the shape to Fetch-v4's mean deceleration by speed, then one factor on all of it
+# so that the travel per strike matches (geometric mean 1.000 over the 400). Matching the
+# deceleration by speed alone leaves the travel 4% short; the law fit before (80 struck
+# pucks with the old fingers) left it 4% long once the launch was right.
 PYRAMID_CREEP_SPEED = 0.2
-SLIDE_DECELERATION = ((0.0, 0.0), (0.01, 0.005), (0.03, 0.02), (0.055, 0.04), (0.065, 0.09),
-                      (0.075, 0.24), (0.09, 0.37), (0.10, 0.43), (0.12, 0.53), (0.145, 0.67),
-                      (0.2, 0.73))
+SLIDE_DECELERATION = ((0.0, 0.0), (0.01, 0.005), (0.03, 0.051), (0.05, 0.065), (0.07, 0.124),
+                      (0.09, 0.356), (0.115, 0.455), (0.145, 0.712), (0.18, 0.776), (0.2, 0.776))
+SLIDE_FRICTION_GAIN = 1.033
 
 PUSH = FetchTask(
     name="Push", has_object=True, block_gripper=True, gripper_extra_height=0.0,
@@ -116,14 +125,17 @@ PICK_AND_PLACE = FetchTask(
 
 # How a strike launches Fetch-v4's puck. MuJoCo's contacts are soft (default solref
 # 0.02 s, damping ratio 1): against the 2 kg puck a finger acts as a spring of about
-# 2 kg / (0.95 * 0.02 s)^2 = 5,500 N/m. Over 80 strikes (benchmarks/fidelity.py's strike
-# set, action s = 0.3-1.0) Fetch-v4's peak puck speed is 1.23 s - 0.075 m/s; rigid
-# fingers with restitution give 0.99 s + 0.07 (rms 0.108 m/s per strike: soft strikes
-# too fast, hard ones too slow) however the restitution is set. Spring-damper fingers
-# of 6,000 N/m and 80 N s/m give 1.18 s - 0.068 (rms 0.048; of a grid of 3,000-12,000
-# N/m and 20-80 N s/m, 3,000 / 40 is as close, 0.046). On the fingers, not the puck: a
-# soft puck is soft against the table too and hops and slides too far.
-SLIDE_FINGER_CONTACT = (6000.0, 80.0)
+# 2 kg / (0.95 * 0.02 s)^2 = 5,500 N/m. Rigid fingers with restitution cannot follow it
+# (soft strikes leave too fast, hard ones too slow, however the restitution is set);
+# spring-damper fingers can. The stiffness and damping are fit on Fetch-v4's launch set
+# (benchmarks/slide_strikes.py --fit-fingers: 200 strikes of a puck at rest, action
+# 0.3-1.0, direction -0.6..0.6 rad, gap 12-28 mm, grip 6-12 mm above the puck's centre):
+# the launch speed per strike over Fetch-v4's has a geometric mean of 1.001 and an rms
+# log of 0.061 at 8,000 / 65 (0.996 and 0.062 on a second draw of 200). The contacts
+# along 6,000 / 55 - 9,000 / 70 do as well; 6,000 / 80, used before, launched 4.6% slow
+# (0.954, rms 0.078). On the fingers, not the puck: a soft puck is soft against the
+# table too and hops and slides too far.
+SLIDE_FINGER_CONTACT = (8000.0, 65.0)
 
 SLIDE = FetchTask(
     name="Slide", has_object=True, block_gripper=True, gripper_extra_height=-0.02,
@@ -133,6 +145,7 @@ SLIDE = FetchTask(
     robot_base=SLIDE_ROBOT_BASE, table_center=SLIDE_TABLE_CENTER, table_half=SLIDE_TABLE_HALF,
     table_friction=0.1, object_shape="cylinder", object_friction=1.0,
     table_friction_law=tuple((v, a / 9.81) for v, a in SLIDE_DECELERATION),
-    table_friction_pyramid=SLIDE_PYRAMID_U0, finger_contact=SLIDE_FINGER_CONTACT)
+    table_friction_pyramid=SLIDE_PYRAMID_U0, table_friction_gain=((0.0, SLIDE_FRICTION_GAIN),),
+    finger_contact=SLIDE_FINGER_CONTACT)
 
 TASKS = {t.name: t for t in (REACH, PUSH, PICK_AND_PLACE, SLIDE)}
