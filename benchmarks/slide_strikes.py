@@ -26,9 +26,17 @@ Fetch-v4, then on ours with each finger contact given; each row is the launch sp
 (largest per-step speed along the strike) over Fetch-v4's, per strike, and the travel
 after 30 steps. The fit is the contact whose launch ratio is 1 with the smallest scatter.
 
+``--fit-glide`` is how ``tasks.SLIDE_DECELERATION`` and ``tasks.SLIDE_FRICTION_GAIN`` are
+chosen: two launch sets (seeds 11 and 12) struck on Fetch-v4 and followed for 45 steps;
+on each, five fixed-point passes fit the creep law's shape and the cone's gain to
+Fetch-v4's mean deceleration by speed (from ``START_LAW``); the two shapes are averaged,
+and one factor on all of it makes the travel per strike match Fetch-v4's (geometric
+mean 1 over the 400 strikes). Prints the passes and the constants.
+
     OMP_NUM_THREADS=1 python benchmarks/slide_strikes.py --episodes 60 --strikes 60
     OMP_NUM_THREADS=1 python benchmarks/slide_strikes.py --finger-contact 6000 60
     OMP_NUM_THREADS=1 python benchmarks/slide_strikes.py --fit-fingers 6000/80 8000/65
+    OMP_NUM_THREADS=1 python benchmarks/slide_strikes.py --fit-glide
 """
 from __future__ import annotations
 

@@ -100,3 +100,26 @@ def test_fit_fingers_on_ours(slide_strikes, capsys):
         slide_strikes.main(["--fit-fingers", "8000", "--ours-only"])
     with pytest.raises(SystemExit):
         slide_strikes.main(["--fit-fingers", "8000/-1", "--ours-only"])
+
+
+def test_glide_samples_skip_the_strike(slide_strikes):
+    # One puck along x: per-step speeds 0.2, 1.0 (the strike's fastest), 0.9, 0.8, 0.7, 0.6.
+    dt = 0.04
+    speeds = np.array([0.2, 1.0, 0.9, 0.8, 0.7, 0.6])
+    x = np.concatenate([[0.0], np.cumsum(speeds * dt)])
+    paths = np.stack([x, np.zeros_like(x)], axis=1)[None]
+    v, a = slide_strikes.glide_samples(paths, dt)
+    # From two steps after the fastest on: the pairs (0.8, 0.7) and (0.7, 0.6).
+    np.testing.assert_allclose(v, [0.75, 0.65])
+    np.testing.assert_allclose(a, [2.5, 2.5])
+    with pytest.raises(SystemExit):
+        slide_strikes.main(["--fit-glide", "--ours-only"])
+
+
+def test_glide_task_sets_the_law_and_gain(slide_strikes):
+    law = [0.01 * (k + 1) for k in range(len(slide_strikes.LAW_KNOTS))]
+    t = slide_strikes.glide_task(tasks.SLIDE, law, 1.2)
+    assert t.table_friction_gain == ((0.0, 1.2),)
+    speeds, mus = zip(*t.table_friction_law)
+    assert speeds[0] == 0.0 and speeds[-1] == 0.2 and speeds[1:-1] == slide_strikes.LAW_KNOTS
+    assert mus[-1] == pytest.approx(law[-1] / 9.81) and t.finger_contact == tasks.SLIDE.finger_contact
