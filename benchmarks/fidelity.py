@@ -433,7 +433,8 @@ def report(args, argv, fig, elapsed, before=None):
     if before:
         lines += [f"\"before\": {before.get('label', 'an earlier run')}.", ""]
     if fig["success"]:
-        lines += ["## Controllers tuned on Fetch-v4, run unchanged on ours (seeded episodes)",
+        first = f", seeds from {args.first_seed}" if args.first_seed else ""
+        lines += [f"## Controllers tuned on Fetch-v4, run unchanged on ours (seeded episodes{first})",
                   "",
                   "\"+- s.e.\": the standard error of the difference, from the episodes won "
                   "in one simulator only.", "",
@@ -531,6 +532,8 @@ def main(argv=None) -> int:
     ap.add_argument("--slide-episodes", type=int, default=1000,
                     help="seeded controller episodes for Slide, whose rates sit near 50%% "
                          "(200 give a standard error of about 4 points on the difference)")
+    ap.add_argument("--first-seed", type=int, default=0,
+                    help="seed of the first controller episode (the others follow on)")
     ap.add_argument("--replays", type=int, default=50,
                     help="Fetch-v4 action sequences replayed per task")
     ap.add_argument("--strikes", type=int, default=200, help="Slide strikes (0: skip)")
@@ -551,9 +554,9 @@ def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args = ap.parse_args(argv)
     if args.episodes < 1 or args.slide_episodes < 1 or args.replays < 0 or args.strikes < 0 \
-            or args.steps < 0 or args.repeats < 1:
+            or args.steps < 0 or args.repeats < 1 or args.first_seed < 0:
         ap.error("--episodes, --slide-episodes and --repeats must be positive; --replays, "
-                 "--strikes and --steps at least 0")
+                 "--strikes, --steps and --first-seed at least 0")
     try:
         load_fetch_v4()
     except ImportError:
@@ -566,7 +569,8 @@ def main(argv=None) -> int:
     print("controllers and replay:", flush=True)
     for task in args.tasks:
         n = args.slide_episodes if task == "Slide" else args.episodes
-        success[task], errors[task] = controllers_and_replay(task, n, args.replays)
+        success[task], errors[task] = controllers_and_replay(task, n, args.replays,
+                                                             seed0=args.first_seed)
         print(f"    success Fetch-v4 {100 * success[task]['v4']:.1f}%, ours "
               f"{100 * success[task]['ours']:.1f}%", flush=True)
     travel = None

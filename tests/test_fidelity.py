@@ -61,6 +61,7 @@ def test_benchmark_runs_on_small_data(fidelity, tmp_path, capsys):
     text = again.read_text()
     assert '"before": the first run.' in text and "| Push | ours, before |" in text
     assert "old figures" not in text
+    assert "seeds from" not in text
     assert text.endswith(fidelity.NOTES_MARKER + "\n\nWhat changed and why.\n")
 
 
@@ -100,3 +101,17 @@ def test_strike_figures_pair_each_strike(fidelity):
     assert st["ratio_of_medians"] == pytest.approx(1.0)
     st = fidelity.figures({}, {}, (v4, np.array([0.2, 0.4, 0.8])), {})["strikes"]
     assert st["per_strike_geomean"] == pytest.approx(2.0) and st["n"] == 3
+
+
+def test_first_seed_moves_the_episodes(fidelity, tmp_path):
+    figs = []
+    for first in ("0", "7"):
+        out, js = tmp_path / f"f{first}.md", tmp_path / f"f{first}.json"
+        assert fidelity.main(["--tasks", "Reach", "--episodes", "1", "--first-seed", first,
+                              "--replays", "1", "--strikes", "0", "--steps", "0",
+                              "--out", str(out), "--json", str(js)]) == 0
+        figs.append(json.loads(js.read_text())["replay"]["Reach"]["ours"]["grip_final"])
+    assert "(seeded episodes, seeds from 7)" in out.read_text()
+    assert figs[0]["median"] != figs[1]["median"]     # another episode was replayed
+    with pytest.raises(SystemExit):
+        fidelity.main(["--first-seed", "-1"])
