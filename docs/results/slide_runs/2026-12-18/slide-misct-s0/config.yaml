@@ -1,0 +1,49 @@
+env_id: bullet_envs/FetchSlide-v0
+algo: ddpg
+reward: misc-t
+her: false
+objective: grip_pos:object_pos
+preset: paper
+seed: 0
+total_steps: 4000000
+n_envs: 32
+vec_env: dummy
+w_task: 1.0
+w_intrinsic: 0.5
+zero_goals: false
+estimator_from: runs/repro/pnp-misc-s0
+policy_from: null
+eval_every: 80000
+eval_episodes: 100
+checkpoint_every: 400000
+keep_checkpoints: 2
+save_replay_buffer: true
+replay_buffer_max_mb: 2048.0
+norm_obs: true
+clip_obs: 5.0
+run_dir: runs/repro/slide-misct-s0
+device: auto
+engine: lean
+torch_threads: 1
+intrinsic: {}
+algo_kwargs:
+  learning_rate: 0.001
+  buffer_size: 1000000
+  batch_size: 256
+  tau: 0.05
+  gamma: 0.98
+  gradient_steps: 40
+  net_arch:
+  - 256
+  - 256
+  - 256
+  action_l2: 1.0
+  random_eps: 0.3
+  noise: 0.2
+  mi_updates_per_step: 1.0
+  mi_batch_episodes: 256
+  target_clip: auto
+  obs_clip: 200.0
+  norm_eps: 0.01
+  learning_starts: 0
+per: {}
