@@ -158,6 +158,12 @@ PUCK_RADIUS = 0.025
 FINGER_PAD = (0.0135, 0.0149)   # closed fingers from above, half extents x, y (Fetch-v4 MJCF)
 
 
+def finger_corner(u):
+    """The vertical edge of the closed fingers that leads along the unit direction ``u``
+    (xy offset from the grip, m)."""
+    return np.array([math.copysign(FINGER_PAD[0], u[0]), math.copysign(FINGER_PAD[1], u[1])])
+
+
 class SlideV4(Controller):
     """Line a vertical edge of the closed fingers up ``GAP`` behind the puck on the
     puck-goal line (an edge pushes through the puck's centre, a flat face along its own
@@ -194,9 +200,7 @@ class SlideV4(Controller):
         phi -= self.DEFLECT * math.sin(4.0 * phi)
         u = np.array([math.cos(phi), math.sin(phi)])
         n = np.array([-u[1], u[0]])
-        corner = np.array([math.copysign(FINGER_PAD[0], u[0]),
-                           math.copysign(FINGER_PAD[1], u[1])])
-        spot = obj[:2] - u * (PUCK_RADIUS + self.GAP) - corner
+        spot = obj[:2] - u * (PUCK_RADIUS + self.GAP) - finger_corner(u)
         err = grip[:2] - spot
         if grip[2] < obj[2] + 0.012 and abs(err @ n) < 0.0015 and abs(err @ u) < 0.004:
             s = self.speed if self.speed is not None else float(
@@ -337,9 +341,7 @@ def strike_travel(sim, strikes, steps=STEPS):
             obs = env.step(np.zeros(4))[0]
         grip = obs["observation"][:3]
         u = np.array([math.cos(phi), math.sin(phi)])
-        corner = np.array([math.copysign(FINGER_PAD[0], u[0]),
-                           math.copysign(FINGER_PAD[1], u[1])])
-        start = grip[:2] + corner + u * (PUCK_RADIUS + SlideV4.GAP)
+        start = grip[:2] + finger_corner(u) + u * (PUCK_RADIUS + SlideV4.GAP)
         height = env.unwrapped.height_offset if sim == "v4" else env.unwrapped.task.height_offset
         place_object(env, sim, (start[0], start[1], height))
         for t in range(steps - SETTLE):

@@ -200,9 +200,7 @@ def launch_traces(F, sim, strikes, steps=LAUNCH_STEPS):
             obs = env.step(np.zeros(4))[0]
         grip = obs["observation"][:3]
         u = np.array([math.cos(phi), math.sin(phi)])
-        corner = np.array([math.copysign(F.FINGER_PAD[0], u[0]),
-                           math.copysign(F.FINGER_PAD[1], u[1])])
-        start = grip[:2] + corner + u * (F.PUCK_RADIUS + gap)
+        start = grip[:2] + F.finger_corner(u) + u * (F.PUCK_RADIUS + gap)
         obs = F.place_object(env, sim, (start[0], start[1], height))
         above.append(float(obs["observation"][2] - obs["observation"][5]))
         path = [obs["observation"][3:5].copy()]

@@ -229,10 +229,11 @@ class FetchEnv(SimEnvMixin, gym.Env):
         self._pyramid = task.table_friction_pyramid
         if self._pyramid is not None:
             self._pyramid_k = task.table_friction * GRAVITY / math.sqrt(2.0)
-        self._pyramid_gain = None
+        self._pyramid_gain = None   # a float when the gain is one value at every speed
         if task.table_friction_gain is not None:
             speeds, gains = zip(*task.table_friction_gain)
-            self._pyramid_gain = (np.array(speeds), np.array(gains))
+            self._pyramid_gain = (float(gains[0]) if len(set(gains)) == 1
+                                  else (np.array(speeds), np.array(gains)))
 
         self.object = None
         if task.has_object:
@@ -436,7 +437,9 @@ class FetchEnv(SimEnvMixin, gym.Env):
             f = math.sqrt(fx * fx + fy * fy)
             fx, fy = fx * mag / f, fy * mag / f
         elif self._pyramid_gain is not None:
-            g = float(np.interp(speed, *self._pyramid_gain))
+            g = self._pyramid_gain
+            if not isinstance(g, float):
+                g = float(np.interp(speed, *g))
             fx, fy = fx * g, fy * g
         ex, ey = vx / speed, vy / speed
         along, across = -(fx * ex + fy * ey), fy * ex - fx * ey
