@@ -18,7 +18,7 @@ sys.path.insert(0, str(ROOT))
 
 
 def export(src: Path, dst: Path) -> Path:
-    from misc import checkpoint as ck
+    from misc.run import checkpoint as ck
 
     ckpt = ck.find_checkpoint(src, "latest")
     state = ck.read_state(ckpt)

@@ -50,7 +50,7 @@ def main(argv=None):
     ap.add_argument("--out", default=None, help="markdown file to write the table to")
     args = ap.parse_args(argv)
 
-    from misc.runs import load_run
+    from misc.run.runs import load_run
 
     rows = []
     first = None

@@ -48,7 +48,7 @@ import torch
 
 from bullet_envs.playground import PlayGroundEnv
 from bullet_envs.playground.scripted import ScriptedReacher
-from misc.objective import Objective
+from misc.estimators.objective import Objective
 from misc.rewards.misc_reward import MISCReward
 
 MOVE_EPS = 1e-3  # metres per step that count as "moved"

@@ -52,7 +52,7 @@ def main(argv=None) -> int:
     if args.episodes < 1:
         ap.error("--episodes must be >= 1")
 
-    from misc.runs import load_run
+    from misc.run.runs import load_run
 
     lines = [f"{args.episodes} seeded episodes each (seeds {args.seed}.."
              f"{args.seed + args.episodes - 1}), deterministic policy, success at the last step.",

@@ -7,7 +7,7 @@ as mean +- std over seeds, beside the paper's figures.
 
 Each pattern is one method; its seeds are the run directories it matches. Beside mean +-
 std, the interquartile mean over seeds with a 95% stratified-bootstrap interval
-(:mod:`misc.stats`, rliable). "Best" is the
+(:mod:`misc.paper.stats`, rliable). "Best" is the
 best evaluation of a run (the paper reports the best mean success over training), "final"
 its last evaluation; both are averaged over the run's evaluation episodes (the
 deterministic policy, success at the last step). A run that has not reached the longest
@@ -27,7 +27,7 @@ sys.path.insert(0, str(ROOT))
 
 
 def summarise(pattern: str):
-    from misc.plot import read_eval_csv
+    from misc.paper.plot import read_eval_csv
 
     runs = []
     for d in sorted(glob.glob(pattern)):
@@ -58,13 +58,13 @@ def main(argv=None) -> int:
     ap.add_argument("--label", action="append", default=None)
     ap.add_argument("--paper", action="append", default=None, help="the paper's figure (%%) per method")
     ap.add_argument("--reps", type=int, default=2000,
-                    help="bootstrap samples of the IQM intervals (misc.stats, rliable)")
+                    help="bootstrap samples of the IQM intervals (misc.paper.stats, rliable)")
     args = ap.parse_args(argv)
     labels = args.label or args.patterns
     papers = args.paper or [""] * len(args.patterns)
     if len(labels) != len(args.patterns) or len(papers) != len(args.patterns):
         ap.error("give one --label and one --paper per pattern (or none)")
-    from misc.stats import aggregate, fmt_aggregate
+    from misc.paper.stats import aggregate, fmt_aggregate
 
     print("| method | seeds | steps reached | best success (mean +- std) | best: IQM [95% CI] | "
           "final success (mean +- std) | final: IQM [95% CI] | paper |")

@@ -47,7 +47,7 @@ def main(argv=None) -> int:
     p.add_argument("run_dir", help="a wheel-balance MISC run (its latest checkpoint)")
     p.add_argument("--episodes", type=int, default=10)
     args = p.parse_args(argv)
-    from misc.runs import load_run
+    from misc.run.runs import load_run
 
     run = load_run(args.run_dir)
     est = run.intrinsic

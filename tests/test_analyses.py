@@ -1,4 +1,4 @@
-"""misc.analyses: the paper's controllable-states table, MI before / after training and
+"""misc.paper.analyses: the paper's controllable-states table, MI before / after training and
 the MI reward over one episode, on tiny budgets with known answers; ``misc discover``."""
 import json
 import math
@@ -11,9 +11,9 @@ from gymnasium.envs.registration import register, registry
 
 import tiny_goal_env  # noqa: F401  (registers TinyGoal-v0)
 from bullet_envs.layout import ObsLayout
-from misc import analyses as A
-from misc.cli import main
-from misc.train import train
+from misc.paper import analyses as A
+from misc.commands.cli import main
+from misc.run.train import train
 from tiny_goal_env import tiny_config
 
 TOY = "AnalysesToy-v0"

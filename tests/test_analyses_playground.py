@@ -1,4 +1,4 @@
-"""misc.analyses on PlayGround: the paper's wheel-balance (heading drift, path straightness
+"""misc.paper.analyses on PlayGround: the paper's wheel-balance (heading drift, path straightness
 and length) and two-ball (contacts with each ball) analyses. The metrics are checked on
 synthetic trajectories with known answers; the rollouts on tiny PPO runs and 2 episodes."""
 import math
@@ -9,8 +9,8 @@ import pytest
 import tiny_goal_env  # noqa: F401  (tests/ on the path: tiny_config)
 from bullet_envs.layout import ObsLayout
 from bullet_envs.playground.env import ROBOT_FIELDS, STATE_FIELDS
-from misc import analyses as A
-from misc.train import train
+from misc.paper import analyses as A
+from misc.run.train import train
 from tiny_goal_env import tiny_config
 
 ONE = ObsLayout(STATE_FIELDS)

@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from misc import checkpoint as ck
-from misc.runs import load_run
-from misc.train import train
+from misc.run import checkpoint as ck
+from misc.run.runs import load_run
+from misc.run.train import train
 
 sys.path.insert(0, str(Path(__file__).parent))
 from tiny_goal_env import tiny_config  # noqa: E402
@@ -120,7 +120,7 @@ def test_config_env_id_cannot_import_a_module(sb3_run, tmp_path, monkeypatch, en
         call = lambda: train(tiny_config(tmp_path / "r", reward="misc-f",  # noqa: E731
                                          policy_from=str(run)), progress=False)
     else:
-        from misc.cli import main
+        from misc.commands.cli import main
 
         argv = ["eval", str(run)] if entry == "cli_eval" else \
             ["video", str(run), "--out", str(tmp_path / "v.mp4")]
@@ -134,8 +134,8 @@ def test_config_env_id_cannot_import_a_module(sb3_run, tmp_path, monkeypatch, en
 
 
 def test_env_id_with_a_module_is_refused_in_one_line(tmp_path, capsys):
-    from misc.cli import main
-    from misc.config import TrainConfig
+    from misc.commands.cli import main
+    from misc.configuration.config import TrainConfig
 
     with pytest.raises(ValueError, match="module"):
         TrainConfig.from_dict({"env_id": "os:TinyGoal-v0"})
@@ -152,7 +152,7 @@ def test_env_id_with_a_module_is_refused_in_one_line(tmp_path, capsys):
 # ------------------------------------------------ 3. a planted .lock
 @pytest.mark.parametrize("kind", ["symlink", "hardlink", "fifo"])
 def test_planted_lock_is_refused_and_its_target_left_alone(tmp_path, kind):
-    from misc.rundir import LOCK_FILE, RunDirError, open_run_dir
+    from misc.run.rundir import LOCK_FILE, RunDirError, open_run_dir
 
     run = tmp_path / "run"
     run.mkdir()
@@ -197,7 +197,7 @@ def test_video_temp_name_cannot_be_planted(tmp_path):
 
 
 def test_atomic_open_temp_name_cannot_be_planted(tmp_path):
-    from misc.fsio import atomic_open
+    from misc.core.fsio import atomic_open
 
     victim = _victim(tmp_path)
     out = tmp_path / "eval.csv"
@@ -216,7 +216,7 @@ def _umask():
 
 
 def test_checkpoint_temp_dir_cannot_be_planted(run_copy, tmp_path):
-    from misc.runs import load_run as load
+    from misc.run.runs import load_run as load
 
     victim_dir = tmp_path / "victim"
     victim_dir.mkdir()
@@ -234,7 +234,7 @@ def test_checkpoint_temp_dir_cannot_be_planted(run_copy, tmp_path):
 
 
 def test_sweep_and_report_temp_names_cannot_be_planted(tmp_path):
-    from misc import sweep
+    from misc.paper import sweep
 
     victim = _victim(tmp_path)
     meta = tmp_path / "runs" / sweep.SWEEP_DIR
@@ -260,12 +260,12 @@ def _eval_steps(run_dir) -> list:
 @pytest.mark.parametrize("engine", ["sb3", "lean"])
 def test_kill_before_the_first_checkpoint_then_the_same_command_runs(tmp_path, monkeypatch,
                                                                      engine):
-    from misc.rundir import RunDirError
+    from misc.run.rundir import RunDirError
 
     if engine == "lean":
         from misc.lean.trainer import LeanRun as owner
     else:
-        from misc.train import _Run as owner
+        from misc.run.train import _Run as owner
 
     def killed(*a, **k):
         raise Killed
@@ -305,7 +305,7 @@ def test_yaml_alias_bomb_is_refused_at_once(run_copy):
     (run_copy / ck.CONFIG_FILE).write_text(bomb)
     t0 = time.monotonic()
     try:
-        proc = subprocess.run([sys.executable, "-m", "misc.cli", "eval", str(run_copy)],
+        proc = subprocess.run([sys.executable, "-m", "misc.commands.cli", "eval", str(run_copy)],
                               capture_output=True, text=True, timeout=60,
                               env=dict(os.environ, PYTHONPATH=str(Path(__file__).parent)))
     except subprocess.TimeoutExpired:
@@ -316,7 +316,7 @@ def test_yaml_alias_bomb_is_refused_at_once(run_copy):
 
 
 def test_yaml_anchors_and_aliases_are_refused_in_config_files(tmp_path):
-    from misc.config import TrainConfig, read_config_file
+    from misc.configuration.config import TrainConfig, read_config_file
 
     f = tmp_path / "c.yaml"
     f.write_text("algo_kwargs: &k {batch_size: 32}\nintrinsic: *k\n")
@@ -328,7 +328,7 @@ def test_yaml_anchors_and_aliases_are_refused_in_config_files(tmp_path):
 
 
 def test_config_file_size_is_capped(tmp_path):
-    from misc.config import read_config_file
+    from misc.configuration.config import read_config_file
 
     f = tmp_path / "big.yaml"
     f.write_text("seed: 1\nintrinsic: {hidden: [" + ",".join(["64"] * 1_000_000) + "]}\n")
@@ -337,7 +337,7 @@ def test_config_file_size_is_capped(tmp_path):
 
 
 def test_field_errors_show_a_bounded_value():
-    from misc.config import FIELD_RULES, TrainConfig
+    from misc.configuration.config import FIELD_RULES, TrainConfig
 
     huge = list(range(1_000_000))
     msg = FIELD_RULES["seed"].problem(huge)
@@ -352,7 +352,7 @@ def test_field_errors_show_a_bounded_value():
 @pytest.mark.parametrize("engine", ["sb3", "lean"])
 def test_load_run_survives_a_prune_of_the_checkpoint_it_reads(sb3_run, lean_run, tmp_path,
                                                                monkeypatch, engine, how):
-    from misc import runs
+    from misc.run import runs
 
     run = tmp_path / "run"
     shutil.copytree(sb3_run if engine == "sb3" else lean_run, run)
@@ -440,8 +440,8 @@ def test_inflated_replay_buffer_is_refused_before_it_is_read(sb3_run, lean_run, 
 
 
 def test_n_envs_is_bounded_by_available_memory(monkeypatch):
-    from misc import config as config_mod
-    from misc.config import TrainConfig
+    from misc.configuration import config as config_mod
+    from misc.configuration.config import TrainConfig
 
     monkeypatch.setattr(config_mod, "available_memory", lambda: 4 * 2 ** 30, raising=False)
     cfg = TrainConfig(env_id="bullet_envs/FetchPush-v0", algo="ddpg", reward="task",
@@ -465,7 +465,7 @@ def test_disk_full_during_a_checkpoint_is_one_line_and_leaves_no_tmp(tmp_path, m
                                                                      capsys):
     import errno
 
-    from misc.cli import main
+    from misc.commands.cli import main
 
     cfg = tiny_config(tmp_path / "run", total_steps=100)
     cfg_file = tmp_path / "c.yaml"
@@ -486,8 +486,8 @@ def test_disk_full_during_a_checkpoint_is_one_line_and_leaves_no_tmp(tmp_path, m
 def test_read_only_run_dir_is_one_line(tmp_path, monkeypatch, capsys):
     import errno
 
-    from misc import rundir
-    from misc.cli import main
+    from misc.run import rundir
+    from misc.commands.cli import main
 
     run = tmp_path / "run"
     run.mkdir()
@@ -507,7 +507,7 @@ def test_read_only_run_dir_is_one_line(tmp_path, monkeypatch, capsys):
 
 @pytest.mark.parametrize("bad", ["nested", "negative", "not_int"])
 def test_bad_state_json_is_one_line(run_copy, capsys, bad):
-    from misc.cli import main
+    from misc.commands.cli import main
 
     c, state = _ckpt(run_copy)
     if bad == "nested":
@@ -558,7 +558,7 @@ def test_nonsense_settings_are_refused(tmp_path, kw, match):
 
 
 def test_misc_video_refuses_a_name_that_is_not_mp4(sb3_run, tmp_path, capsys):
-    from misc.cli import main
+    from misc.commands.cli import main
 
     out = tmp_path / "v.avi"
     _one_line_error(capsys, main(["video", str(sb3_run), "--out", str(out), "--episodes", "1"]),

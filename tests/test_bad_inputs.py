@@ -2,7 +2,7 @@
 status 2, never a traceback; config-file fields get the same checks as the flags;
 objective errors only suggest state names the env has.
 
-Most cases call :func:`misc.cli.main` in-process (argparse errors raise SystemExit(2),
+Most cases call :func:`misc.commands.cli.main` in-process (argparse errors raise SystemExit(2),
 errors found later return 2); a few run the console script in a subprocess where the
 failure used to abort the interpreter (a huge video frame size aborted inside pybullet,
 ``--torch-threads 100000`` segfaulted)."""
@@ -15,8 +15,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from misc.cli import main
-from misc.config import FIELD_RULES, TrainConfig
+from misc.commands.cli import main
+from misc.configuration.config import FIELD_RULES, TrainConfig
 
 REACH = "bullet_envs/FetchReach-v0"
 IMAGE = "bullet_envs/PlayGroundImage-v0"
@@ -258,7 +258,7 @@ def test_image_env_with_its_own_names_passes_validation():
 
 
 def test_default_objective_that_does_not_fit_is_not_blamed_on_the_user(monkeypatch):
-    import misc.config as config
+    import misc.configuration.config as config
 
     monkeypatch.setattr(config, "DEFAULT_OBJECTIVES", (("bullet_envs/FetchReach", "a:b"),))
     with pytest.raises(ValueError) as e:
@@ -313,18 +313,18 @@ def test_out_path_that_is_a_directory_or_under_a_file(cmd, run_dir, tmp_path, ca
 
 
 def test_cli_bounds_match_the_video_module():
-    import misc.cli as cli
-    import misc.video as video
+    import misc.commands.cli as cli
+    import misc.commands.video as video
 
     assert cli.VIDEO_SIDE == (video.MIN_FRAME_SIDE, video.MAX_FRAME_SIDE)
     assert cli.VIDEO_FPS_MAX == video.MAX_FPS
-    import misc.config as config
+    import misc.configuration.config as config
     assert cli.SEED_MAX == config.SEED_MAX and cli.EVAL_EPISODES_MAX == config.EVAL_EPISODES_MAX
 
 
 def test_video_and_evaluate_api_checks():
-    from misc.evaluate import evaluate
-    from misc.video import check_video_args
+    from misc.run.evaluate import evaluate
+    from misc.commands.video import check_video_args
 
     for kw in ({"width": 100_000, "height": 100_000}, {"fps": -3.0}, {"fps": 0},
                {"seed": -1}, {"episodes": 0}, {"width": 64}):
@@ -339,7 +339,7 @@ def test_huge_frame_size_is_refused_in_a_subprocess(tmp_path):
     """It used to abort the interpreter (std::bad_alloc inside pybullet, exit 134)."""
     d = tmp_path / "run"
     d.mkdir()
-    out = subprocess.run([sys.executable, "-m", "misc.cli", "video", str(d), "--width",
+    out = subprocess.run([sys.executable, "-m", "misc.commands.cli", "video", str(d), "--width",
                           "100000", "--height", "100000"], capture_output=True, text=True,
                          timeout=120, env={**os.environ, "OMP_NUM_THREADS": "1"})
     assert out.returncode == 2 and "Traceback" not in out.stderr

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 import tiny_goal_env  # noqa: F401
-from misc import checkpoint as ck
-from misc.runs import load_run
-from misc.evaluate import evaluate
-from misc.intrinsic import load_run_estimator
-from misc.train import train
+from misc.run import checkpoint as ck
+from misc.run.runs import load_run
+from misc.run.evaluate import evaluate
+from misc.run.intrinsic import load_run_estimator
+from misc.run.train import train
 from tiny_goal_env import tiny_config
 
 

@@ -12,7 +12,7 @@ import pytest
 import yaml
 
 from bullet_envs.layout import ObsLayout
-from misc.cli import build_parser, main
+from misc.commands.cli import build_parser, main
 
 SUBCOMMANDS = ("train", "eval", "video", "plot")
 FETCH = "bullet_envs/FetchPush-v0"
@@ -21,7 +21,7 @@ FETCH = "bullet_envs/FetchPush-v0"
 def _usable(env_id):
     """Whether the trainer modules import and ``env_id`` can be made and stepped."""
     try:
-        for mod in ("misc.train", "misc.checkpoint", "misc.evaluate"):
+        for mod in ("misc.run.train", "misc.run.checkpoint", "misc.run.evaluate"):
             importlib.import_module(mod)
         import gymnasium as gym
 
@@ -45,7 +45,7 @@ def _one_error_line(err):
 # ------------------------------------------------------------------------ help
 def test_console_script_help_is_installed():
     exe = shutil.which("misc")
-    cmd = [exe] if exe else [sys.executable, "-m", "misc.cli"]
+    cmd = [exe] if exe else [sys.executable, "-m", "misc.commands.cli"]
     out = subprocess.run(cmd + ["--help"], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0
     for name in SUBCOMMANDS:
@@ -53,7 +53,7 @@ def test_console_script_help_is_installed():
 
 
 def test_help_does_not_import_heavy_modules():
-    code = ("import sys; from misc.cli import build_parser; build_parser(); "
+    code = ("import sys; from misc.commands.cli import build_parser; build_parser(); "
             "heavy = [m for m in ('torch', 'stable_baselines3', 'matplotlib', 'pybullet') "
             "if m in sys.modules]; print(heavy); sys.exit(bool(heavy))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
@@ -87,17 +87,17 @@ def test_missing_subcommand_or_argument_is_usage_error(capsys):
 
 
 def test_train_without_run_flags_runs_the_demo(monkeypatch):
-    import misc.demo
+    import misc.commands.demo
 
     calls = []
-    monkeypatch.setattr(misc.demo, "run_demo",
+    monkeypatch.setattr(misc.commands.demo, "run_demo",
                         lambda progress=True, report=True, restart=False:
                         calls.append((progress, report, restart)))
     assert main(["train"]) == 0
     assert main(["train", "--no-progress", "--no-report", "--restart"]) == 0
     assert calls == [(True, True, False), (False, False, True)]
     parser = build_parser()
-    from misc.cli import is_demo
+    from misc.commands.cli import is_demo
     assert not is_demo(parser.parse_args(["train", "--seed", "1"]))
     assert not is_demo(parser.parse_args(["train", "--config", "x.yaml"]))
 
@@ -105,7 +105,7 @@ def test_train_without_run_flags_runs_the_demo(monkeypatch):
 def test_demo_config_is_misc_on_fetchpush():
     if not _usable(FETCH):
         pytest.skip("trainer or Fetch env not usable yet")
-    from misc.demo import demo_config
+    from misc.commands.demo import demo_config
 
     cfg = demo_config("somewhere")
     assert (cfg.env_id, cfg.reward, cfg.preset, cfg.run_dir) == (FETCH, "misc", "demo",
@@ -153,7 +153,7 @@ def test_train_bad_config_file(tmp_path, capsys):
 def test_config_file_with_flag_overrides(tmp_path):
     if not _usable(FETCH):
         pytest.skip("trainer or Fetch env not usable yet")
-    from misc.cli import make_train_config
+    from misc.commands.cli import make_train_config
 
     cfg_file = tmp_path / "cfg.yaml"
     cfg_file.write_text(yaml.safe_dump({"algo": "sac", "seed": 5, "total_steps": 1234,
@@ -174,14 +174,14 @@ def test_bad_objective_exits_2(capsys):
 
 @pytest.mark.parametrize("cmd", ["eval", "video"])
 def test_missing_run_dir_exits_2(cmd, tmp_path, capsys):
-    pytest.importorskip("misc.checkpoint")
+    pytest.importorskip("misc.run.checkpoint")
     assert main([cmd, str(tmp_path / "no-such-run")]) == 2
     line = _one_error_line(capsys.readouterr().err)
     assert line.startswith(f"misc {cmd}: error:") and "no-such-run" in line
 
 
 def test_video_size_needs_both_dimensions(tmp_path, capsys):
-    pytest.importorskip("misc.checkpoint")
+    pytest.importorskip("misc.run.checkpoint")
     assert main(["video", str(tmp_path), "--width", "100"]) == 2
     assert "--height" in _one_error_line(capsys.readouterr().err)
 
@@ -245,7 +245,7 @@ for _id, _dim in ((TINY, 2), (TINY3, 3)):
 @pytest.fixture(scope="module")
 def tiny_env_run(tmp_path_factory):
     """MISC DDPG on the tiny env through ``misc train``: 300 steps, learning from step 60."""
-    pytest.importorskip("misc.train")
+    pytest.importorskip("misc.run.train")
     root = tmp_path_factory.mktemp("tiny")
     cfg_file = root / "tiny.yaml"
     cfg_file.write_text(yaml.safe_dump({
@@ -262,7 +262,7 @@ def tiny_env_run(tmp_path_factory):
 
 def test_tiny_train_eval_video_plot(tiny_env_run, tmp_path, capsys):
     from bullet_envs.video import read_mp4
-    from misc.video import STRIP_HEIGHT
+    from misc.commands.video import STRIP_HEIGHT
 
     cfg = yaml.safe_load((tiny_env_run / "config.yaml").read_text())
     assert cfg["env_id"] == TINY and cfg["total_steps"] == 300  # --steps beat the YAML
@@ -364,7 +364,7 @@ def test_e2e_eval(tiny_run, capsys):
 
 def test_e2e_video_with_and_without_strip(tiny_run, tmp_path, capsys):
     from bullet_envs.video import read_mp4
-    from misc.video import STRIP_HEIGHT
+    from misc.commands.video import STRIP_HEIGHT
 
     out = tmp_path / "v.mp4"
     assert main(["video", str(tiny_run), "--episodes", "1", "--out", str(out),

@@ -2,7 +2,7 @@
 import pytest
 
 import tiny_goal_env  # noqa: F401
-from misc.config import PRESETS, TrainConfig
+from misc.configuration.config import PRESETS, TrainConfig
 
 
 def test_defaults_per_variant():
@@ -36,7 +36,7 @@ def test_presets_fill_only_what_the_user_left_open():
     assert mine.total_steps == 123 and mine.algo_kwargs["batch_size"] == 7
     assert mine.algo_kwargs["buffer_size"] == 300_000
     assert mine.intrinsic["alpha"] == 10.0  # the user's, the rest of the estimator's settings recorded
-    from misc.presets import PAPER_MISC
+    from misc.core.presets import PAPER_MISC
 
     assert {k: v for k, v in mine.intrinsic.items() if k not in ("alpha", "seed")} == \
         {k: v for k, v in PAPER_MISC.items() if k != "alpha"}

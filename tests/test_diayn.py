@@ -1,5 +1,5 @@
 """DIAYN (misc.rewards.diayn), its skill wrapper (bullet_envs.skills) and MISC+DIAYN
-(misc.skills): the known answer (separable skills: accuracy ~1 and reward -> log K;
+(misc.run.skills): the known answer (separable skills: accuracy ~1 and reward -> log K;
 indistinguishable ones: reward ~0), the reward's formula and its skill read from
 next_obs, the wrapper's one-hot / layout / spaces / seeding / check_env, persistence,
 freezing, clear errors, the wiring (``--reward diayn`` wraps every env of a run, on both
@@ -19,8 +19,8 @@ import yaml
 import bullet_envs  # noqa: F401
 from bullet_envs.layout import ObsLayout
 from bullet_envs.skills import SkillWrapper, obs_layout_of, skill_of
-from misc.config import TrainConfig
-from misc.modes import get_mode, mode_names
+from misc.configuration.config import TrainConfig
+from misc.configuration.modes import get_mode, mode_names
 from misc.rewards import BuildContext, spec
 from misc.rewards.diayn import SPEC, DIAYNReward, DIAYNSettings, default_state
 
@@ -357,9 +357,9 @@ def test_wrapper_fixed_skills_and_errors():
 
 # ---------------------------------------------------------------------------- wiring
 def test_reward_diayn_wraps_the_envs_of_a_run():
-    from misc.envs import make_env, probe_env
+    from misc.run.envs import make_env, probe_env
     from misc.lean.trainer import EnvSpec
-    from misc.skills import method_wrapper
+    from misc.run.skills import method_wrapper
 
     cfg = TrainConfig(env_id="TinyGoal-v0", reward="diayn",
                       intrinsic={"n_skills": 3, "state": "object_pos"}).validate()
@@ -386,10 +386,10 @@ def _tiny_diayn(run_dir, **kw):
 @pytest.mark.parametrize("engine, algo", [("lean", "ddpg"), ("sb3", "ddpg"), ("sb3", "sac"),
                                           ("sb3", "ppo")])
 def test_tiny_diayn_run_trains_resumes_and_evaluates(tmp_path, engine, algo):
-    from misc import checkpoint as ck
-    from misc.cli import main
-    from misc.runs import load_run
-    from misc.train import train
+    from misc.run import checkpoint as ck
+    from misc.commands.cli import main
+    from misc.run.runs import load_run
+    from misc.run.train import train
 
     run = tmp_path / "run"
     cfg = _tiny_diayn(run, engine=engine, algo=algo, total_steps=100, checkpoint_every=60)
@@ -411,7 +411,7 @@ def test_tiny_diayn_run_trains_resumes_and_evaluates(tmp_path, engine, algo):
 
 # ---------------------------------------------------------------------- misc+diayn
 def _source(tmp_path, engine, algo="ddpg"):
-    from misc.train import train
+    from misc.run.train import train
 
     src = tmp_path / f"misc-{engine}-{algo}"
     train(tiny_config(src, engine=engine, algo=algo, total_steps=100), progress=False)
@@ -435,10 +435,10 @@ def _start_policy(cfg):
         pol = LeanPolicy(run.spec, run.s, run.agent.state_dict(), cfg.zero_goals)
         run.close()
         return pol
-    from misc.envs import make_vec_env, normalize, probe_env
-    from misc.intrinsic import make_intrinsic
+    from misc.run.envs import make_vec_env, normalize, probe_env
+    from misc.run.intrinsic import make_intrinsic
     from misc.sb3.build import build_model
-    from misc.train import _copy_policy
+    from misc.run.train import _copy_policy
 
     lay, _, act = probe_env(cfg)
     venv = normalize(make_vec_env(cfg), cfg)
@@ -450,8 +450,8 @@ def _start_policy(cfg):
 @pytest.mark.parametrize("engine, algo", [("lean", "ddpg"), ("sb3", "ddpg"), ("sb3", "sac"),
                                           ("sb3", "ppo")])
 def test_misc_diayn_starts_from_the_misc_policy_for_every_skill(tmp_path, engine, algo):
-    from misc.envs import make_env
-    from misc.runs import load_run
+    from misc.run.envs import make_env
+    from misc.run.runs import load_run
 
     src = _source(tmp_path, engine, algo)
     cfg = tiny_config(tmp_path / "md", engine=engine, algo=algo, reward="misc+diayn",
@@ -474,9 +474,9 @@ def test_misc_diayn_starts_from_the_misc_policy_for_every_skill(tmp_path, engine
 
 
 def test_misc_diayn_trains_resumes_and_evaluates(tmp_path):
-    from misc import checkpoint as ck
-    from misc.cli import main
-    from misc.train import train
+    from misc.run import checkpoint as ck
+    from misc.commands.cli import main
+    from misc.run.train import train
 
     src = _source(tmp_path, "lean")
     cfg = tiny_config(tmp_path / "md", engine="lean", reward="misc+diayn", policy_from=str(src),
@@ -489,9 +489,9 @@ def test_misc_diayn_trains_resumes_and_evaluates(tmp_path):
 
 
 def test_misc_diayn_adds_the_weighted_frozen_misc_reward(tmp_path):
-    from misc.envs import probe_env
-    from misc.intrinsic import make_intrinsic
-    from misc.runs import load_run
+    from misc.run.envs import probe_env
+    from misc.run.intrinsic import make_intrinsic
+    from misc.run.runs import load_run
 
     src = _source(tmp_path, "lean")
     cfg = tiny_config(tmp_path / "md", engine="lean", reward="misc+diayn", policy_from=str(src),
@@ -511,7 +511,7 @@ def test_misc_diayn_adds_the_weighted_frozen_misc_reward(tmp_path):
 
 
 def test_misc_diayn_refuses_a_source_that_does_not_fit(tmp_path):
-    from misc.train import train
+    from misc.run.train import train
 
     src = _source(tmp_path, "sb3")
     cfg = tiny_config(tmp_path / "md", engine="lean", reward="misc+diayn", policy_from=str(src),
@@ -537,9 +537,9 @@ def _write(path, data):
 def test_cli_diayn_on_the_bullet_envs_resumes_and_evaluates(tmp_path, env_id, algo, steps):
     """Fetch with the lean DDPG engine (the default), PlayGround with PPO; the
     discriminator's default state is the family's goal state (object_pos, ball_pos)."""
-    from misc import checkpoint as ck
-    from misc.cli import main
-    from misc.runs import load_run
+    from misc.run import checkpoint as ck
+    from misc.commands.cli import main
+    from misc.run.runs import load_run
 
     tiny = ({**TINY_LEAN, "learning_starts": 0} if algo == "ddpg"
             else {**TINY_PPO, "n_steps": 100, "batch_size": 100})

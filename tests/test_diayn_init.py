@@ -1,5 +1,5 @@
 """DIAYN-init (reward ``diayn-f``): a DIAYN run's networks with the skill input fixed to one
-skill, folded into the first layers' biases (misc.skills), then the task reward. Known
+skill, folded into the first layers' biases (misc.run.skills), then the task reward. Known
 answers: the narrowed policy on ``obs`` acts as the source policy on ``[obs, onehot(K)]``
 (lean and SB3, normalisers included); the skill choice; a tiny end-to-end run on
 FetchPush-v0 from the command line."""
@@ -14,9 +14,9 @@ import pytest
 import torch
 import yaml
 
-from misc import checkpoint as ck
-from misc.config import TrainConfig
-from misc.skills import (DIAYN_INIT_FILE, diayn_init_settings, narrow_columns,
+from misc.run import checkpoint as ck
+from misc.configuration.config import TrainConfig
+from misc.run.skills import (DIAYN_INIT_FILE, diayn_init_settings, narrow_columns,
                          narrow_lean_agent, narrow_sb3_normalizer, narrow_sb3_policy,
                          one_hot, sb3_skill_values)
 
@@ -67,7 +67,7 @@ def test_settings_are_checked_and_recorded():
 
 
 def _diayn_run(tmp_path, engine):
-    from misc.train import train
+    from misc.run.train import train
 
     src = tmp_path / f"diayn-{engine}"
     train(tiny_config(src, engine=engine, reward="diayn", objective=None, intrinsic=DIAYN,
@@ -78,7 +78,7 @@ def _diayn_run(tmp_path, engine):
 def test_lean_narrowed_policy_acts_as_the_source_with_that_skill(tmp_path):
     from misc.lean.settings import LeanDDPGSettings
     from misc.lean.trainer import EnvSpec, LeanAgent, load_agent_state
-    from misc.skills import method_wrapper
+    from misc.run.skills import method_wrapper
 
     src = _diayn_run(tmp_path, "lean")
     src_cfg = ck.load_config(src)
@@ -120,8 +120,8 @@ def test_lean_narrowed_policy_acts_as_the_source_with_that_skill(tmp_path):
 def test_sb3_narrowed_policy_acts_as_the_source_with_that_skill(tmp_path):
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-    from misc.envs import make_env
-    from misc.runs import load_run
+    from misc.run.envs import make_env
+    from misc.run.runs import load_run
     from misc.sb3.build import build_model
 
     src = _diayn_run(tmp_path, "sb3")
@@ -157,9 +157,9 @@ def test_sb3_narrowed_policy_acts_as_the_source_with_that_skill(tmp_path):
 
 
 def test_best_skill_is_the_one_with_the_highest_task_reward(tmp_path, monkeypatch):
-    import misc.evaluate
-    from misc.runs import load_run
-    from misc.skills import choose_skill
+    import misc.run.evaluate
+    from misc.run.runs import load_run
+    from misc.run.skills import choose_skill
 
     src = _diayn_run(tmp_path, "lean")
     loaded = load_run(src)
@@ -174,7 +174,7 @@ def test_best_skill_is_the_one_with_the_highest_task_reward(tmp_path, monkeypatc
         seen.append((w.fixed_skill, episodes, seed))
         return {"mean_task_reward": {0: -5.0, 1: -2.0, 2: -3.0}[w.fixed_skill]}
 
-    monkeypatch.setattr(misc.evaluate, "evaluate", fake_evaluate)
+    monkeypatch.setattr(misc.run.evaluate, "evaluate", fake_evaluate)
     def choose(settings, run_dir=None):
         return choose_skill(loaded.config, loaded.run_dir, loaded.predict, loaded.make_env,
                             settings, 77, run_dir=run_dir)
@@ -190,8 +190,8 @@ def test_best_skill_is_the_one_with_the_highest_task_reward(tmp_path, monkeypatc
 
 def test_cli_diayn_f_on_fetchpush_trains_resumes_and_evaluates(tmp_path, capsys):
     """A tiny DIAYN run on FetchPush-v0 (lean engine), then DIAYN-init from it."""
-    from misc.cli import main
-    from misc.runs import load_run
+    from misc.commands.cli import main
+    from misc.run.runs import load_run
 
     conf = tmp_path / "tiny.yaml"
     conf.write_text(yaml.safe_dump({"algo_kwargs": {**TINY_LEAN, "learning_starts": 0},
@@ -229,7 +229,7 @@ def test_cli_diayn_f_on_fetchpush_trains_resumes_and_evaluates(tmp_path, capsys)
 
 
 def test_reproduce_variants_pairs_misc_f_with_diayn_init(tmp_path):
-    import misc.reproduce as rp
+    import misc.paper.reproduce as rp
 
     exp = rp.EXPERIMENTS["variants"]
     trials, missing = rp.trials(exp, tmp_path, [0], quick=True)

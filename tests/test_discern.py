@@ -13,8 +13,8 @@ import pytest
 import torch
 
 from bullet_envs.layout import ObsLayout
-from misc.config import TrainConfig
-from misc.modes import get_mode
+from misc.configuration.config import TrainConfig
+from misc.configuration.modes import get_mode
 from misc.rewards import BuildContext, spec
 from misc.rewards.base import IntrinsicReward
 from misc.rewards.discern import SPEC, DiscernReward, DiscernSettings
@@ -419,7 +419,7 @@ def test_misc_discern_is_misc_plus_discern():
                                         "w_discern": 0.5})
     misc, disc = s.parts
     assert isinstance(misc, MISCReward) and isinstance(disc, DiscernReward)
-    assert misc.objective.spec == "grip_pos:object_pos" and misc.seed == disc.seed == 2
+    assert misc.estimators.objective.spec == "grip_pos:object_pos" and misc.seed == disc.seed == 2
     rng = np.random.default_rng(8)
     tr, g = episodes(rng, B=8)
     acts = rng.uniform(-1, 1, (8, 5, 3)).astype(np.float32)
@@ -481,9 +481,9 @@ def test_lean_and_sb3_pass_the_goals_they_stored():
     ("lean", "discern", False), ("lean", "misc+discern", False), ("sb3", "r+discern", False),
     ("sb3", "r+discern", True)])
 def test_tiny_runs_train_and_resume(tmp_path, engine, reward, her):
-    from misc import checkpoint as ck
-    from misc.runs import load_run
-    from misc.train import train as run_train
+    from misc.run import checkpoint as ck
+    from misc.run.runs import load_run
+    from misc.run.train import train as run_train
 
     mi = ({"n_decoys": 3, "hidden": [16]} if reward != "misc+discern" else
           {"misc": {"hidden": [16]}, "discern": {"n_decoys": 3, "hidden": [16]}})
@@ -520,8 +520,8 @@ algo_kwargs: {net_arch: [32, 32], batch_size: 64, gradient_steps: 4, mi_batch_ep
 def test_fetchpush_cli_train_resume_eval(tmp_path, reward, capsys):
     import csv
 
-    from misc.cli import main
-    from misc.runs import load_run
+    from misc.commands.cli import main
+    from misc.run.runs import load_run
 
     (tmp_path / "c.yaml").write_text(FETCH_YAML)
     run = tmp_path / "run"

@@ -1,5 +1,5 @@
-"""The engine seam: a run is planned once (misc.plan: one resolve, one env before training),
-engines live behind a registry (misc.engines) that the trainer, the loader and the command
+"""The engine seam: a run is planned once (misc.configuration.plan: one resolve, one env before training),
+engines live behind a registry (misc.configuration.engines) that the trainer, the loader and the command
 line use, a toy engine registered here trains, loads and evaluates like the built-in ones,
 and the lean engine's Bellman target clip follows the estimator's own clip."""
 import dataclasses
@@ -14,20 +14,20 @@ import pytest
 import yaml
 
 import tiny_goal_env  # noqa: F401  (registers TinyGoal-v0)
-from misc import checkpoint as ck
-from misc.cli import main
-from misc.config import TrainConfig
-from misc.engines import (BUILTIN, engine_names, get_engine, register_engine,
+from misc.run import checkpoint as ck
+from misc.commands.cli import main
+from misc.configuration.config import TrainConfig
+from misc.configuration.engines import (BUILTIN, engine_names, get_engine, register_engine,
                           unregister_engine)
-from misc.plan import RunPlan, make_plan
-from misc.returns import auto_target_clip, target_clip, term_range
+from misc.configuration.plan import RunPlan, make_plan
+from misc.estimators.returns import auto_target_clip, target_clip, term_range
 from misc.rewards import ConstantReward
 from tiny_goal_env import tiny_config
 
 
 # ---------------------------------------------------------------------- a toy engine
 class _ToyModel:
-    """What misc.checkpoint.save_checkpoint needs of a model: ``save``."""
+    """What misc.run.checkpoint.save_checkpoint needs of a model: ``save``."""
 
     def __init__(self, action, action_dim):
         self.action, self.action_dim = float(action), int(action_dim)
@@ -70,7 +70,7 @@ class ToyEngine:
             raise ValueError("engine 'toy' has no HER")
 
     def train(self, plan, *, resume=True, progress=True, restart=False, trust_pickles=False):
-        from misc.rundir import start_run
+        from misc.run.rundir import start_run
 
         self.trained.append(plan)
         cfg = plan.config
@@ -107,8 +107,8 @@ def toy_config(run_dir, **kw):
 
 
 def test_a_registered_engine_trains_through_misc_train(toy, tmp_path):
-    from misc.runs import load_run
-    from misc.train import train
+    from misc.run.runs import load_run
+    from misc.run.train import train
 
     out = train(toy_config(tmp_path / "run"), progress=False)
     assert out == tmp_path / "run" and len(toy.trained) == 1 and len(toy.checked) == 1
@@ -136,7 +136,7 @@ def test_a_registered_engine_trains_and_evaluates_through_the_cli(toy, tmp_path,
 
 
 def test_engine_choices_come_from_the_registry(toy, capsys):
-    from misc.cli import build_parser
+    from misc.commands.cli import build_parser
 
     train = build_parser()._subparsers._group_actions[0].choices["train"]
     choices = next(a.choices for a in train._actions if "--engine" in a.option_strings)
@@ -168,8 +168,8 @@ def test_the_registry():
 
 
 def test_listing_the_engines_imports_no_engine():
-    code = ("import sys; from misc.engines import engine_names; engine_names(); "
-            "import misc.config; from misc.cli import build_parser; build_parser(); "
+    code = ("import sys; from misc.configuration.engines import engine_names; engine_names(); "
+            "import misc.configuration.config; from misc.commands.cli import build_parser; build_parser(); "
             "print([m for m in ('misc.lean.engine', 'misc.sb3.engine', 'torch') if m in sys.modules])")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
@@ -258,7 +258,7 @@ def test_misc_train_resolves_once_and_makes_one_env_before_training(engine, tmp_
 
 
 def test_misc_train_of_a_python_config_resolves_once(tmp_path, monkeypatch):
-    from misc.train import train
+    from misc.run.train import train
 
     count = _Counter(monkeypatch)
     train(tiny_config(tmp_path / "run", engine="lean", total_steps=20, eval_every=0,
@@ -316,7 +316,7 @@ def test_the_lean_target_clip_comes_from_the_estimators_clip(tmp_path, clip, bou
 def test_a_lean_checkpoint_without_its_agent_is_one_line_in_misc_eval(tmp_path, capsys):
     """Runs exported with their estimator only (docs/results/push_runs): the policy cannot
     be loaded, said in one line (it was a TypeError traceback)."""
-    from misc.train import train
+    from misc.run.train import train
 
     out = train(tiny_config(tmp_path / "run", engine="lean", total_steps=20, eval_every=0,
                             checkpoint_every=0), progress=False)

@@ -1,6 +1,6 @@
 """eval.csv carries the intrinsic reward's statistics (the ``mi_reward_*`` columns) for every
 intrinsic reward method on both engines, DISCERN's goal reward included (on the sb3 engine
-the recorder keeps the goals the policy pursued, misc.metrics.EpisodeRecorder)."""
+the recorder keeps the goals the policy pursued, misc.run.metrics.EpisodeRecorder)."""
 from __future__ import annotations
 
 import csv
@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from misc import checkpoint as ck
-from misc.metrics import EpisodeRecorder, mi_stats
-from misc.train import train
+from misc.run import checkpoint as ck
+from misc.run.metrics import EpisodeRecorder, mi_stats
+from misc.run.train import train
 
 sys.path.insert(0, str(Path(__file__).parent))
 from tiny_goal_env import tiny_config  # noqa: E402

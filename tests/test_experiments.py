@@ -40,7 +40,7 @@ def test_scripted_success_rate():
 def test_export_run_and_reproduction_table(tmp_path, capsys):
     """An exported MISC run serves as --estimator-from; the table reads best/final success."""
     import tiny_goal_env  # noqa: F401
-    from misc.train import train
+    from misc.run.train import train
     from tiny_goal_env import tiny_config
 
     src = train(tiny_config(tmp_path / "runs" / "m-s0", engine="lean", total_steps=40,

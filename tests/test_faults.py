@@ -23,10 +23,10 @@ import numpy as np
 import pytest
 import torch
 
-from misc import checkpoint as ck
-from misc.runs import load_run
-from misc.rundir import RunDirError, RunDirLocked, RunLock, clean_leftovers
-from misc.train import train
+from misc.run import checkpoint as ck
+from misc.run.runs import load_run
+from misc.run.rundir import RunDirError, RunDirLocked, RunLock, clean_leftovers
+from misc.run.train import train
 
 sys.path.insert(0, str(Path(__file__).parent))
 from tiny_goal_env import tiny_config  # noqa: E402
@@ -64,7 +64,7 @@ def test_kill_during_the_final_evaluation_then_resume(tmp_path, monkeypatch, eng
 
         monkeypatch.setattr(lean, "_eval_row", eval_then_die)
     else:
-        from misc.train import _Run
+        from misc.run.train import _Run
 
         real = _Run.evaluate
 
@@ -143,7 +143,7 @@ SIGTERM_SCRIPT = textwrap.dedent("""
     import sys
     sys.path.insert(0, {tests!r})
     from tiny_goal_env import tiny_config
-    from misc.train import train
+    from misc.run.train import train
     cfg = tiny_config({run!r}, engine={engine!r}, total_steps=int(sys.argv[1]),
                       checkpoint_every=10**6, eval_every=400)
     train(cfg, progress=False)
@@ -200,7 +200,7 @@ def test_resume_writes_no_duplicate_tensorboard_points(tmp_path, monkeypatch, en
 
         monkeypatch.setattr(lean, "_eval_row", die_at_300)
     else:
-        from misc.train import _Run
+        from misc.run.train import _Run
 
         real = _Run.evaluate
 
@@ -242,7 +242,7 @@ def test_deleted_checkpoints_are_an_error_not_a_silent_restart(tmp_path):
 
 
 def test_cli_restart_flag(tmp_path):
-    from misc.cli import main
+    from misc.commands.cli import main
 
     cfg = tiny_config(tmp_path / "run", total_steps=100)
     train(cfg, progress=False)
@@ -282,7 +282,7 @@ def test_second_writer_is_refused_naming_the_holder(tmp_path):
     run.mkdir()
     holder = subprocess.Popen([sys.executable, "-c", textwrap.dedent(f"""
         import sys, time
-        from misc.rundir import RunLock
+        from misc.run.rundir import RunLock
         RunLock({str(run)!r}).acquire()
         print("locked", flush=True)
         time.sleep(60)
@@ -461,7 +461,7 @@ def test_subproc_fetch_envs_get_the_auto_target_clip():
     # envs refuse to be pickled, so nothing may ask a SubprocVecEnv worker for the env itself
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
-    from misc.presets import PAPER_DDPG
+    from misc.core.presets import PAPER_DDPG
     from misc.sb3.offpolicy import make_offpolicy_model
 
     venv = SubprocVecEnv([_make_push for _ in range(2)])

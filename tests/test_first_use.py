@@ -7,7 +7,7 @@ import io
 import pytest
 
 import tiny_goal_env  # noqa: F401  (registers TinyGoal-v0)
-from misc.cli import build_parser, main
+from misc.commands.cli import build_parser, main
 
 TINY = {"env_id": "bullet_envs/FetchReach-v0", "algo": "ddpg", "reward": "task",
         "total_steps": 200, "n_envs": 2, "eval_every": 100, "eval_episodes": 2}
@@ -53,7 +53,7 @@ def test_discover_reports_progress_on_stderr_and_no_progress_silences_it(capsys)
 
 
 def test_progress_unit_and_abort_after_an_error():
-    from misc.progress import Progress
+    from misc.run.progress import Progress
 
     class TTY(io.StringIO):
         def isatty(self):
@@ -73,7 +73,7 @@ def test_progress_unit_and_abort_after_an_error():
 
 # ------------------------------------------------------------------ 3. one prefix
 def test_trial_error_names_the_trial_once(tmp_path):
-    from misc.sweep import Trial, trial_config
+    from misc.paper.sweep import Trial, trial_config
 
     with pytest.raises(ValueError) as e:
         trial_config(Trial("mi-s0", dict(TINY, n_env=3)), tmp_path)
@@ -83,7 +83,7 @@ def test_trial_error_names_the_trial_once(tmp_path):
 
 # ------------------------------------------------------------------ 4. --set typos
 def test_set_typo_in_nested_settings_fails_the_dry_run(tmp_path, capsys):
-    from misc.sweep import Trial, trial_config
+    from misc.paper.sweep import Trial, trial_config
 
     with pytest.raises(ValueError, match="batchsize.*valid.*batch_size"):
         trial_config(Trial("a", dict(TINY, **{"algo_kwargs.batchsize": 256})), tmp_path)
@@ -124,7 +124,7 @@ def _titles(monkeypatch):
 
 @pytest.mark.parametrize("band", ["t95", "range", "none"])
 def test_plot_title_of_one_seed_claims_no_band(tmp_path, monkeypatch, band):
-    from misc.plot import plot_runs
+    from misc.paper.plot import plot_runs
 
     seen = _titles(monkeypatch)
     plot_runs([str(_run(tmp_path / "r0", 0))], tmp_path / "p.png", band=band)
@@ -134,7 +134,7 @@ def test_plot_title_of_one_seed_claims_no_band(tmp_path, monkeypatch, band):
 
 
 def test_plot_title_names_the_band_with_seeds_and_groups_of_one(tmp_path, monkeypatch):
-    from misc.plot import plot_runs
+    from misc.paper.plot import plot_runs
 
     seen = _titles(monkeypatch)
     runs = [str(_run(tmp_path / f"r{s}", s)) for s in range(2)]
@@ -150,7 +150,7 @@ def test_plot_title_names_the_band_with_seeds_and_groups_of_one(tmp_path, monkey
 
 # ------------------------------------------------------------------ 6. reproduce output
 def _fake_states(**kw):
-    from misc import analyses as an
+    from misc.paper import analyses as an
 
     return [an.SliceMI("grip_pos", 3, 0.3, 0.01, 0.005, 0.202, 12, "delta"),
             an.SliceMI("object_pos", 3, 0.0, 0.0, 0.0, 0.0, 12, "delta")]
@@ -158,8 +158,8 @@ def _fake_states(**kw):
 
 def test_reproduce_writes_under_the_runs_folder_not_the_working_directory(
         tmp_path, monkeypatch):
-    from misc import analyses as an
-    from misc import reproduce as rp
+    from misc.paper import analyses as an
+    from misc.paper import reproduce as rp
 
     monkeypatch.setattr(an, "controllable_states", _fake_states)
     monkeypatch.chdir(tmp_path)
@@ -180,11 +180,11 @@ def test_reproduce_writes_under_the_runs_folder_not_the_working_directory(
 def test_reproduce_table_report_goes_beside_its_runs(tmp_path, monkeypatch):
     import json
 
-    import misc.modes
-    from misc import checkpoint as ck
-    from misc import reproduce as rp
+    import misc.configuration.modes
+    from misc.run import checkpoint as ck
+    from misc.paper import reproduce as rp
 
-    monkeypatch.setattr(misc.modes, "mode_names", lambda: ("task", "misc", "misc-r"))
+    monkeypatch.setattr(misc.configuration.modes, "mode_names", lambda: ("task", "misc", "misc-r"))
     monkeypatch.chdir(tmp_path)
     runs = tmp_path / "myruns"
     for name in ("task-s0", "misc-s0", "miscr-s0"):
@@ -205,7 +205,7 @@ def test_reproduce_table_report_goes_beside_its_runs(tmp_path, monkeypatch):
 
 # ------------------------------------------------------------------ 7. goal-blind figures
 def test_progress_shows_mi_and_object_path_of_a_goal_blind_run():
-    from misc.progress import Progress
+    from misc.run.progress import Progress
 
     out = io.StringIO()
     p = Progress(1000, stream=out, interval_s=0)
@@ -235,7 +235,7 @@ def test_progress_shows_mi_and_object_path_of_a_goal_blind_run():
 
 @pytest.mark.parametrize("engine", ["lean", "sb3"])
 def test_training_progress_of_a_goal_blind_run_shows_its_figures(tmp_path, capsys, engine):
-    from misc.train import train
+    from misc.run.train import train
     from tiny_goal_env import tiny_config
 
     train(tiny_config(tmp_path / "run", engine=engine, total_steps=100, eval_every=100),
@@ -250,7 +250,7 @@ def test_training_progress_of_a_goal_blind_run_shows_its_figures(tmp_path, capsy
 
 @pytest.fixture(scope="module")
 def goal_blind_run(tmp_path_factory):
-    from misc.train import train
+    from misc.run.train import train
     from tiny_goal_env import tiny_config
 
     run_dir = tmp_path_factory.mktemp("blind") / "run"
@@ -267,7 +267,7 @@ def test_eval_of_a_goal_blind_run_shows_mi_reward_and_object_path(goal_blind_run
 
 
 def test_eval_of_a_run_that_sees_the_goal_is_unchanged(tmp_path, capsys):
-    from misc.train import train
+    from misc.run.train import train
     from tiny_goal_env import tiny_config
 
     run_dir = tmp_path / "task"
@@ -280,8 +280,8 @@ def test_eval_of_a_run_that_sees_the_goal_is_unchanged(tmp_path, capsys):
 
 # ------------------------------------------------------------------ 8. resume message
 def test_resume_with_other_settings_is_one_short_line(tmp_path):
-    from misc.config import TrainConfig
-    from misc.rundir import _check_resumable
+    from misc.configuration.config import TrainConfig
+    from misc.run.rundir import _check_resumable
 
     base = dict(env_id="bullet_envs/FetchPush-v0", reward="misc", run_dir=str(tmp_path))
     stored = TrainConfig.from_dict(dict(base, preset="demo")).resolve()
@@ -317,8 +317,8 @@ def test_eval_of_a_playground_misc_run_makes_no_goal_claim(capsys):
 def test_training_progress_of_a_playground_misc_run_makes_no_goal_claim(tmp_path, capsys):
     """PlayGround's observation holds no goal: its MISC runs (zero_goals by default) show
     their evaluations as other runs do, without the goal-blind note."""
-    from misc.config import TrainConfig
-    from misc.train import train
+    from misc.configuration.config import TrainConfig
+    from misc.run.train import train
 
     cfg = TrainConfig(env_id="bullet_envs/PlayGround-v0", algo="ppo", reward="misc",
                       total_steps=200, n_envs=1, eval_every=200, eval_episodes=1,
@@ -338,22 +338,22 @@ PUSH = "bullet_envs/FetchPush-v0"
 
 
 def _train_cfg(tmp_path, *argv):
-    from misc.cli import make_train_plan
+    from misc.commands.cli import make_train_plan
 
     return make_train_plan(build_parser().parse_args(
         ["train", *argv, "--run-dir", str(tmp_path)])).config
 
 
 def _paper_kwargs(algo, engine):
-    from misc.config import _to_plain
-    from misc.engines import get_engine
+    from misc.configuration.config import _to_plain
+    from misc.configuration.engines import get_engine
 
     return _to_plain(get_engine(engine).paper_algo_kwargs(algo))
 
 
 @pytest.mark.parametrize("argv", [["--env", PUSH, "--steps", "3200"], ["--seed", "3"]])
 def test_train_flags_get_the_paper_schedule_not_the_bare_defaults(tmp_path, argv):
-    from misc.presets import BASE_DEFAULTS, PAPER_LEAN_DDPG
+    from misc.core.presets import BASE_DEFAULTS, PAPER_LEAN_DDPG
 
     cfg = _train_cfg(tmp_path, *argv)
     assert cfg.preset == "schedule"
@@ -367,8 +367,8 @@ def test_train_flags_get_the_paper_schedule_not_the_bare_defaults(tmp_path, argv
 
 
 def test_train_flags_on_sb3_get_the_paper_algo_settings(tmp_path):
-    from misc.config import _to_plain
-    from misc.presets import paper_algo_kwargs
+    from misc.configuration.config import _to_plain
+    from misc.core.presets import paper_algo_kwargs
 
     cfg = _train_cfg(tmp_path, "--env", PUSH, "--steps", "3200", "--engine", "sb3")
     assert (cfg.preset, cfg.n_envs) == ("schedule", 32)
@@ -376,7 +376,7 @@ def test_train_flags_on_sb3_get_the_paper_algo_settings(tmp_path):
 
 
 def test_train_ppo_gets_the_paper_ppo_schedule(tmp_path):
-    from misc.presets import BASE_DEFAULTS
+    from misc.core.presets import BASE_DEFAULTS
 
     cfg = _train_cfg(tmp_path, "--env", "bullet_envs/PlayGround-v0", "--algo", "ppo")
     assert (cfg.preset, cfg.n_envs) == ("schedule", 3)
@@ -386,7 +386,7 @@ def test_train_ppo_gets_the_paper_ppo_schedule(tmp_path):
 
 
 def test_preset_none_keeps_the_bare_defaults(tmp_path):
-    from misc.config import TrainConfig
+    from misc.configuration.config import TrainConfig
 
     cfg = _train_cfg(tmp_path, "--env", PUSH, "--steps", "3200", "--preset", "none")
     assert cfg.preset is None and cfg.n_envs == 1
@@ -395,7 +395,7 @@ def test_preset_none_keeps_the_bare_defaults(tmp_path):
 
 
 def test_preset_paper_and_the_demo_are_unchanged(tmp_path):
-    from misc.cli import is_demo
+    from misc.commands.cli import is_demo
 
     cfg = _train_cfg(tmp_path, "--env", PUSH, "--preset", "paper")
     assert (cfg.preset, cfg.n_envs, cfg.total_steps, cfg.eval_every) == ("paper", 32,
@@ -419,9 +419,9 @@ def test_config_file_preset_is_kept(tmp_path):
 
 
 def test_run_without_preset_resumes_with_its_old_command_line(tmp_path):
-    from misc import checkpoint as ck
-    from misc.config import TrainConfig
-    from misc.rundir import _check_resumable
+    from misc.run import checkpoint as ck
+    from misc.configuration.config import TrainConfig
+    from misc.run.rundir import _check_resumable
 
     run = tmp_path / "old"
     run.mkdir()

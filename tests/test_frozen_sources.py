@@ -1,7 +1,7 @@
 """Runs with a frozen estimator (misc-r, misc-p, misc-t, misc-f) whose source run trained
 another registered method than MISC (ICM, empowerment): they validate without a MISC
 objective, train, resume, and ``misc eval`` loads their estimator (built from the source
-run's config, misc.intrinsic.template_for), also through a chain of such runs."""
+run's config, misc.run.intrinsic.template_for), also through a chain of such runs."""
 from __future__ import annotations
 
 import shutil
@@ -11,11 +11,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from misc import checkpoint as ck
-from misc.cli import main
-from misc.intrinsic import estimator_method
-from misc.runs import load_run
-from misc.train import train
+from misc.run import checkpoint as ck
+from misc.commands.cli import main
+from misc.run.intrinsic import estimator_method
+from misc.run.runs import load_run
+from misc.run.train import train
 
 sys.path.insert(0, str(Path(__file__).parent))
 from tiny_goal_env import tiny_config  # noqa: E402

@@ -1,7 +1,7 @@
-"""misc.fsio.atomic_open: a whole new file or the old one, never a torn one."""
+"""misc.core.fsio.atomic_open: a whole new file or the old one, never a torn one."""
 import pytest
 
-from misc.fsio import atomic_open
+from misc.core.fsio import atomic_open
 
 
 def test_replaces_on_success_and_keeps_the_old_file_on_error(tmp_path):

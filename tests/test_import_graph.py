@@ -70,19 +70,19 @@ def test_misc_has_no_import_cycle():
 
 def test_the_graph_sees_function_level_imports():
     g = import_graph()
-    assert "misc.engines" in g["misc.train"]          # imported inside train()
+    assert "misc.configuration.engines" in g["misc.run.train"]          # imported inside train()
     assert "misc.lean.trainer" in g["misc.lean.engine"]  # inside LeanEngine.train()
-    assert "misc.checkpoint" in g["misc.runs"]
+    assert "misc.run.checkpoint" in g["misc.run.runs"]
     assert find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
 
 
 # ------------------------------------------------------------------ layers and engines
-#: the engines' packages (misc.engines names them; each is one folder)
+#: the engines' packages (misc.configuration.engines names them; each is one folder)
 ENGINE_PACKAGES = ("misc.lean", "misc.sb3")
 #: the layers below the run: they never import the run's modules or an engine
-LOWER_LAYERS = ("misc.rewards", "misc.mine", "misc.objective", "misc.presets", "misc.normalizer")
-UPPER_LAYERS = ("misc.config", "misc.checkpoint", "misc.intrinsic", "misc.train", "misc.plan",
-                "misc.engines", "misc.runs", "misc.rundir", "misc.cli") + ENGINE_PACKAGES
+LOWER_LAYERS = ("misc.rewards", "misc.estimators.mine", "misc.estimators.objective", "misc.core.presets", "misc.estimators.normalizer")
+UPPER_LAYERS = ("misc.configuration.config", "misc.run.checkpoint", "misc.run.intrinsic", "misc.run.train", "misc.configuration.plan",
+                "misc.configuration.engines", "misc.run.runs", "misc.run.rundir", "misc.commands.cli") + ENGINE_PACKAGES
 
 
 def _within(module: str, packages) -> str:
@@ -91,8 +91,8 @@ def _within(module: str, packages) -> str:
 
 def test_no_engine_imports_another():
     """misc.lean.* and misc.sb3.* never import each other: what both need lives below
-    them (misc.plan, misc.intrinsic, misc.envs, ...), and the trainer and the loader reach
-    an engine only through misc.engines."""
+    them (misc.configuration.plan, misc.run.intrinsic, misc.run.envs, ...), and the trainer and the loader reach
+    an engine only through misc.configuration.engines."""
     bad = sorted((m, d) for m, deps in import_graph().items() for d in deps
                  if _within(m, ENGINE_PACKAGES) and _within(d, ENGINE_PACKAGES)
                  and _within(m, ENGINE_PACKAGES) != _within(d, ENGINE_PACKAGES))
@@ -108,12 +108,12 @@ def test_lower_layers_do_not_import_upward():
 
 
 def test_config_and_the_registry_import_no_engine():
-    """misc.config keeps the config and its generic rules: an engine's settings are its
-    own (engine.configure); misc.engines names the built-in engines by module path."""
+    """misc.configuration.config keeps the config and its generic rules: an engine's settings are its
+    own (engine.configure); misc.configuration.engines names the built-in engines by module path."""
     g = import_graph()
-    for module in ("misc.config", "misc.engines", "misc.plan", "misc.runs", "misc.rundir",
-                   "misc.intrinsic", "misc.train"):
+    for module in ("misc.configuration.config", "misc.configuration.engines", "misc.configuration.plan", "misc.run.runs", "misc.run.rundir",
+                   "misc.run.intrinsic", "misc.run.train"):
         engines = sorted(d for d in g[module] if _within(d, ENGINE_PACKAGES))
-        if module == "misc.train":  # only the old names of the SB3 loop (module __getattr__)
+        if module == "misc.run.train":  # only the old names of the SB3 loop (module __getattr__)
             engines = [d for d in engines if d not in ("misc.sb3", "misc.sb3.trainer")]
         assert not engines, (module, engines)

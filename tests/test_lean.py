@@ -10,16 +10,16 @@ import pytest
 import torch
 
 import tiny_goal_env  # noqa: F401  (registers TinyGoal-v0)
-from misc import checkpoint as ck
-from misc.config import TrainConfig
-from misc.runs import load_run
+from misc.run import checkpoint as ck
+from misc.configuration.config import TrainConfig
+from misc.run.runs import load_run
 from misc.lean.buffer import EpisodeBuffer
 from misc.lean.ddpg import DDPG, explore
 from misc.lean.normalizer import Normalizer
 from misc.lean.settings import LeanDDPGSettings
 from misc.lean.trainer import LeanRun
-from misc.mine import StatisticsNetwork, dv_backward, dv_terms, within_permutations
-from misc.returns import target_clip
+from misc.estimators.mine import StatisticsNetwork, dv_backward, dv_terms, within_permutations
+from misc.estimators.returns import target_clip
 from tiny_goal_env import STEPS, tiny_config
 
 
@@ -234,7 +234,7 @@ def test_fused_dv_gradient_equals_autograd():
 def test_lean_run_directory_resume_and_loading(tmp_path):
     cfg = tiny_config(tmp_path / "run", engine="lean", total_steps=100, eval_every=40,
                       checkpoint_every=40)
-    from misc.train import train
+    from misc.run.train import train
 
     out = train(cfg, progress=False)
     r = rows(out)
@@ -262,7 +262,7 @@ def test_lean_run_directory_resume_and_loading(tmp_path):
 
 
 def test_lean_runs_are_deterministic(tmp_path):
-    from misc.train import train
+    from misc.run.train import train
 
     outs = []
     for name in ("a", "b"):
@@ -288,7 +288,7 @@ def test_lean_refuses_what_it_cannot_do(tmp_path):
 
 def test_misc_reward_update_fused_equals_autograd(monkeypatch):
     import misc.rewards.misc_reward as mr
-    from misc.objective import Objective
+    from misc.estimators.objective import Objective
 
     layout = tiny_goal_env.LAYOUT
     obj = Objective.parse("grip_pos:object_pos", layout)
@@ -320,7 +320,7 @@ def test_auto_target_clip_only_where_the_reward_range_is_known(tmp_path):
 
 @pytest.mark.parametrize("engine", ["lean", "sb3"])
 def test_training_prints_evaluations_and_a_final_line_when_not_a_terminal(tmp_path, capsys, engine):
-    from misc.train import train
+    from misc.run.train import train
 
     cfg = tiny_config(tmp_path / engine, engine=engine, total_steps=60, eval_every=40,
                       checkpoint_every=0, reward="task", objective=None)
@@ -336,13 +336,13 @@ def test_a_lean_run_loads_in_a_fresh_process(tmp_path):
     import subprocess
     import sys
 
-    from misc.train import train
+    from misc.run.train import train
 
     cfg = tiny_config(tmp_path / "run", engine="lean", env_id="bullet_envs/FetchReach-v0",
                       reward="task", objective=None, total_steps=100, n_envs=2, eval_every=0,
                       checkpoint_every=0, intrinsic={})
     out = train(cfg, progress=False)
-    res = subprocess.run([sys.executable, "-m", "misc.cli", "eval", str(out), "--episodes", "1"],
+    res = subprocess.run([sys.executable, "-m", "misc.commands.cli", "eval", str(out), "--episodes", "1"],
                          capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
     assert "success rate" in res.stdout
@@ -351,7 +351,7 @@ def test_a_lean_run_loads_in_a_fresh_process(tmp_path):
 def test_lean_variants_from_a_misc_run(tmp_path):
     """misc-r / misc-p / misc-t use the MISC run's estimator frozen; misc-f starts from its
     networks and normalisers; each trains and evaluates."""
-    from misc.train import train
+    from misc.run.train import train
 
     src = train(tiny_config(tmp_path / "misc", engine="lean", total_steps=60, eval_every=0,
                             checkpoint_every=0), progress=False)
@@ -394,7 +394,7 @@ def test_tensorboard_gets_points_every_cycle_not_only_at_evaluations(tmp_path):
     estimator's bound and the MI reward's batch mean and clip rate."""
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-    from misc.train import train
+    from misc.run.train import train
     from tiny_goal_env import tiny_config
 
     cfg = tiny_config(tmp_path / "run", engine="lean")

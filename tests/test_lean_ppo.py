@@ -19,7 +19,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from misc.lean.ppo import (ActorCritic, FlatVecEnv, LeanPPO, ObsNormalizer, PPOSettings, Rollout,
                            UnsupportedSetting, compute_gae, ppo_update)
-from misc.presets import PAPER_PPO
+from misc.core.presets import PAPER_PPO
 from misc.rewards.base import ConstantReward, IntrinsicReward
 from misc.sb3.onpolicy import RawTerminalObservation, make_ppo_model, resolve_policy_kwargs
 from misc.sb3.wrappers import ClipObservation, FlooredVecNormalize
@@ -74,7 +74,7 @@ def _term(term_at, i):
 
 def sb3_model(n_envs=2, n_steps=8, horizon=5, term_at=(3, None), seed=0, intrinsic=None,
               w_task=1.0, w_intrinsic=1.0, plain=False, **kw):
-    """MISCPPO (``plain``: SB3's own PPO) on ToyEnvs wrapped as misc.envs does (TimeLimit,
+    """MISCPPO (``plain``: SB3's own PPO) on ToyEnvs wrapped as misc.run.envs does (TimeLimit,
     Monitor, ClipObservation; DummyVecEnv, RawTerminalObservation, FlooredVecNormalize)."""
     fns = [lambda i=i: ClipObservation(Monitor(TimeLimit(ToyEnv(_term(term_at, i)), horizon)))
            for i in range(n_envs)]

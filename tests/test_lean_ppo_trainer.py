@@ -14,12 +14,12 @@ import pytest
 import torch
 import yaml
 
-from misc import checkpoint as ck
-from misc.config import TrainConfig
+from misc.run import checkpoint as ck
+from misc.configuration.config import TrainConfig
 from misc.lean import ppo_trainer
 from misc.lean.ppo_trainer import (LeanPPOPolicy, LeanPPORun, LeanUnsupported, check_supported,
                                    load_policy, train)
-from misc.metrics import EVAL_COLUMNS
+from misc.run.metrics import EVAL_COLUMNS
 
 ENV = "bullet_envs/PlayGround-v0"
 #: n_steps = the 200-step episode: every rollout ends with all envs just reset
@@ -100,7 +100,7 @@ def test_run_directory(misc_run):
             "eval/success_rate"} <= tags
     # the policy of a checkpoint acts on raw observations of make_env's env
     policy = load_policy(ck.load_config(misc_run), ck.find_checkpoint(misc_run, 800) / "agent.pt")
-    from misc.envs import make_env
+    from misc.run.envs import make_env
 
     env = make_env(ck.load_config(misc_run), monitor=False)
     obs, _ = env.reset(seed=0)
@@ -160,7 +160,7 @@ def test_sigterm_checkpoint_and_resume(tmp_path, monkeypatch):
 
 @pytest.mark.parametrize("reward", ["icm", "empowerment"])
 def test_other_reward_methods(tmp_path, reward):
-    """The registered methods train through misc.intrinsic: their estimator is updated on
+    """The registered methods train through misc.run.intrinsic: their estimator is updated on
     the completed episodes and its reward reaches the rollout."""
     run_dir = tmp_path / reward
     cfg = cfg_for(run_dir, reward=reward, total=400, n_envs=1, eval_every=0,
@@ -229,9 +229,9 @@ def test_refusals():
 # ------------------------------------------------------------------ the engine registry
 def test_the_engine_trains_and_evaluates_through_the_cli(tmp_path, capsys):
     """``misc train --engine lean-ppo --algo ppo`` trains with this engine (registered in
-    misc.engines), and ``misc eval`` / misc.runs.load_run load its runs."""
-    from misc.cli import main
-    from misc.runs import load_run
+    misc.configuration.engines), and ``misc eval`` / misc.run.runs.load_run load its runs."""
+    from misc.commands.cli import main
+    from misc.run.runs import load_run
 
     conf = tmp_path / "settings.yaml"
     conf.write_text(yaml.safe_dump({"algo_kwargs": dict(KW)}))
@@ -260,7 +260,7 @@ def test_a_config_trained_here_records_the_engine(misc_run):
 
 
 def test_the_engine_refuses_other_algos_in_one_line(tmp_path, capsys):
-    from misc.cli import main
+    from misc.commands.cli import main
 
     run = tmp_path / "run"
     assert main(["train", "--engine", "lean-ppo", "--algo", "ddpg", "--env", ENV, "--reward",
@@ -271,7 +271,7 @@ def test_the_engine_refuses_other_algos_in_one_line(tmp_path, capsys):
 
 
 def test_ppo_still_defaults_to_the_sb3_engine(tmp_path):
-    from misc.engines import BUILTIN, get_engine
+    from misc.configuration.engines import BUILTIN, get_engine
 
     assert "lean-ppo" in BUILTIN and get_engine("lean-ppo").name == "lean-ppo"
     cfg = cfg_for(tmp_path / "x")

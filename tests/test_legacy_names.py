@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 import yaml
 
-from misc import checkpoint as ck
-from misc.cli import build_parser, main, make_train_config
-from misc.config import TrainConfig, upgrade_legacy_fields
-from misc.train import train
+from misc.run import checkpoint as ck
+from misc.commands.cli import build_parser, main, make_train_config
+from misc.configuration.config import TrainConfig, upgrade_legacy_fields
+from misc.run.train import train
 
 sys.path.insert(0, str(Path(__file__).parent))
 from tiny_goal_env import tiny_config  # noqa: E402
@@ -75,7 +75,7 @@ def test_old_flag_is_an_alias_hidden_from_help(tmp_path, capsys):
     parser = build_parser()
     args = parser.parse_args(["train", "--w-mi", "0.25", "--reward", "misc-r",
                               "--estimator-from", str(tmp_path), "--run-dir", str(tmp_path / "r")])
-    from misc.cli import _train_overrides
+    from misc.commands.cli import _train_overrides
 
     assert _train_overrides(args)["w_intrinsic"] == 0.25
     args = parser.parse_args(["train", "--w-mi", "0.25", "--w-intrinsic", "0.5"])
@@ -118,7 +118,7 @@ def test_the_published_run_configs_load():
 
 
 def test_sweep_axes_and_common_fields_with_old_names():
-    from misc.sweep import grid
+    from misc.paper.sweep import grid
 
     trials = grid({"mi": {"alpha": 1.0}, "reward": "misc"},
                   {"w_mi": [0.5, 1.0], "mi.hidden": [[8]], "seed": [0]})

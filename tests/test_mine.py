@@ -7,8 +7,8 @@ import pytest
 import torch
 
 from bullet_envs.layout import ObsLayout
-from misc.mine import StatisticsNetwork, dv_bound, dv_terms, pair_mi, within_permutations
-from misc.objective import Objective
+from misc.estimators.mine import StatisticsNetwork, dv_bound, dv_terms, pair_mi, within_permutations
+from misc.estimators.objective import Objective
 from misc.rewards import MISCReward
 
 

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from bullet_envs.layout import ObsLayout
-from misc.objective import Objective
+from misc.estimators.objective import Objective
 from misc.rewards import IntrinsicReward, MISCReward
 from misc.rewards.misc_reward import PRIORITY_CLIP
 

@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from bullet_envs.layout import ObsLayout
-from misc.objective import Objective
+from misc.estimators.objective import Objective
 from misc.rewards import BuildContext, spec
 from misc.rewards.misc_v import (PRIORITY_CLIP, SPEC, InfoNCECritic, MISCVReward, MISCVSettings,
                                  infonce_bound, pair_nce)
@@ -176,7 +176,7 @@ def test_reward_is_misc_post_processing_summed_over_goal_states():
     np.testing.assert_allclose(chunked.reward(obs, nxt), make(alpha=3.0, clip=None).reward(obs, nxt),
                                rtol=1e-4, atol=1e-6)
     assert est.mi_estimate(traj) == pytest.approx(float(est.goal_mi_estimates(traj).sum()))
-    from misc.returns import unit_terms
+    from misc.estimators.returns import unit_terms
 
     assert unit_terms(est)        # clipped to [0, 1] like MISC: the same Bellman target clip
 
@@ -230,7 +230,7 @@ def test_save_load_round_trip_and_registry_name(tmp_path):
     obs, nxt = transitions(traj)
     np.testing.assert_array_equal(back.reward(obs, nxt), est.reward(obs, nxt))
     assert back.update(traj) == est.update(traj)            # optimiser restored
-    from misc.checkpoint import load_intrinsic
+    from misc.run.checkpoint import load_intrinsic
 
     loaded = load_intrinsic(path, "misc-v", FETCH, None)     # no template: named by registry
     assert isinstance(loaded, MISCVReward)
@@ -308,7 +308,7 @@ def test_spec_builds_from_the_run_objective_or_the_family_default():
     s = MISCVSettings()
     assert (s.alpha, tuple(s.clip), s.lr, s.negatives) == (5000.0, (0.0, 1.0), 1e-3, "time")
     # the run's config fills in (and records) the env family's default objective
-    from misc.config import TrainConfig
+    from misc.configuration.config import TrainConfig
 
     cfg = TrainConfig(env_id="bullet_envs/FetchPush-v0", reward="misc-v").resolve()
     assert cfg.objective == "grip_pos:object_pos"
@@ -324,7 +324,7 @@ def test_spec_builds_from_the_run_objective_or_the_family_default():
         SPEC.make(BuildContext(layout=FETCH, action_dim=4, objective="grip_pos:nope"))
     with pytest.raises(ValueError, match="obs_layout"):
         SPEC.make(BuildContext(layout=None, action_dim=4, objective="a:b"))
-    from misc.modes import get_mode
+    from misc.configuration.modes import get_mode
 
     m = get_mode("misc-v")
     assert m.trains_intrinsic and m.zero_goals and (m.w_task, m.w_intrinsic) == (0.0, 1.0)
@@ -333,9 +333,9 @@ def test_spec_builds_from_the_run_objective_or_the_family_default():
 # ----------------------------------------------------------------------------- runs
 @pytest.mark.parametrize("engine", ["lean", "sb3"])
 def test_pretraining_then_frozen_estimator_runs_on_both_engines(tmp_path, engine):
-    from misc import checkpoint as ck
-    from misc.runs import load_run
-    from misc.train import train
+    from misc.run import checkpoint as ck
+    from misc.run.runs import load_run
+    from misc.run.train import train
 
     src = tiny_config(tmp_path / "misc-v", engine=engine, reward="misc-v",
                       intrinsic={"hidden": [8], "embed_dim": 4}, total_steps=100, checkpoint_every=60)

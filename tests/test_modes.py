@@ -1,4 +1,4 @@
-"""Reward modes (misc.modes) and methods registered through a RewardSpec: a new method is
+"""Reward modes (misc.configuration.modes) and methods registered through a RewardSpec: a new method is
 one module + one registry line, and then trains from the config / CLI like MISC."""
 from __future__ import annotations
 
@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from misc.config import TrainConfig
-from misc.modes import MODES, get_mode, mode_names
-from misc.runs import load_run
+from misc.configuration.config import TrainConfig
+from misc.configuration.modes import MODES, get_mode, mode_names
+from misc.run.runs import load_run
 from misc.rewards.base import IntrinsicReward
 from misc.rewards.registry import BuildContext, RewardSpec, register_spec, spec
 
@@ -84,8 +84,8 @@ def test_registered_method_is_a_mode():
 
 @pytest.mark.parametrize("engine", ["sb3", "lean"])
 def test_registered_method_trains_and_resumes(tmp_path, engine):
-    from misc import checkpoint as ck
-    from misc.train import train
+    from misc.run import checkpoint as ck
+    from misc.run.train import train
 
     cfg = tiny_config(tmp_path / "run", engine=engine, reward="toy_bonus", objective=None,
                       intrinsic={"scale": 2.0}, total_steps=100, checkpoint_every=60)
@@ -105,8 +105,8 @@ def test_method_settings_and_needs_are_checked():
 
 
 def test_listing_the_modes_imports_no_torch():
-    code = ("import sys; from misc.modes import mode_names; mode_names(); "
-            "import misc.config; print('torch' in sys.modules)")
+    code = ("import sys; from misc.configuration.modes import mode_names; mode_names(); "
+            "import misc.configuration.config; print('torch' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
 

@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from bullet_envs.layout import ObsLayout
-from misc.objective import Objective
+from misc.estimators.objective import Objective
 
 FETCH = ObsLayout((("grip_pos", 3), ("object_pos", 3), ("object_rel_pos", 3),
                    ("gripper_state", 2), ("object_rot", 3), ("object_velp", 3),
@@ -168,7 +168,7 @@ WHEELS = ObsLayout((("left_wheel", 3), ("right_wheel", 3)))
 def test_errors_suggest_only_names_of_the_layout(layout, example):
     """A malformed spec or an unknown name gets the layout's own names (and an example
     only where one fits: FetchReach has no object_pos, the image env only wheels)."""
-    from misc.objective import example_spec
+    from misc.estimators.objective import example_spec
 
     assert example_spec(layout) == example
     for spec in ("nope", "nope:nope"):

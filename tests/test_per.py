@@ -1,4 +1,4 @@
-"""Prioritised experience replay (reward ``per``, misc.per): the sum-tree, sampling by
+"""Prioritised experience replay (reward ``per``, misc.estimators.per): the sum-tree, sampling by
 p^alpha, importance weights, priority updates from TD errors, beta annealing, both
 engines' buffers and train steps, ``misc train --reward per`` end to end with a resume,
 and the errors for bad settings and combinations PER does not support."""
@@ -17,14 +17,14 @@ sys.path.insert(0, str(Path(__file__).parent))
 import tiny_goal_env  # noqa: E402,F401  (registers TinyGoal-v0 / TinyBox-v0)
 from tiny_goal_env import TINY_LEAN, TINY_OFFPOLICY, tiny_config  # noqa: E402
 
-from misc import checkpoint as ck  # noqa: E402
-from misc.cli import main  # noqa: E402
-from misc.config import REWARDS, TrainConfig  # noqa: E402
+from misc.run import checkpoint as ck  # noqa: E402
+from misc.commands.cli import main  # noqa: E402
+from misc.configuration.config import REWARDS, TrainConfig  # noqa: E402
 from misc.lean.buffer import EpisodeBuffer  # noqa: E402
 from misc.lean.ddpg import DDPG  # noqa: E402
 from misc.lean.per_buffer import PEREpisodeBuffer  # noqa: E402
-from misc.modes import get_mode, mode_names  # noqa: E402
-from misc.per import (PERSettings, Priorities, SumTree, beta_at,  # noqa: E402
+from misc.configuration.modes import get_mode, mode_names  # noqa: E402
+from misc.estimators.per import (PERSettings, Priorities, SumTree, beta_at,  # noqa: E402
                       importance_weights)
 
 
@@ -461,8 +461,8 @@ def test_misc_train_reward_per_runs_resumes_and_evaluates(tmp_path, capsys, algo
         finally:
             lr.close()
     else:
-        from misc.envs import make_vec_env
-        from misc.train import _restore
+        from misc.run.envs import make_vec_env
+        from misc.run.train import _restore
 
         model, venv = _restore(cfg, ckpt, state, make_vec_env(cfg), None)
         venv.close()

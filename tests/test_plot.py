@@ -1,4 +1,4 @@
-"""misc.plot: reading eval.csv files, pooling seeds into a mean with a 95% t-band, and the
+"""misc.paper.plot: reading eval.csv files, pooling seeds into a mean with a 95% t-band, and the
 PNG written by ``misc plot`` (synthetic runs, no training)."""
 import csv
 import math
@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import yaml
 
-from misc import plot
-from misc.cli import main
+from misc.paper import plot
+from misc.commands.cli import main
 
 COLUMNS = ["step", "episodes", "success_rate", "mean_task_reward", "mi_estimate",
            "mi_reward_mean", "mi_reward_std", "mi_reward_max", "wall_time"]

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from misc import pretrained
-from misc.cli import main
+from misc.commands.cli import main
 
 try:
     import tomllib
@@ -33,7 +33,7 @@ def test_manifest_entries_are_complete_and_their_run_directories_exist():
 
 @pytest.mark.parametrize("name", pretrained.names())
 def test_each_agent_scores_near_its_recorded_figure(name):
-    from misc.evaluate import evaluate
+    from misc.run.evaluate import evaluate
 
     a = pretrained.get(name)
     run = pretrained.load(name)

@@ -1,10 +1,10 @@
-"""misc.progress.Progress with a fake clock: plain log lines (non-tty) and the in-place
+"""misc.run.progress.Progress with a fake clock: plain log lines (non-tty) and the in-place
 terminal line (tty)."""
 import io
 
 import pytest
 
-from misc.progress import Progress, format_duration
+from misc.run.progress import Progress, format_duration
 
 
 class FakeClock:

@@ -2,7 +2,7 @@
 README tells a user to run it (slow: about 15-30 minutes on 2 cores; ``--runslow``).
 
 All names run in one working directory with the default runs folders
-(``runs/reproduce/NAME-quick``), in ``misc.reproduce.names()`` order, so the analyses that
+(``runs/reproduce/NAME-quick``), in ``misc.paper.reproduce.names()`` order, so the analyses that
 need a trained MISC run (mi-before-after, mi-trajectory) reuse the quick MISC run of
 pickandplace-table, as a user's later command would."""
 from __future__ import annotations
@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from misc import reproduce as rp
+from misc.paper import reproduce as rp
 
 pytestmark = pytest.mark.slow
 
@@ -26,7 +26,7 @@ def workdir(tmp_path_factory):
 
 def _run(args, cwd: Path) -> subprocess.CompletedProcess:
     env = dict(os.environ, OMP_NUM_THREADS="1")
-    return subprocess.run([sys.executable, "-m", "misc.cli", *args], cwd=cwd, env=env,
+    return subprocess.run([sys.executable, "-m", "misc.commands.cli", *args], cwd=cwd, env=env,
                           capture_output=True, text=True, timeout=3600)
 
 

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from misc import checkpoint as ck
+from misc.run import checkpoint as ck
 
 DATA = Path(__file__).parent / "data"
 sys.path.insert(0, str(DATA))

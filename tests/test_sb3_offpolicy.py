@@ -422,7 +422,7 @@ def test_priority_estimator_reattached_after_loading_buffer(tmp_path):
 def test_with_the_real_misc_reward():
     """MISCReward on the tiny env: trained by train(), its reward is what the buffer adds,
     and it gives MISC-p priorities of stored episodes."""
-    from misc.objective import Objective
+    from misc.estimators.objective import Objective
     from misc.rewards.misc_reward import MISCReward
 
     est = MISCReward(Objective.parse("grip_pos:object_pos", TinyGoalEnv.obs_layout), alpha=50.0)

@@ -265,7 +265,7 @@ class _DictEnv(gym.Env):
 
 
 def test_floored_normalizer_saves_and_loads(tmp_path):
-    from misc import checkpoint as ck
+    from misc.run import checkpoint as ck
 
     v = FlooredVecNormalize(venv(), norm_reward=False, clip_obs=5.0, std_floor=0.02)
     v.reset()
@@ -290,8 +290,8 @@ def test_floored_normalizer_saves_and_loads(tmp_path):
 
 
 def test_train_normalize_uses_the_floor():
-    from misc.config import TrainConfig
-    from misc.envs import make_vec_env, normalize
+    from misc.configuration.config import TrainConfig
+    from misc.run.envs import make_vec_env, normalize
 
     cfg = TrainConfig(env_id="TestScheduleFlat-v0", algo="ddpg", reward="task", n_envs=1).resolve()
     v = normalize(make_vec_env(cfg), cfg)
@@ -326,8 +326,8 @@ def _stored_next(rb, row, env, key):
 def test_terminal_observation_is_stored_raw():
     """JumpEnv's last state (obj ~100) is clipped by VecNormalize (clip 5); the replay buffer
     still holds it exactly (train's env stack: make_vec_env + normalize)."""
-    from misc.config import TrainConfig
-    from misc.envs import make_vec_env, normalize
+    from misc.configuration.config import TrainConfig
+    from misc.run.envs import make_vec_env, normalize
 
     cfg = TrainConfig(env_id="TestScheduleJump-v0", algo="ddpg", reward="task", n_envs=2).resolve()
     v = normalize(make_vec_env(cfg), cfg)
@@ -348,8 +348,8 @@ def test_terminal_observation_is_stored_raw():
 def test_terminal_observation_stored_raw_on_fetch_pick_and_place():
     """The case that motivated it: FetchPickAndPlace's near-constant object position, with
     the trainer's env stack and HER."""
-    from misc.config import TrainConfig
-    from misc.envs import make_vec_env, normalize
+    from misc.configuration.config import TrainConfig
+    from misc.run.envs import make_vec_env, normalize
 
     try:
         import bullet_envs  # noqa: F401
@@ -392,7 +392,7 @@ class _NoModel:
 
 
 def _source_run(run_dir, est, mi):
-    from misc import checkpoint as ck
+    from misc.run import checkpoint as ck
     from tiny_goal_env import tiny_config
 
     run_dir.mkdir(parents=True)
@@ -403,7 +403,7 @@ def _source_run(run_dir, est, mi):
 
 @pytest.fixture
 def misc_source(tmp_path):
-    from misc.objective import Objective
+    from misc.estimators.objective import Objective
     from misc.rewards.misc_reward import MISCReward
     from tiny_goal_env import LAYOUT
 
@@ -413,8 +413,8 @@ def misc_source(tmp_path):
 
 
 def _load(tmp_path, source, reward="misc-r", **mi):
-    from misc.envs import probe_env
-    from misc.intrinsic import make_intrinsic
+    from misc.run.envs import probe_env
+    from misc.run.intrinsic import make_intrinsic
     from tiny_goal_env import tiny_config
 
     cfg = tiny_config(tmp_path / "new", reward=reward, estimator_from=str(source), intrinsic=mi).validate()

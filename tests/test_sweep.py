@@ -1,6 +1,6 @@
-"""misc.sweep (grids, trial status, dependencies, a real 2-trial sweep on a local Ray
-instance with a failing trial and a resume), misc.stats (IQM and bootstrap intervals from
-rliable, performance profiles) and misc.reproduce (the trials of an experiment, the
+"""misc.paper.sweep (grids, trial status, dependencies, a real 2-trial sweep on a local Ray
+instance with a failing trial and a resume), misc.paper.stats (IQM and bootstrap intervals from
+rliable, performance profiles) and misc.paper.reproduce (the trials of an experiment, the
 report of finished runs)."""
 import json
 import subprocess
@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from misc import reproduce as rp
-from misc import stats
-from misc.sweep import (DONE, NEW, Trial, _nest, _ordered, grid, parse_set, run_status,
+from misc.paper import reproduce as rp
+from misc.paper import stats
+from misc.paper.sweep import (DONE, NEW, Trial, _nest, _ordered, grid, parse_set, run_status,
                         run_sweep, trial_config)
 
 TINY = {"env_id": "bullet_envs/FetchReach-v0", "algo": "ddpg", "reward": "task",
@@ -113,13 +113,13 @@ def test_sweep_on_local_ray_runs_resumes_and_reports_failures(tmp_path):
 
 
 def test_sweep_command_line_dry_run_and_bad_input(tmp_path):
-    out = subprocess.run([sys.executable, "-m", "misc.cli", "sweep", "--env",
+    out = subprocess.run([sys.executable, "-m", "misc.commands.cli", "sweep", "--env",
                           "bullet_envs/FetchReach-v0", "--reward", "task,misc", "--seeds", "2",
                           "--steps", "100", "--runs", str(tmp_path), "--dry-run"],
                          capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
     assert "4 trials" in out.stdout and "reach-misc-s1" in out.stdout
-    bad = subprocess.run([sys.executable, "-m", "misc.cli", "sweep", "--seeds", "x",
+    bad = subprocess.run([sys.executable, "-m", "misc.commands.cli", "sweep", "--seeds", "x",
                           "--runs", str(tmp_path), "--dry-run"], capture_output=True, text=True)
     assert bad.returncode == 2 and "--seeds" in bad.stderr and "Traceback" not in bad.stderr
 
@@ -154,9 +154,9 @@ def test_performance_profile_counts_runs_above_each_threshold():
 
 # ------------------------------------------------------------------ reproduce
 def test_reproduce_trials_wire_sources_and_leave_out_missing_methods(tmp_path, monkeypatch):
-    import misc.modes
+    import misc.configuration.modes
 
-    monkeypatch.setattr(misc.modes, "mode_names",
+    monkeypatch.setattr(misc.configuration.modes, "mode_names",
                         lambda: ("task", "misc", "misc-r", "misc-p", "misc-t", "misc-f"))
     exp = rp.get("push-table")
     trials, missing = rp.trials(exp, tmp_path, [0, 1], quick=True)
@@ -176,7 +176,7 @@ def test_reproduce_trials_wire_sources_and_leave_out_missing_methods(tmp_path, m
 
 def _fake_run(run_dir: Path, successes, total=200):
     """A finished run directory as misc train leaves it (config, eval rows, checkpoint)."""
-    from misc import checkpoint as ck
+    from misc.run import checkpoint as ck
 
     run_dir.mkdir(parents=True)
     (run_dir / "config.yaml").write_text(f"total_steps: {total}\n")
@@ -190,9 +190,9 @@ def _fake_run(run_dir: Path, successes, total=200):
 
 
 def test_reproduce_report_holds_iqm_mean_std_and_the_paper(tmp_path, monkeypatch):
-    import misc.modes
+    import misc.configuration.modes
 
-    monkeypatch.setattr(misc.modes, "mode_names", lambda: ("task", "misc", "misc-r"))
+    monkeypatch.setattr(misc.configuration.modes, "mode_names", lambda: ("task", "misc", "misc-r"))
     exp = rp.get("push-table")
     runs = tmp_path / "runs"
     for s, (task, miscr) in enumerate([(0.1, 0.9), (0.05, 0.95), (0.08, 0.97)]):
@@ -211,7 +211,7 @@ def test_reproduce_report_holds_iqm_mean_std_and_the_paper(tmp_path, monkeypatch
 
 
 def test_reproduce_analyses_write_their_report(tmp_path, monkeypatch):
-    from misc import analyses as an
+    from misc.paper import analyses as an
 
     calls = {}
 
@@ -236,7 +236,7 @@ def test_reproduce_analyses_write_their_report(tmp_path, monkeypatch):
 
 
 def test_reproduce_playground_analyses_pass_the_run(tmp_path, monkeypatch):
-    from misc import analyses as an
+    from misc.paper import analyses as an
 
     seen = {}
     monkeypatch.setattr(an, "wheel_balance", lambda run, episodes, task_run_dir: seen.update(

@@ -14,11 +14,11 @@ import pytest
 import torch as th
 
 import tiny_goal_env
-from misc import checkpoint as ck
-from misc.runs import load_run
-from misc.config import TrainConfig
-from misc.metrics import EVAL_COLUMNS
-from misc.train import RunCallback, train
+from misc.run import checkpoint as ck
+from misc.run.runs import load_run
+from misc.configuration.config import TrainConfig
+from misc.run.metrics import EVAL_COLUMNS
+from misc.run.train import RunCallback, train
 from tiny_goal_env import tiny_config
 
 TESTS = Path(__file__).resolve().parent
@@ -122,7 +122,7 @@ def test_resume_after_kill(tmp_path):
         import sys
         sys.path.insert(0, {str(TESTS)!r})
         import tiny_goal_env
-        from misc.train import train
+        from misc.run.train import train
         cfg = tiny_goal_env.tiny_config({str(run_dir)!r}, total_steps=1_000_000)
         train(cfg, progress=False)
     """)
@@ -306,8 +306,8 @@ def test_demo_preset_finishes(tmp_path):
 
 def test_recorded_episodes_are_whole(tmp_path):
     from misc.sb3.build import build_model
-    from misc.envs import make_vec_env, normalize
-    from misc.train import _Run
+    from misc.run.envs import make_vec_env, normalize
+    from misc.run.train import _Run
 
     cfg = tiny_config(tmp_path / "rec", total_steps=60, eval_every=0,
                       checkpoint_every=0).validate()

@@ -1,4 +1,4 @@
-"""misc.video: the MI reward strip drawn under frames, rollouts with an intrinsic reward,
+"""misc.commands.video: the MI reward strip drawn under frames, rollouts with an intrinsic reward,
 and MP4s of several episodes (a tiny goal-conditioned test env; no training)."""
 import gymnasium as gym
 import numpy as np
@@ -7,7 +7,7 @@ import pytest
 from bullet_envs.layout import ObsLayout
 from bullet_envs.video import read_mp4
 from misc.rewards import ConstantReward, IntrinsicReward
-from misc.video import STRIP_HEIGHT, _resize, draw_mi_strip, record_video, rollout
+from misc.commands.video import STRIP_HEIGHT, _resize, draw_mi_strip, record_video, rollout
 
 
 class TinyGoalEnv(gym.Env):
@@ -147,7 +147,7 @@ def test_resize_crops_to_the_aspect_ratio_instead_of_distorting():
 def test_playground_video_follows_the_robot_unless_asked_for_the_arena(monkeypatch):
     """misc video frames PlayGround with its follow camera by default (the robot is ~10 px
     long in the arena view); --view arena gives the whole arena; Fetch has one view."""
-    from misc import video as mv
+    from misc.commands import video as mv
 
     made = []
 

@@ -239,7 +239,7 @@ def test_state_dict_round_trip_through_torch_save(tmp_path):
     with pytest.raises(ValueError, match="format"):
         other.load_state_dict({"format": "icm-reward-v1"})
     # a self-describing file: rebuilt from its own settings (misc-r runs load it so)
-    from misc.checkpoint import load_intrinsic
+    from misc.run.checkpoint import load_intrinsic
 
     back = load_intrinsic(vime.save(tmp_path / "est.pt"), "vime", LAYOUT, 2)
     assert isinstance(back, VIMEReward) and back.settings() == vime.settings()
@@ -340,9 +340,9 @@ def test_spec_make_and_context():
 
 @pytest.mark.parametrize("engine", ["lean", "sb3"])
 def test_trains_resumes_and_loads_on_both_engines(tmp_path, engine):
-    from misc import checkpoint as ck
-    from misc.runs import load_run
-    from misc.train import train
+    from misc.run import checkpoint as ck
+    from misc.run.runs import load_run
+    from misc.run.train import train
 
     cfg = tiny_config(tmp_path / "run", engine=engine, reward="vime", objective=None,
                       intrinsic={"hidden": [8], "batch_size": 32}, total_steps=100, checkpoint_every=60)

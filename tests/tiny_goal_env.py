@@ -131,7 +131,7 @@ TINY_LEAN = {"net_arch": [16, 16], "batch_size": 32, "gradient_steps": 4, "mi_ba
 def tiny_config(run_dir, **kw):
     """A TrainConfig of a run of a few hundred steps on TinyGoal-v0 (DDPG, MISC). The
     engine is SB3's unless ``engine="lean"`` is given (then with TINY_LEAN settings)."""
-    from misc.config import TrainConfig
+    from misc.configuration.config import TrainConfig
 
     algo = kw.get("algo", "ddpg")
     engine = kw.pop("engine", "sb3")

@@ -26,7 +26,7 @@ from typing import Dict, Optional, Tuple
 
 import numpy as np
 
-from misc.fsio import check_npz
+from misc.core.fsio import check_npz
 
 FORMAT = "misc-lean-episodes-v1"
 

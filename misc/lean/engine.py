@@ -1,5 +1,5 @@
 """The lean engine (``engine: lean``): the original implementation's DDPG schedule in one
-process (:mod:`misc.lean.trainer`), behind the engine protocol of :mod:`misc.engines`.
+process (:mod:`misc.lean.trainer`), behind the engine protocol of :mod:`misc.configuration.engines`.
 
 This module is light (the trainer, torch included, is imported when a run trains or
 loads), so that resolving a config does not import torch.
@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any, Dict, Tuple
 
 from misc.lean.settings import ENGINE_NAME as NAME
-from misc.presets import PAPER_LEAN_DDPG
+from misc.core.presets import PAPER_LEAN_DDPG
 
 
 class LeanEngine:
@@ -52,7 +52,7 @@ class LeanEngine:
     def load_policy(self, cfg, ckpt: Path, state: Dict[str, Any], *, facts=None, intrinsic=None,
                     device: str = "cpu", trust_pickles: bool = False) -> Tuple[Any, Any]:
         """The lean policy normalises its own inputs: no separate normaliser."""
-        from misc import checkpoint as ck
+        from misc.run import checkpoint as ck
         from misc.lean.trainer import load_policy
 
         path = ck.checkpoint_file(ckpt, state, "model")

@@ -1,5 +1,5 @@
-"""The lean engine's observation normaliser: :class:`misc.normalizer.Normalizer` (shared
+"""The lean engine's observation normaliser: :class:`misc.estimators.normalizer.Normalizer` (shared
 with the reward methods that normalise their inputs, e.g. DIAYN's discriminator)."""
-from misc.normalizer import Normalizer
+from misc.estimators.normalizer import Normalizer
 
 __all__ = ["Normalizer"]

@@ -2,7 +2,7 @@
 
 :class:`PEREpisodeBuffer` stores whole episodes as :class:`~misc.lean.buffer.EpisodeBuffer`
 does and keeps one priority per transition slot ``(episode slot e, step t)``, leaf
-``e * T + t`` of a sum-tree (:class:`misc.per.Priorities`). Stored episodes' transitions
+``e * T + t`` of a sum-tree (:class:`misc.estimators.per.Priorities`). Stored episodes' transitions
 get the current maximum priority; :meth:`sample_prioritised` draws transitions by
 priority (stratified) with their importance weights, and the trainer hands the TD errors
 of each gradient step back to :meth:`update_priorities`. Whole episodes for an estimator
@@ -20,7 +20,7 @@ from typing import Dict, Tuple
 import numpy as np
 
 from misc.lean.buffer import EpisodeBuffer
-from misc.per import PERSettings, Priorities
+from misc.estimators.per import PERSettings, Priorities
 
 
 class PEREpisodeBuffer(EpisodeBuffer):

@@ -54,7 +54,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from misc.episodes import pop_completed, train_on_episodes
+from misc.run.episodes import pop_completed, train_on_episodes
 
 ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU, "leaky_relu": nn.LeakyReLU,
                "gelu": nn.GELU}
@@ -137,7 +137,7 @@ class PPOSettings:
     @classmethod
     def from_kwargs(cls, algo_kwargs: Optional[Dict[str, Any]], n_envs: int = 1) -> "PPOSettings":
         """Settings from SB3 PPO keyword arguments (``TrainConfig.algo_kwargs``: e.g.
-        ``misc.presets.PAPER_PPO``). ``policy_kwargs`` may hold ``net_arch``,
+        ``misc.core.presets.PAPER_PPO``). ``policy_kwargs`` may hold ``net_arch``,
         ``activation_fn`` (a name or class), ``log_std_init`` and ``ortho_init``; ``net_arch``
         is also accepted at the top level (as ``make_ppo_model`` does). ``batch_size`` is
         clamped to ``n_steps * n_envs``. Anything else is an :class:`UnsupportedSetting`."""
@@ -592,7 +592,7 @@ class IntrinsicEpisodes:
 
     def completed_episodes(self, ro: Rollout) -> Dict[int, List[Tuple[np.ndarray, np.ndarray]]]:
         """Append the rollout to the episodes in progress; pop the finished ones grouped by
-        length T (:func:`misc.episodes.pop_completed`)."""
+        length T (:func:`misc.run.episodes.pop_completed`)."""
         return pop_completed(self._states, self._acts, ro.raw_obs, ro.env_actions, ro.dones,
                              ro.raw_next_obs)
 
@@ -721,7 +721,7 @@ class LeanPPO:
         self.ep_info: deque = deque(maxlen=s.stats_window_size)     # (return, length)
         self.ep_success: deque = deque(maxlen=s.stats_window_size)
         #: the most recent completed training episodes (raw states, clipped actions), for
-        #: the evaluation's MI statistics (misc.metrics.EpisodeRecorder's maxlen)
+        #: the evaluation's MI statistics (misc.run.metrics.EpisodeRecorder's maxlen)
         self.recent: deque = deque(maxlen=32)
         self._ep_states: List[List[np.ndarray]] = [[] for _ in range(envs.n)]
         self._ep_acts: List[List[np.ndarray]] = [[] for _ in range(envs.n)]
@@ -800,7 +800,7 @@ class LeanPPO:
             ro.task_rewards[t] = task_r
             ro.dones[t] = dones
             last_raw = self._last_raw
-            for i in range(envs.n):  # the recent-episode record (misc.metrics.EpisodeRecorder)
+            for i in range(envs.n):  # the recent-episode record (misc.run.metrics.EpisodeRecorder)
                 ep_states[i].append(last_raw[i])
                 ep_acts[i].append(clipped[i])
             for i, term, _, _, _ in finished:

@@ -1,5 +1,5 @@
 """The lean PPO engine (``engine: lean-ppo``): SB3's PPO schedule in one process
-(:mod:`misc.lean.ppo_trainer`), behind the engine protocol of :mod:`misc.engines`. It is
+(:mod:`misc.lean.ppo_trainer`), behind the engine protocol of :mod:`misc.configuration.engines`. It is
 never the default (the SB3 engine trains PPO configs that name no engine): ask for it with
 ``engine: lean-ppo`` / ``misc train --engine lean-ppo --algo ppo``.
 
@@ -11,7 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Dict, Tuple
 
-from misc.presets import paper_algo_kwargs
+from misc.core.presets import paper_algo_kwargs
 
 NAME = "lean-ppo"  # misc.lean.ppo_trainer.ENGINE: what its state.json files say
 
@@ -24,7 +24,7 @@ class LeanPPOEngine:
         return False
 
     def paper_algo_kwargs(self, algo: str) -> Dict[str, Any]:
-        return paper_algo_kwargs(algo)  # SB3 PPO's settings (misc.presets.PAPER_PPO)
+        return paper_algo_kwargs(algo)  # SB3 PPO's settings (misc.core.presets.PAPER_PPO)
 
     def configure(self, cfg) -> None:
         """``algo_kwargs`` are SB3 PPO's, as given; the ones the engine cannot do are
@@ -51,7 +51,7 @@ class LeanPPOEngine:
                     device: str = "cpu", trust_pickles: bool = False) -> Tuple[Any, Any]:
         """The lean PPO policy normalises its own inputs (the run's statistics): no separate
         normaliser. It runs on the CPU."""
-        from misc import checkpoint as ck
+        from misc.run import checkpoint as ck
         from misc.lean.ppo_trainer import load_policy
 
         path = ck.checkpoint_file(ckpt, state, "model")

@@ -1,21 +1,21 @@
 """The lean PPO trainer: :mod:`misc.lean.ppo` in one process, one run directory out, in
 the formats of the lean DDPG trainer (:mod:`misc.lean.trainer`) and of the SB3 engine's
-PPO runs (:mod:`misc.train`).
+PPO runs (:mod:`misc.run.train`).
 
 The loop is SB3's ``learn``: a rollout of ``n_steps`` steps in each of the ``n_envs``
 envs (the intrinsic reward added before GAE), then the PPO update, until ``total_steps``.
 The settings are SB3 PPO's, read from ``cfg.algo_kwargs`` (``--preset paper``:
-``misc.presets.PAPER_PPO``); the intrinsic reward's ``mi_epochs`` (passes over the
+``misc.core.presets.PAPER_PPO``); the intrinsic reward's ``mi_epochs`` (passes over the
 episodes a rollout completes, default 1) and ``mi_batch_episodes`` (episodes per
 estimator step, default 64) are ``algo_kwargs`` extras, as for ``MISCPPO``. The reward
-methods are built by :func:`misc.intrinsic.make_intrinsic` (misc, icm, empowerment, ...;
+methods are built by :func:`misc.run.intrinsic.make_intrinsic` (misc, icm, empowerment, ...;
 misc-r/-t frozen from ``estimator_from``; misc-f: the policy and normaliser of
 ``policy_from``, a lean PPO or SB3 PPO run). Only flat Box observations (PlayGround-v0,
 PlayGroundTwoBalls-v0) and Box actions; anything else is :class:`LeanUnsupported`. The
 engine runs on the CPU (``device: cuda`` is refused; an estimator may use the GPU).
 
 Evaluation (every ``eval_every`` env steps, checked after every step as SB3's callback
-does, and at the end): ``misc.evaluate.evaluate`` of the deterministic policy on
+does, and at the end): ``misc.run.evaluate.evaluate`` of the deterministic policy on
 ``make_env(cfg)``, episodes seeded ``1_000_000 + 1000 * seed + i``; a row of eval.csv
 with SB3's PPO columns (step, episodes, success_rate, mean_task_reward, the intrinsic
 reward's mi_* statistics over the 32 most recent training episodes, wall_time).
@@ -54,14 +54,14 @@ import torch
 from gymnasium import spaces
 
 import bullet_envs  # noqa: F401  (registers the env ids)
-from misc import checkpoint as ck
-from misc.config import TrainConfig
+from misc.run import checkpoint as ck
+from misc.configuration.config import TrainConfig
 from misc.lean.ppo import (FlatVecEnv, LeanPPO, PPOSettings, UnsupportedSetting, rng_state,
                            set_rng_state)
 from misc.lean.trainer import EVAL_SEED_BASE, LeanUnsupported
-from misc.modes import get_mode
-from misc.plan import RunPlan, make_plan
-from misc.skills import method_wrapper
+from misc.configuration.modes import get_mode
+from misc.configuration.plan import RunPlan, make_plan
+from misc.run.skills import method_wrapper
 
 AGENT_FILE = "agent.pt"
 AGENT_FORMAT = "misc-lean-ppo-v1"
@@ -72,7 +72,7 @@ TB_DIR = "lean"
 # ------------------------------------------------------------------------------ envs
 class PPOEnvSpec:
     """What the engine needs of an env id: from the env facts of a run plan
-    (:class:`misc.plan.EnvFacts`), or read from one env made and closed again."""
+    (:class:`misc.configuration.plan.EnvFacts`), or read from one env made and closed again."""
 
     def __init__(self, env_id: str, wrap=None, facts=None):
         self.wrap = wrap
@@ -112,7 +112,7 @@ class PPOEnvSpec:
 def make_envs(cfg: TrainConfig, spec: PPOEnvSpec, n: int) -> FlatVecEnv:
     """``n`` envs of the run: the unwrapped envs (the reward method's wrapper on them if
     it has one), the time limit and the +-200 observation clip done by FlatVecEnv."""
-    from misc.envs import RAW_OBS_CLIP
+    from misc.run.envs import RAW_OBS_CLIP
 
     made = [gym.make(cfg.env_id) for _ in range(n)]
     envs = [m.unwrapped if spec.wrap is None else spec.wrap(m.unwrapped) for m in made]
@@ -218,10 +218,10 @@ def load_policy(cfg: TrainConfig, agent_path, facts=None) -> LeanPPOPolicy:
 # ------------------------------------------------------------------------------ the run
 class LeanPPORun:
     """State and steps of one lean PPO run (see the module docstring). ``plan``: the run's
-    :class:`misc.plan.RunPlan` (a resolved TrainConfig is planned here)."""
+    :class:`misc.configuration.plan.RunPlan` (a resolved TrainConfig is planned here)."""
 
     def __init__(self, plan: RunPlan, progress: bool = True):
-        from misc.intrinsic import build_estimators  # the shared variant logic
+        from misc.run.intrinsic import build_estimators  # the shared variant logic
 
         if not isinstance(plan, RunPlan):
             plan = make_plan(plan, resolved=True)
@@ -316,14 +316,14 @@ class LeanPPORun:
     # ------------------------------------------------------------------ evaluation
     def eval_env(self):
         if self._eval_env is None:
-            from misc.envs import make_env
+            from misc.run.envs import make_env
 
             self._eval_env = make_env(self.cfg, monitor=False)
         return self._eval_env
 
     def evaluate(self) -> Dict[str, Any]:
-        from misc.evaluate import evaluate
-        from misc.metrics import mi_stats
+        from misc.run.evaluate import evaluate
+        from misc.run.metrics import mi_stats
 
         t0 = time.perf_counter()
         eng = self.engine
@@ -469,7 +469,7 @@ class LeanPPORun:
                 if eng.norm is not None and agent["engine"].get("normalizer") is not None:
                     eng.norm.load_state_dict(agent["engine"]["normalizer"])
             else:
-                from misc.runs import load_run
+                from misc.run.runs import load_run
 
                 src = load_run(run_dir, device="cpu")
                 eng.ac.load_state_dict(src.model.policy.state_dict())
@@ -491,7 +491,7 @@ class LeanPPORun:
 
 
 class _Saver:
-    """What misc.checkpoint.save_checkpoint needs of a model."""
+    """What misc.run.checkpoint.save_checkpoint needs of a model."""
 
     replay_buffer = None
 
@@ -542,12 +542,12 @@ def check_supported(cfg: TrainConfig) -> None:
 # ------------------------------------------------------------------------------ train
 def train(plan: RunPlan, resume: bool = True, progress: bool = True,
           restart: bool = False) -> Path:
-    """Train ``plan`` (a :class:`misc.plan.RunPlan` of ``engine: lean-ppo``, ``algo: ppo``;
+    """Train ``plan`` (a :class:`misc.configuration.plan.RunPlan` of ``engine: lean-ppo``, ``algo: ppo``;
     a TrainConfig is planned first, with ``engine: lean-ppo`` when it names none) into its
     run directory; see the module docstring. Returns the run directory. A SIGTERM or SIGINT
     stops it after the current env step with a checkpoint (SystemExit 143 / 130)."""
-    from misc.metrics import EvalCSV, eval_rows_kept
-    from misc.rundir import GracefulStop, start_run
+    from misc.run.metrics import EvalCSV, eval_rows_kept
+    from misc.run.rundir import GracefulStop, start_run
 
     if not isinstance(plan, RunPlan):
         cfg = plan if plan.engine is not None else plan.replace(engine=ENGINE)
@@ -607,7 +607,7 @@ def train(plan: RunPlan, resume: bool = True, progress: bool = True,
 def _progress(total: int, initial: int, enabled: bool, label: str):
     if not enabled:
         return None
-    from misc.progress import Progress
+    from misc.run.progress import Progress
 
     return Progress(total=total, initial=initial, label=label)
 

@@ -11,11 +11,11 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Dict, List, Optional, Union
 
-from misc.presets import PAPER_LEAN_DDPG
+from misc.core.presets import PAPER_LEAN_DDPG
 
 _P = PAPER_LEAN_DDPG
 
-#: the engine's registry name (misc.engines; ``engine: lean`` in configs, state.json)
+#: the engine's registry name (misc.configuration.engines; ``engine: lean`` in configs, state.json)
 ENGINE_NAME = "lean"
 
 
@@ -44,7 +44,7 @@ class LeanDDPGSettings:
     noise: float = _P["noise"]                            # std of the Gaussian action noise
     mi_updates_per_step: float = _P["mi_updates_per_step"]  # estimator steps per gradient step (misc)
     mi_batch_episodes: int = _P["mi_batch_episodes"]      # whole episodes per estimator step
-    # Bellman target clip: "auto" (misc.returns; on Fetch envs and intrinsic-only runs, where
+    # Bellman target clip: "auto" (misc.estimators.returns; on Fetch envs and intrinsic-only runs, where
     # the reward range is known), None, or [lo, hi]
     target_clip: Union[str, None, List[float]] = _P["target_clip"]
     obs_clip: float = _P["obs_clip"]                      # raw observations clipped to [-obs_clip, obs_clip]

@@ -44,14 +44,14 @@ import torch
 from gymnasium import spaces
 
 import bullet_envs  # noqa: F401  (registers the env ids: a run may be loaded in a fresh process)
-from misc import checkpoint as ck
-from misc.config import TrainConfig
+from misc.run import checkpoint as ck
+from misc.configuration.config import TrainConfig
 from misc.lean.buffer import EpisodeBuffer
 from misc.lean.ddpg import DDPG, explore
 from misc.lean.normalizer import Normalizer
 from misc.lean.settings import ENGINE_NAME, LeanDDPGSettings
-from misc.plan import RunPlan, make_plan
-from misc.skills import method_wrapper, skill_size, widen_lean_agent
+from misc.configuration.plan import RunPlan, make_plan
+from misc.run.skills import method_wrapper, skill_size, widen_lean_agent
 
 AGENT_FILE = "agent.pt"
 REPLAY_FILE = "replay_buffer.npz"
@@ -68,14 +68,14 @@ class LeanUnsupported(ValueError):
 # ------------------------------------------------------------------------------ envs
 class EnvSpec:
     """What the engine needs to know about an env id: from the env facts of a run plan
-    (:class:`misc.plan.EnvFacts`), or read from one env made and closed again."""
+    (:class:`misc.configuration.plan.EnvFacts`), or read from one env made and closed again."""
 
     def __init__(self, env_id: str, wrap=None, facts=None):
-        # ``wrap``: the reward method's env wrapper (misc.skills.method_wrapper: DIAYN's
+        # ``wrap``: the reward method's env wrapper (misc.run.skills.method_wrapper: DIAYN's
         # skills), put on the batch's unwrapped envs too
         self.wrap = wrap
         if facts is None:
-            from misc.plan import probe_env_id
+            from misc.configuration.plan import probe_env_id
 
             facts = probe_env_id(env_id, wrap)
         space = facts.observation_space
@@ -105,7 +105,7 @@ class EnvSpec:
             raise LeanUnsupported(f"{env_id}: the lean engine expects actions in [-1, 1]")
         self.act_dim = int(act.shape[0])
         # best per-step task reward when known (the Fetch envs: -1/0 and -distance), for
-        # the automatic Bellman target clip (misc.returns); None: unknown, no clip
+        # the automatic Bellman target clip (misc.estimators.returns); None: unknown, no clip
         self.task_high = facts.task_high
         if not self.horizon:
             raise LeanUnsupported(f"{env_id}: the lean engine needs fixed-length episodes "
@@ -245,7 +245,7 @@ def load_agent_state(path) -> Dict[str, Any]:
 
 class LeanPolicy:
     """The deterministic policy of a lean run for one raw observation of the run's env
-    (``misc.envs.make_env``: goals already zeroed when the run hid them)."""
+    (``misc.run.envs.make_env``: goals already zeroed when the run hid them)."""
 
     def __init__(self, spec: EnvSpec, s: LeanDDPGSettings, state: Dict[str, Any], zero_goals: bool,
                  device: str = "cpu"):
@@ -292,7 +292,7 @@ def object_path_length(traj: np.ndarray, layout) -> float:
 
 
 def reward_stats(intrinsic, traj: np.ndarray, acts: np.ndarray, goals=None) -> Dict[str, float]:
-    from misc.metrics import mi_stats
+    from misc.run.metrics import mi_stats
 
     return mi_stats(intrinsic, (traj, acts), goals=goals)
 
@@ -300,10 +300,10 @@ def reward_stats(intrinsic, traj: np.ndarray, acts: np.ndarray, goals=None) -> D
 # ------------------------------------------------------------------------------ the run
 class LeanRun:
     """State and steps of one lean run (see the module docstring). ``plan``: the run's
-    :class:`misc.plan.RunPlan` (a resolved TrainConfig is planned here)."""
+    :class:`misc.configuration.plan.RunPlan` (a resolved TrainConfig is planned here)."""
 
     def __init__(self, plan: RunPlan, progress: bool = True):
-        from misc.intrinsic import build_estimators  # the shared variant logic
+        from misc.run.intrinsic import build_estimators  # the shared variant logic
 
         if not isinstance(plan, RunPlan):
             plan = make_plan(plan, resolved=True)
@@ -315,13 +315,13 @@ class LeanRun:
         self.est = est = build_estimators(plan)
         self.intrinsic, self.reward_intr, self.priority = est.intrinsic, est.reward, est.priority
         self.train_estimator = est.trains
-        # the Bellman target clip, "auto" from the estimator's own clip (misc.returns)
+        # the Bellman target clip, "auto" from the estimator's own clip (misc.estimators.returns)
         self.target_clip = clip = est.target_clip(self.s.target_clip, self.s.gamma, spec.task_high)
         self.agent = LeanAgent(spec, self.s, clip, self.device, cfg.seed)
-        self.per = None  # reward per: misc.per.PERSettings, transitions by TD-error priority
+        self.per = None  # reward per: misc.estimators.per.PERSettings, transitions by TD-error priority
         if plan.estimators.per:
             from misc.lean.per_buffer import PEREpisodeBuffer
-            from misc.per import PERSettings
+            from misc.estimators.per import PERSettings
 
             self.per = PERSettings.from_dict(cfg.per)
             self.buffer = PEREpisodeBuffer(self.s.buffer_size, spec.horizon, spec.obs_dim,
@@ -417,7 +417,7 @@ class LeanRun:
             t0 = time.perf_counter()
             w = None
             if self.per is not None:  # prioritised replay: importance weights, beta annealed
-                from misc.per import beta_at
+                from misc.estimators.per import beta_at
 
                 beta = beta_at(self.per.beta0, self.step, self.cfg.total_steps)
                 ep, t, w = self.buffer.sample_prioritised(s.batch_size, rng, beta)
@@ -594,8 +594,8 @@ class LeanRun:
         if k:  # misc+diayn: zero-weight skill inputs added to the source policy
             state = widen_lean_agent(state, self.spec.obs_dim, k)
         elif self.plan.mode.fixed_skill:  # diayn-f: the skill fixed, folded in
-            from misc.envs import make_env
-            from misc.skills import (SKILL_SELECT_SEED_BASE, choose_skill, diayn_init_settings,
+            from misc.run.envs import make_env
+            from misc.run.skills import (SKILL_SELECT_SEED_BASE, choose_skill, diayn_init_settings,
                                      narrow_lean_agent)
 
             policy = load_policy(src_cfg, ck.checkpoint_file(c, st, "model"))
@@ -661,7 +661,7 @@ class LeanRun:
 
 
 class _Saver:
-    """What misc.checkpoint.save_checkpoint needs of a model."""
+    """What misc.run.checkpoint.save_checkpoint needs of a model."""
 
     def __init__(self, run: LeanRun):
         self.run = run
@@ -700,13 +700,13 @@ def check_supported(cfg: TrainConfig) -> None:
 # ------------------------------------------------------------------------------ train
 def train(plan: RunPlan, resume: bool = True, progress: bool = True,
           restart: bool = False) -> Path:
-    """Train ``plan`` (a :class:`misc.plan.RunPlan` of ``engine: lean``; a TrainConfig is
+    """Train ``plan`` (a :class:`misc.configuration.plan.RunPlan` of ``engine: lean``; a TrainConfig is
     planned first) into its run directory; see the module docstring. Returns the run
     directory. A SIGTERM or SIGINT stops it after the current cycle with a checkpoint
     (SystemExit 143 / 130)."""
-    from misc.rundir import GracefulStop
-    from misc.metrics import EvalCSV, eval_rows_kept
-    from misc.rundir import start_run
+    from misc.run.rundir import GracefulStop
+    from misc.run.metrics import EvalCSV, eval_rows_kept
+    from misc.run.rundir import start_run
 
     if not isinstance(plan, RunPlan):
         plan = make_plan(plan)
@@ -786,8 +786,8 @@ def _progress(total: int, initial: int, enabled: bool, label: str):
     if not enabled:
         return None
     try:
-        from misc.progress import Progress
-    except ImportError:  # pragma: no cover - until misc.progress lands
+        from misc.run.progress import Progress
+    except ImportError:  # pragma: no cover - until misc.run.progress lands
         return None
     return Progress(total=total, initial=initial, label=label)
 

@@ -10,7 +10,7 @@ trained on, and the figure recorded for it (the metric, over which episodes), so
 ``misc eval pretrained:NAME`` can print its figure beside the recorded one.
 
     from misc.pretrained import load
-    run = load("playground-nav-misc")       # a misc.runs.LoadedRun
+    run = load("playground-nav-misc")       # a misc.run.runs.LoadedRun
     env = run.make_env()
     obs, _ = env.reset(seed=0)
     action = run.predict(obs)
@@ -71,8 +71,8 @@ def resolve(arg: str) -> Path:
 
 
 def load(name: str, device: str = "cpu"):
-    """The agent ``name`` loaded for inference (:func:`misc.runs.load_run`)."""
-    from misc.runs import load_run
+    """The agent ``name`` loaded for inference (:func:`misc.run.runs.load_run`)."""
+    from misc.run.runs import load_run
 
     return load_run(get(name).path, device=device)
 

@@ -15,7 +15,7 @@ import torch
 from torch import nn
 
 from bullet_envs.layout import ObsLayout
-from misc.fsio import atomic_open
+from misc.core.fsio import atomic_open
 
 Index = Union[slice, torch.Tensor]
 
@@ -195,7 +195,7 @@ def save_state(state: Dict[str, Any], path) -> Path:
 
 class SettingsMixin:
     """``settings()``: the constructor arguments named by the class's ``SETTINGS``, as this
-    object holds them (what a frozen copy must match, misc.intrinsic.load_run_estimator)."""
+    object holds them (what a frozen copy must match, misc.run.intrinsic.load_run_estimator)."""
 
     SETTINGS: Tuple[str, ...] = ()
 
@@ -205,7 +205,7 @@ class SettingsMixin:
 
 class ObjectiveInputs:
     """Input checks of the estimators of an MI objective (MISC, MISC-v): ``self.objective``
-    (:class:`misc.objective.Objective`) gives the sizes, ``self.device`` the device."""
+    (:class:`misc.estimators.objective.Objective`) gives the sizes, ``self.device`` the device."""
 
     def _tensor(self, x, name: str, ndim: int, last: int) -> torch.Tensor:
         if x is None:

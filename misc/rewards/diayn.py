@@ -26,7 +26,7 @@ and 128 states per update are the original DIAYN code's (its ``layer_size``, ``l
 
 Our choices: the discriminator's inputs are standardised by the running mean and std of
 the states it has been trained on (``normalize``; std floor 0.01, clipped to +-5, the
-project's observation normaliser :class:`misc.normalizer.Normalizer`): object
+project's observation normaliser :class:`misc.estimators.normalizer.Normalizer`): object
 positions differ by centimetres on top of an offset of a metre, which a raw-input MLP
 resolves only slowly. It is trained on the next states ``s_1 .. s_T`` of the given
 episodes (the states the reward scores), ``batch_size`` of them drawn without
@@ -34,7 +34,7 @@ replacement per update. ``reward()`` checks that the skill slice is a one-hot co
 env without :class:`SkillWrapper`, or normalised observations, is an error rather than a
 wrong reward).
 
-MISC+DIAYN (``--reward misc+diayn --policy-from MISC_RUN``, :mod:`misc.skills`): the
+MISC+DIAYN (``--reward misc+diayn --policy-from MISC_RUN``, :mod:`misc.run.skills`): the
 policy of a MISC run, widened with zero weights for the skill inputs, fine-tuned on this
 reward; ``w_misc > 0`` adds that run's frozen MISC reward with weight ``w_misc`` (default
 0: the MISC paper's MISC+DIAYN fine-tunes with DIAYN, "optionally MISC too").
@@ -51,7 +51,7 @@ import torch.nn.functional as F
 
 from bullet_envs.layout import ObsLayout
 from bullet_envs.skills import SKILL, SkillWrapper, check_n_skills
-from misc.normalizer import Normalizer
+from misc.estimators.normalizer import Normalizer
 from misc.rewards.base import IntrinsicReward
 from misc.rewards.common import (check_saved, checked, default_chunk, finite_float, mlp,
                                  positive_int, restore_generator, select_state, take, widths)
@@ -318,7 +318,7 @@ class DIAYNSettings:
 def default_state(ctx: BuildContext) -> str:
     """The goal side of the run's objective, or of the env family's default objective
     (``object_pos`` on Fetch, ``ball_pos`` on PlayGround); ValueError when neither exists."""
-    from misc.presets import default_objective as _default_objective
+    from misc.core.presets import default_objective as _default_objective
 
     spec = ctx.objective or _default_objective(ctx.env_id or "")
     if not spec or ":" not in spec:

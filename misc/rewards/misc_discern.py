@@ -12,7 +12,7 @@ update step each per estimator step of the run); the mode needs no other run, an
 MISC's reward follows the policy's own state distribution as in ``misc`` pre-training.
 
 Settings (``intrinsic`` in the config): ``misc`` (MISCReward's keyword arguments; default the
-paper's, :data:`misc.presets.PAPER_MISC`), ``discern`` (:class:`DiscernSettings`'
+paper's, :data:`misc.core.presets.PAPER_MISC`), ``discern`` (:class:`DiscernSettings`'
 fields), and the weights ``w_misc`` and ``w_discern`` of the two terms (default 1 and
 1, the paper's plain sum). The MISC objective is the run's ``objective`` (default per
 env family: ``grip_pos:object_pos`` on Fetch).
@@ -24,7 +24,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, Dict
 
-from misc.presets import PAPER_MISC
+from misc.core.presets import PAPER_MISC
 from misc.rewards.discern import DiscernReward, DiscernSettings, build_discern
 from misc.rewards.common import finite_float
 from misc.rewards.registry import BuildContext, RewardSpec, register_spec
@@ -69,7 +69,7 @@ class MiscDiscernSettings:
 
 
 def build_misc_discern(ctx: BuildContext, s: MiscDiscernSettings) -> SumReward:
-    from misc.objective import Objective
+    from misc.estimators.objective import Objective
     from misc.rewards.misc_reward import MISCReward
 
     if ctx.layout is None:

@@ -1,8 +1,8 @@
 """MISC: the mutual-information state-control intrinsic reward (MINE estimator).
 
-For every goal state s^g_i of an :class:`~misc.objective.Objective` a statistics network
+For every goal state s^g_i of an :class:`~misc.estimators.objective.Objective` a statistics network
 T_i(s^c, s^g_i) is trained to maximise the Donsker-Varadhan bound over whole trajectories
-(marginals by shuffling time within each trajectory, see :mod:`misc.mine`). The reward of
+(marginals by shuffling time within each trajectory, see :mod:`misc.estimators.mine`). The reward of
 a transition ``(s_t, a_t, s_t+1)`` is, per goal state, the pair surrogate (the bound over
 ``{s_t, s_t+1}`` with the swap permutation), times ``alpha``, clipped to ``clip``, summed
 over goal states.
@@ -44,10 +44,10 @@ import numpy as np
 import torch
 
 from bullet_envs.layout import ObsLayout
-from misc.mine import (StatisticsNetwork, dv_backward, dv_terms, fused_supported, pair_mi,
+from misc.estimators.mine import (StatisticsNetwork, dv_backward, dv_terms, fused_supported, pair_mi,
                        within_permutations)
-from misc.objective import Objective
-from misc.presets import PAPER_MISC
+from misc.estimators.objective import Objective
+from misc.core.presets import PAPER_MISC
 from misc.rewards.base import IntrinsicReward
 from misc.rewards.common import ObjectiveInputs, SettingsMixin, save_state
 
@@ -88,7 +88,7 @@ class MISCReward(SettingsMixin, ObjectiveInputs, IntrinsicReward):
                  device="cpu", seed: int = 0, activation: str = PAPER_MISC["activation"],
                  chunk_size: Optional[int] = None):
         if not isinstance(objective, Objective):
-            raise TypeError(f"objective must be a misc.objective.Objective, got "
+            raise TypeError(f"objective must be a misc.estimators.objective.Objective, got "
                             f"{type(objective).__name__} (use Objective.parse(spec, layout))")
         if not (math.isfinite(float(alpha)) and float(alpha) > 0):
             raise ValueError(f"alpha must be a positive finite number, got {alpha}")
@@ -286,7 +286,7 @@ class MISCReward(SettingsMixin, ObjectiveInputs, IntrinsicReward):
         return {"mi_loss": float(loss.detach()), "mi_estimate": estimate}
 
     def _fused_update(self, tr, acts) -> Dict[str, float]:
-        """:meth:`update` without autograd (misc.mine.dv_backward): the same step, the same
+        """:meth:`update` without autograd (misc.estimators.mine.dv_backward): the same step, the same
         permutations, about 4x faster on CPU for the paper's one-layer network."""
         c, gs = self.objective.split_trajectories(tr, acts)
         perm = within_permutations(c.shape[0], c.shape[1], self._gen, self.device)

@@ -2,7 +2,7 @@
 
 The MISC paper's variant scores ``(s^c, s^g)`` pairs with a discriminator that tells the
 true pairing from shuffled ones. Here that is InfoNCE (van den Oord et al. 2018): for every
-goal state of the :class:`~misc.objective.Objective` a critic ``f(c, g)`` is trained to pick
+goal state of the :class:`~misc.estimators.objective.Objective` a critic ``f(c, g)`` is trained to pick
 the goal state that belongs to each controllable state among ``K`` candidates::
 
     I(S^c; S^g) >= log K + E[ log softmax_j f(c_i, g_j) |_(j = i) ]
@@ -11,7 +11,7 @@ which is at most ``log K`` whatever the true MI is. Candidates (``negatives``):
 
 * ``"time"`` (default): the other states of the same trajectory, ``K`` = its number of
   states (51 for Fetch's 50-step episodes: ``log K = 3.93`` nats) -- the contrastive
-  counterpart of MINE's within-trajectory shuffles in :mod:`misc.mine`;
+  counterpart of MINE's within-trajectory shuffles in :mod:`misc.estimators.mine`;
 * ``"batch"``: the states of the other trajectories at the same time step, ``K`` = the
   number of trajectories in the batch.
 
@@ -21,7 +21,7 @@ ReLU layers, default one of 64 each: as many hidden units as MINE's one network 
 optimal critic ``log p(g | c) + const(c)`` has and a plain dot product could only
 approximate). Separable, all ``K x K`` scores of a trajectory are one batched matrix
 product; a concatenated critic would evaluate its MLP on all ``K^2`` pairs. Two MLPs of
-128 made an update about 2.5x as slow as MISC's (its fused step, :mod:`misc.mine`); two of
+128 made an update about 2.5x as slow as MISC's (its fused step, :mod:`misc.estimators.mine`); two of
 64 cost about 1.3x (benchmarks/reward_throughput.py).
 
 Reward of a transition ``(s_t, a_t, s_t+1)``, per goal state: the same bound on the
@@ -59,9 +59,9 @@ import torch
 from torch import nn
 
 from bullet_envs.layout import ObsLayout
-from misc.mine import _ACTIVATIONS
-from misc.objective import Objective
-from misc.presets import PAPER_MISC
+from misc.estimators.mine import _ACTIVATIONS
+from misc.estimators.objective import Objective
+from misc.core.presets import PAPER_MISC
 from misc.rewards.base import IntrinsicReward
 from misc.rewards.common import (ObjectiveInputs, SettingsMixin, finite_float, positive_int,
                                  save_state, widths)
@@ -197,7 +197,7 @@ class MISCVReward(SettingsMixin, ObjectiveInputs, IntrinsicReward):
                  activation: str = PAPER_MISC["activation"], seed: int = 0, device="cpu",
                  chunk_size: Optional[int] = None):
         if not isinstance(objective, Objective):
-            raise TypeError(f"objective must be a misc.objective.Objective, got "
+            raise TypeError(f"objective must be a misc.estimators.objective.Objective, got "
                             f"{type(objective).__name__} (use Objective.parse(spec, layout))")
         self.alpha = finite_float(alpha, "misc-v alpha")
         if clip is not None:
@@ -446,14 +446,14 @@ class MISCVSettings:
 
 def build_misc_v(ctx: BuildContext, s: MISCVSettings) -> MISCVReward:
     """From the run's objective, or its env family's default one (as ``misc``)."""
-    from misc.presets import default_objective as _default_objective
+    from misc.core.presets import default_objective as _default_objective
 
     if ctx.layout is None:
         raise ValueError(f"intrinsic reward 'misc-v' needs an env with named state slices "
                          f"(obs_layout); {ctx.env_id or 'this env'} has none")
     spec = ctx.objective or _default_objective(ctx.env_id or "")
     if spec is None:
-        from misc.objective import names_hint
+        from misc.estimators.objective import names_hint
 
         raise ValueError(f"intrinsic reward 'misc-v' needs an objective for "
                          f"{ctx.env_id or 'this env'} (no default one): give --objective "

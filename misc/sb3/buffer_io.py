@@ -15,7 +15,7 @@ from typing import Dict, Iterator, Tuple
 
 import numpy as np
 
-from misc.fsio import atomic_open, check_npz
+from misc.core.fsio import atomic_open, check_npz
 
 FORMAT = "misc-replay-v1"
 _SCALARS = ("pos", "full", "_add_count")

@@ -1,4 +1,4 @@
-"""One entry point from a resolved :class:`~misc.config.TrainConfig` to an SB3 model."""
+"""One entry point from a resolved :class:`~misc.configuration.config.TrainConfig` to an SB3 model."""
 from __future__ import annotations
 
 import copy
@@ -6,7 +6,7 @@ from typing import Optional
 
 from stable_baselines3.common.base_class import BaseAlgorithm
 
-from misc.plan import estimator_plan, resolve_device
+from misc.configuration.plan import estimator_plan, resolve_device
 from misc.rewards.base import IntrinsicReward
 
 
@@ -14,7 +14,7 @@ def model_intrinsics(cfg, intrinsic):
     """``(reward_intrinsic, priority_estimator)`` handed to the model for ``cfg.reward``:
     misc-p uses the estimator for episode priorities only; with ``w_intrinsic == 0`` (misc-f)
     the estimator is not part of the reward (the trainer still logs its MI). The roles of
-    :func:`misc.plan.estimator_plan`."""
+    :func:`misc.configuration.plan.estimator_plan`."""
     return estimator_plan(cfg).split(intrinsic)
 
 
@@ -28,7 +28,7 @@ def build_model(cfg, venv, intrinsic: Optional[IntrinsicReward],
 
     Off-policy algos go through ``misc.sb3.offpolicy.make_offpolicy_model``, PPO through
     ``misc.sb3.onpolicy.make_ppo_model``; ``cfg.algo_kwargs`` are passed on. ``plan``: the
-    run's :class:`misc.plan.RunPlan` (its estimators' roles), else they follow from ``cfg``.
+    run's :class:`misc.configuration.plan.RunPlan` (its estimators' roles), else they follow from ``cfg``.
     """
     estimators = plan.estimators if plan is not None else estimator_plan(cfg)
     kw = copy.deepcopy(dict(cfg.algo_kwargs))

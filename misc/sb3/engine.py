@@ -1,6 +1,6 @@
 """The SB3 engine (``engine: sb3``): stable-baselines3's algorithms (DDPG, TD3, SAC with
 HER, PPO) with the package's intrinsic rewards (:mod:`misc.sb3.trainer`), behind the engine
-protocol of :mod:`misc.engines`.
+protocol of :mod:`misc.configuration.engines`.
 
 This module is light (the trainer, stable-baselines3 and torch are imported when a run
 trains or loads), so that resolving a config does not import them.
@@ -10,7 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Dict, Tuple
 
-from misc.presets import paper_algo_kwargs
+from misc.core.presets import paper_algo_kwargs
 
 NAME = "sb3"
 
@@ -29,7 +29,7 @@ class SB3Engine:
         """``algo_kwargs`` go to the SB3 model as given (misc.sb3.build)."""
 
     def check(self, plan) -> None:
-        """Every algorithm, HER and env the config rules admit (misc.config)."""
+        """Every algorithm, HER and env the config rules admit (misc.configuration.config)."""
 
     def train(self, plan, *, resume: bool = True, progress: bool = True, restart: bool = False,
               trust_pickles: bool = False) -> Path:

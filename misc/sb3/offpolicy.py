@@ -28,7 +28,7 @@ Bellman target clip: ``target_clip=(lo, hi)`` clamps the critic target ``y`` (TD
 :meth:`MISCTD3.compute_critic_target`; SAC: :meth:`MISCSAC.compute_critic_target`, entropy
 term included) to ``[lo, hi]`` as the original does (``[-1 / (1 - gamma), 0]`` for the
 task reward). :func:`make_offpolicy_model` also takes ``target_clip="auto"``: the bounds of
-:func:`misc.returns.target_clip` for its ``gamma``, ``w_task``, ``w_intrinsic`` and the number of
+:func:`misc.estimators.returns.target_clip` for its ``gamma``, ``w_task``, ``w_intrinsic`` and the number of
 goal states of ``intrinsic`` (the paper presets use "auto"; it assumes task rewards in
 [-1, 0], as Fetch's, and intrinsic terms in [0, 1]).
 
@@ -38,7 +38,7 @@ of the normalised *and clipped* terminal observation (off by centimetres on Fetc
 a feature was clipped, and never bit-exact). ``_store_transition`` here takes
 ``infos[i]["raw_terminal_observation"]`` instead, which
 :class:`misc.sb3.onpolicy.RawTerminalObservation` (put *under* the VecNormalize, as
-``misc.train.make_vec_env`` does) copies there before VecNormalize normalises it; without
+``misc.run.train.make_vec_env`` does) copies there before VecNormalize normalises it; without
 that wrapper it falls back to SB3's reconstruction and warns once.
 
 Every class takes ``intrinsic`` (an IntrinsicReward or None), ``mi_updates_per_step``
@@ -94,7 +94,7 @@ from misc.sb3.per_buffers import PERDictReplayBuffer, PERReplayBuffer
 __all__ = ["MISCTD3", "MISCDDPG", "MISCSAC", "make_offpolicy_model", "auto_target_clip", "PAPER_DDPG",
            "PAPER_SAC", "ALGOS"]
 
-from misc.presets import PAPER_DDPG, PAPER_SAC  # noqa: E402,F401  (the paper's settings)
+from misc.core.presets import PAPER_DDPG, PAPER_SAC  # noqa: E402,F401  (the paper's settings)
 
 
 class _MISCMixin:
@@ -546,11 +546,11 @@ def _check_target_clip(target_clip) -> Optional[Tuple[float, float]]:
 
 def auto_target_clip(gamma: float, w_task: float, w_intrinsic: float,
                      intrinsic: Optional[IntrinsicReward]) -> Tuple[float, float]:
-    """``target_clip="auto"``: :func:`misc.returns.target_clip` with one intrinsic term per
+    """``target_clip="auto"``: :func:`misc.estimators.returns.target_clip` with one intrinsic term per
     goal state of ``intrinsic`` (``n_goals``, else 1; none without an intrinsic reward).
     ValueError when the estimator's own clip lets a term leave [0, 1] (the bounds assume
     it does not)."""
-    from misc.returns import target_clip
+    from misc.estimators.returns import target_clip
 
     n_terms = int(getattr(intrinsic, "n_goals", 1)) if intrinsic is not None else 0
     if intrinsic is not None and w_intrinsic and hasattr(intrinsic, "clip"):
@@ -706,7 +706,7 @@ def make_offpolicy_model(algo: str, env, *, intrinsic: Optional[IntrinsicReward]
         gamma = kw["gamma"] if "gamma" in kw else _default_gamma(cls)
         # the bounds need the task reward's best value: known for the Fetch envs (-1/0 and
         # -distance: 0); elsewhere (e.g. PlayGround's 0/1) only intrinsic-only runs clip
-        from misc.returns import unit_terms
+        from misc.estimators.returns import unit_terms
 
         if (_is_fetch(env) or not w_task) and unit_terms(intrinsic if w_intrinsic else None):
             clip = auto_target_clip(gamma, w_task, w_intrinsic, intrinsic)

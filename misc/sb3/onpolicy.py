@@ -37,11 +37,11 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.buffers import DictRolloutBuffer, RolloutBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 
-from misc.episodes import pop_completed, train_on_episodes
+from misc.run.episodes import pop_completed, train_on_episodes
 from misc.rewards.base import IntrinsicReward
 from misc.sb3.wrappers import RawTerminalObservation  # noqa: F401  (re-exported: its old home)
 
-from misc.presets import PAPER_PPO  # noqa: E402,F401  (the paper's settings)
+from misc.core.presets import PAPER_PPO  # noqa: E402,F401  (the paper's settings)
 
 ACTIVATIONS = {"tanh": th.nn.Tanh, "relu": th.nn.ReLU, "elu": th.nn.ELU,
                "leaky_relu": th.nn.LeakyReLU, "gelu": th.nn.GELU}
@@ -125,7 +125,7 @@ class _IntrinsicRolloutMixin:
     # -- episodes --------------------------------------------------------------------
     def _completed_episodes(self) -> Dict[int, List[Tuple[np.ndarray, np.ndarray]]]:
         """Append this rollout to the per-env episode stores; pop the finished episodes,
-        grouped by length T (:func:`misc.episodes.pop_completed`)."""
+        grouped by length T (:func:`misc.run.episodes.pop_completed`)."""
         n = self.n_captured
         return pop_completed(self._ep_states, self._ep_actions, self.raw_obs[:n],
                              self.env_actions[:n], self.step_dones[:n], self.raw_next_obs[:n])

@@ -1,5 +1,5 @@
 """SB3 replay buffers with prioritised experience replay (reward ``per``; Schaul et al.
-2016, proportional variant, :mod:`misc.per`).
+2016, proportional variant, :mod:`misc.estimators.per`).
 
 :class:`PERReplayBuffer` (Box observations) and :class:`PERDictReplayBuffer` (Dict
 observations, e.g. Fetch without HER) are the :mod:`misc.sb3.buffers` buffers (task reward,
@@ -10,7 +10,7 @@ draws transitions by priority instead of uniformly:
   sum-tree; ``add`` gives the written slots the current maximum priority;
 * ``sample`` draws ``batch_size`` slots stratified by ``p^alpha`` and keeps their indices
   and importance weights (B, 1) in :attr:`last_per_sample`; ``beta`` is
-  :func:`misc.per.beta_at` of :attr:`per_step` (the model sets it to its ``num_timesteps``
+  :func:`misc.estimators.per.beta_at` of :attr:`per_step` (the model sets it to its ``num_timesteps``
   before its gradient steps) over ``total_steps``;
 * :meth:`update_priorities` gives the last sampled slots ``|td| + eps``. The off-policy
   models of :mod:`misc.sb3.offpolicy` weight their critic losses and call it after each
@@ -30,7 +30,7 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.vec_env import VecNormalize
 
-from misc.per import DEFAULT_ALPHA, DEFAULT_BETA0, DEFAULT_EPS, PERSettings, Priorities, beta_at
+from misc.estimators.per import DEFAULT_ALPHA, DEFAULT_BETA0, DEFAULT_EPS, PERSettings, Priorities, beta_at
 from misc.rewards.base import IntrinsicReward
 from misc.sb3.buffers import IntrinsicDictReplayBuffer, IntrinsicReplayBuffer
 
@@ -113,7 +113,7 @@ class _PERMixin:
 
 class PERReplayBuffer(_PERMixin, IntrinsicReplayBuffer):
     """Prioritised :class:`~misc.sb3.buffers.IntrinsicReplayBuffer` (Box observations).
-    Extra kwargs: ``alpha``, ``beta0``, ``eps`` (:class:`misc.per.PERSettings`) and
+    Extra kwargs: ``alpha``, ``beta0``, ``eps`` (:class:`misc.estimators.per.PERSettings`) and
     ``total_steps`` (required), besides the intrinsic-reward ones."""
 
     def __init__(self, buffer_size, observation_space, action_space, device="auto", n_envs=1,

@@ -1,5 +1,5 @@
-"""The SB3 engine's trainer (``engine: sb3``): one :class:`~misc.plan.RunPlan` in, one run
-directory out (:mod:`misc.sb3.engine` is the engine object; :func:`misc.train.train` the
+"""The SB3 engine's trainer (``engine: sb3``): one :class:`~misc.configuration.plan.RunPlan` in, one run
+directory out (:mod:`misc.sb3.engine` is the engine object; :func:`misc.run.train.train` the
 entry point that plans the run).
 
 Read top to bottom, :func:`train` does:
@@ -16,14 +16,14 @@ Read top to bottom, :func:`train` does:
    source run's estimator, frozen, only logged);
 4. build the model (:func:`misc.sb3.build.build_model`); ``misc-f`` copies actor, critic
    and normaliser statistics from ``policy_from``;
-5. ``model.learn`` with a progress line (:mod:`misc.progress`: a bar on a terminal,
+5. ``model.learn`` with a progress line (:mod:`misc.run.progress`: a bar on a terminal,
    periodic log lines otherwise, each evaluation printed as it happens), TensorBoard logs under ``tb/`` and one
    callback that records recent training episodes, evaluates every ``eval_every`` env
    steps (a row of ``eval.csv``) and checkpoints every ``checkpoint_every`` env steps
-   (atomically, :func:`misc.checkpoint.save_checkpoint`);
+   (atomically, :func:`misc.run.checkpoint.save_checkpoint`);
 6. a final evaluation and checkpoint. The run directory is locked for the whole run and
-   opened by :func:`misc.rundir.open_run_dir`; SIGTERM or Ctrl-C stops training after the
-   current step with a checkpoint (:class:`misc.rundir.GracefulStop`, exit 143 / 130).
+   opened by :func:`misc.run.rundir.open_run_dir`; SIGTERM or Ctrl-C stops training after the
+   current step with a checkpoint (:class:`misc.run.rundir.GracefulStop`, exit 143 / 130).
 
 Resuming after a kill continues the step count and keeps ``eval.csv`` (rows after the
 checkpoint's step are dropped, they will be redone). What a resume loses: the episodes
@@ -45,17 +45,17 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.common.vec_env import VecNormalize
 
-from misc import checkpoint as ck
-from misc.envs import make_env, make_vec_env, normalize
-from misc.evaluate import evaluate
-from misc.intrinsic import build_estimators
-from misc.metrics import EpisodeRecorder, EvalCSV, eval_rows_kept, mi_stats
-from misc.plan import RunPlan, estimator_plan, make_plan, resolve_device
-from misc.rundir import start_run
+from misc.run import checkpoint as ck
+from misc.run.envs import make_env, make_vec_env, normalize
+from misc.run.evaluate import evaluate
+from misc.run.intrinsic import build_estimators
+from misc.run.metrics import EpisodeRecorder, EvalCSV, eval_rows_kept, mi_stats
+from misc.configuration.plan import RunPlan, estimator_plan, make_plan, resolve_device
+from misc.run.rundir import start_run
 from misc.sb3.build import build_model
 
-#: the engine's registry name (misc.engines); its checkpoints' state.json name no engine
-#: (misc.engines.UNNAMED_CHECKPOINT_ENGINE)
+#: the engine's registry name (misc.configuration.engines); its checkpoints' state.json name no engine
+#: (misc.configuration.engines.UNNAMED_CHECKPOINT_ENGINE)
 ENGINE_NAME = "sb3"
 EVAL_SEED_BASE = 1_000_000
 
@@ -88,7 +88,7 @@ class RunCallback(BaseCallback):
 # ----------------------------------------------------------------------------- run
 def _goal_key(venv, uses_goals: bool) -> Optional[str]:
     """``desired_goal`` when the intrinsic reward scores states against the goal
-    (``uses_goals``: DISCERN, misc.intrinsic.Estimators) and the observations carry one,
+    (``uses_goals``: DISCERN, misc.run.intrinsic.Estimators) and the observations carry one,
     else None."""
     from gymnasium import spaces
 
@@ -113,9 +113,9 @@ class _Run:
         self.elapsed0 = float(state.get("wall_time", 0.0))
         self.t0 = time.time()
         self.eval_csv = EvalCSV(self.run_dir / ck.EVAL_FILE, keep_upto=eval_rows_kept(state))
-        self.stop = None  # a misc.rundir.GracefulStop while training
+        self.stop = None  # a misc.run.rundir.GracefulStop while training
         self.eval_env = make_env(cfg, monitor=False)
-        self.bar = None  # a misc.progress.Progress while training with progress
+        self.bar = None  # a misc.run.progress.Progress while training with progress
 
     def wall_time(self) -> float:
         return self.elapsed0 + (time.time() - self.t0)
@@ -198,9 +198,9 @@ def sb3_logger(run_dir: Path, purge_step: Optional[int]):
 
 def _copy_policy(model, plan: RunPlan, venv) -> None:
     """MISC-f: actor, critic and normaliser statistics from ``cfg.policy_from`` (misc+diayn:
-    widened for skill inputs; diayn-f: narrowed, the source's skill fixed; misc.skills).
+    widened for skill inputs; diayn-f: narrowed, the source's skill fixed; misc.run.skills).
     ``plan``: the run's plan (a resolved TrainConfig is planned here)."""
-    from misc.runs import load_run
+    from misc.run.runs import load_run
 
     if not isinstance(plan, RunPlan):
         plan = make_plan(plan, resolved=True)
@@ -212,12 +212,12 @@ def _copy_policy(model, plan: RunPlan, venv) -> None:
     state = src.model.policy.state_dict()
     obs_key, k = _skill_inputs(plan)
     narrowed = 0
-    if k:  # misc+diayn: zero-weight skill inputs added to the source policy (misc.skills)
-        from misc.skills import widen_sb3_policy
+    if k:  # misc+diayn: zero-weight skill inputs added to the source policy (misc.run.skills)
+        from misc.run.skills import widen_sb3_policy
 
         state = widen_sb3_policy(state, model, obs_key, k)
     elif plan.mode.fixed_skill:  # diayn-f: the skill input fixed and folded in
-        from misc.skills import (SKILL_SELECT_SEED_BASE, choose_skill, diayn_init_settings,
+        from misc.run.skills import (SKILL_SELECT_SEED_BASE, choose_skill, diayn_init_settings,
                                  narrow_sb3_policy, sb3_skill_values, source_skills)
 
         obs_key = plan.env.obs_key
@@ -244,18 +244,18 @@ def _copy_policy(model, plan: RunPlan, venv) -> None:
             shape = venv.observation_space["desired_goal"].shape
             venv.obs_rms["desired_goal"] = RunningMeanStd(shape=shape)
         if k:
-            from misc.skills import widen_sb3_normalizer
+            from misc.run.skills import widen_sb3_normalizer
 
             widen_sb3_normalizer(venv, obs_key, k)
         if narrowed:
-            from misc.skills import narrow_sb3_normalizer
+            from misc.run.skills import narrow_sb3_normalizer
 
             narrow_sb3_normalizer(venv, obs_key, narrowed)
 
 
 def _skill_inputs(plan: RunPlan):
     """``(obs_key, K)`` of the run's env: K > 0 when its method appends a skill."""
-    from misc.skills import skill_size
+    from misc.run.skills import skill_size
 
     if plan.env_wrapper is None:
         return None, 0
@@ -272,14 +272,14 @@ def _attach(model, intrinsic, priority) -> None:
 
 def train(plan: RunPlan, resume: bool = True, progress: bool = True, restart: bool = False,
           trust_pickles: bool = False) -> Path:
-    """Train ``plan`` (a :class:`misc.plan.RunPlan` of ``engine: sb3``; a TrainConfig is
+    """Train ``plan`` (a :class:`misc.configuration.plan.RunPlan` of ``engine: sb3``; a TrainConfig is
     planned first); returns its run directory (see the module docstring).
 
     ``resume``: continue from the latest checkpoint when the run directory holds one
     (with ``resume=False`` such a directory is an error). ``restart``: delete the results
     of a run directory first and start from step 0 (needed for a directory with results
     but no checkpoint). ``trust_pickles``: admit the pickled files of checkpoints written
-    by older versions (:mod:`misc.checkpoint`). A SIGTERM or SIGINT stops the run after the
+    by older versions (:mod:`misc.run.checkpoint`). A SIGTERM or SIGINT stops the run after the
     current step with a checkpoint (exit 143 / 130, via SystemExit)."""
     if not isinstance(plan, RunPlan):
         plan = make_plan(plan)
@@ -306,12 +306,12 @@ def train(plan: RunPlan, resume: bool = True, progress: bool = True, restart: bo
             venv.close()
         handle.abandon() if ckpt is None else handle.close()
         raise
-    from misc.rundir import GracefulStop
+    from misc.run.rundir import GracefulStop
 
     run = _Run(cfg, run_dir, model, venv, intrinsic, plan.env.obs_key, state,
                uses_goals=est.uses_goals)
     if progress:
-        from misc.progress import Progress
+        from misc.run.progress import Progress
 
         run.bar = Progress(total=cfg.total_steps, initial=model.num_timesteps,
                            label=f"{cfg.reward} {cfg.env_id}")
@@ -386,9 +386,9 @@ def _restore(cfg, ckpt, state, venv, intrinsic, trust_pickles: bool = False,
 
 def load_policy(cfg, ckpt: Path, state: Dict[str, Any], *, facts=None, intrinsic=None,
                 device: str = "cpu", trust_pickles: bool = False):
-    """``(model, normalizer)`` of an SB3 checkpoint, for inference (:func:`misc.runs.load_run`):
+    """``(model, normalizer)`` of an SB3 checkpoint, for inference (:func:`misc.run.runs.load_run`):
     the model rebuilt from ``cfg`` on one env and its weights read safely
-    (:func:`misc.checkpoint.load_model`), the observation normaliser if the run had one."""
+    (:func:`misc.run.checkpoint.load_model`), the observation normaliser if the run had one."""
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     normalizer = None

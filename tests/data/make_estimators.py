@@ -1,6 +1,6 @@
 """Writes tests/data/estimators/: one saved estimator per method (MISC, MISC-v, ICM,
 empowerment, VIME), built on TinyGoal-v0's layout with small networks, updated twice on
-fixed random episodes and saved in the checkpoint format (misc.checkpoint.save_intrinsic),
+fixed random episodes and saved in the checkpoint format (misc.run.checkpoint.save_intrinsic),
 plus rewards.json: each one's rewards on fixed transitions, as saved and after one more
 update on fixed episodes. tests/test_saved_estimators.py
 loads them with the code of the day and compares: the saved-file formats must keep loading.
@@ -44,7 +44,7 @@ def build(name: str):
     ctx = BuildContext(layout=layout(), action_dim=3, objective=OBJECTIVE, seed=0,
                        device="cpu", env_id="TinyGoal-v0", goal_dim=3)
     if name == "misc":
-        from misc.objective import Objective
+        from misc.estimators.objective import Objective
         from misc.rewards.misc_reward import MISCReward
 
         s = dict(METHODS[name])
@@ -76,7 +76,7 @@ def rewards(est) -> list:
 
 
 def main() -> None:
-    from misc import checkpoint as ck
+    from misc.run import checkpoint as ck
 
     OUT.mkdir(parents=True, exist_ok=True)
     record = {}

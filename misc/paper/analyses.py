@@ -19,7 +19,7 @@ How the numbers are made (our choices where the paper says nothing):
   network, DV bound over whole trajectories and Adam step as MISC training) trained from
   scratch, one per slice or pair, ``steps`` updates on batches of ``batch_episodes``
   random training episodes; the paper's network (one layer of 128, raw inputs).
-* ``I(A; S^i)`` uses the objective ``action:S^i`` of :mod:`misc.objective` (action
+* ``I(A; S^i)`` uses the objective ``action:S^i`` of :mod:`misc.estimators.objective` (action
   ``a_t`` paired with step ``t+1``) on the slice's change ``s^i_t+1 - s^i_t``
   (``target="delta"``, the default: the paper's appendix on empowerment takes the Fetch
   action to be "the change of the gripper position", ``S^c = F(A)``), or on its next
@@ -93,7 +93,7 @@ def _make_env(env_id: str, **kwargs):
 
     if not isinstance(env_id, str) or not env_id:
         raise ValueError(f"env id must be a non-empty string, got {env_id!r}")
-    from misc.config import check_env_id
+    from misc.configuration.config import check_env_id
 
     check_env_id(env_id)  # a registered id; never module:id (an import)
     try:
@@ -203,7 +203,7 @@ def train_estimator(spec: str, layout, states: np.ndarray, actions: Optional[np.
     ``on_step(n)`` is called after each update with the number done so far."""
     import torch
 
-    from misc.objective import Objective
+    from misc.estimators.objective import Objective
     from misc.rewards.misc_reward import MISCReward
 
     steps = _int(steps, "steps", 1)
@@ -310,7 +310,7 @@ def controllable_states(env_id: str = DEFAULT_ENV, slices: Optional[Sequence[str
     ``steps_per_estimate`` updates (module docstring); rows sorted by ``mi``, highest
     first. ``rollouts`` reuses episodes collected by :func:`collect_rollouts`.
     ``progress``: report both phases (the episodes, then the estimators' updates) on
-    stderr with :class:`misc.progress.Progress` (a line in place on a terminal, periodic
+    stderr with :class:`misc.run.progress.Progress` (a line in place on a terminal, periodic
     log lines otherwise) and each slice's MI as it is measured.
 
     Raises ValueError: an unknown env or slice name, an env without ``obs_layout``,
@@ -370,12 +370,12 @@ def controllable_states(env_id: str = DEFAULT_ENV, slices: Optional[Sequence[str
 
 @contextmanager
 def _progress(enabled: bool, total: int, label: str, unit: str):
-    """A :class:`misc.progress.Progress` on stderr (None when not ``enabled``), closed
+    """A :class:`misc.run.progress.Progress` on stderr (None when not ``enabled``), closed
     with its summary line when the block ends, or ended without one on an error."""
     if not enabled:
         yield None
         return
-    from misc.progress import Progress
+    from misc.run.progress import Progress
 
     with Progress(total=max(int(total), 1), label=label, unit=unit) as bar:
         yield bar
@@ -536,8 +536,8 @@ def mi_before_after(run_dir: Union[str, Path], pairs=None, episodes: int = 100,
 
     ``pairs``: ``(c, g)`` tuples or ``"c:g"`` strings; default the paper's pairs that
     exist in the env's layout (else the run's own objective). Raises what
-    :func:`misc.runs.load_run` raises and ValueError for bad settings."""
-    from misc.runs import load_run
+    :func:`misc.run.runs.load_run` raises and ValueError for bad settings."""
+    from misc.run.runs import load_run
 
     episodes = _int(episodes, "episodes", MIN_EPISODES)
     steps = _int(steps, "steps", 1)
@@ -643,8 +643,8 @@ def mi_trajectory(run_dir: Union[str, Path], out_png: Union[str, Path],
     the goal state's speed on a second axis. Returns the :class:`Trajectory`.
 
     Raises ValueError for a run without an MI estimator or bad settings, and what
-    :func:`misc.runs.load_run` raises."""
-    from misc.runs import load_run
+    :func:`misc.run.runs.load_run` raises."""
+    from misc.run.runs import load_run
 
     episode_seed = _int(episode_seed, "episode_seed", 0)
     n_frames = _int(n_frames, "n_frames", 2, 8)
@@ -851,9 +851,9 @@ def _stat(values) -> Tuple[float, float]:
 
 
 def _load_for(run_dir, env_id: str, what: str, checkpoint: str = "latest"):
-    """:func:`misc.runs.load_run` of ``run_dir``; ValueError when it was trained on
+    """:func:`misc.run.runs.load_run` of ``run_dir``; ValueError when it was trained on
     another env than ``env_id`` (its policy would not fit the observations)."""
-    from misc.runs import load_run
+    from misc.run.runs import load_run
 
     loaded = load_run(run_dir, which=checkpoint)
     got = getattr(loaded.config, "env_id", None)
@@ -950,7 +950,7 @@ def wheel_balance(run_dir: Union[str, Path, None] = None, episodes: int = 20, se
     whenever ``task_run_dir`` is given. Rows in the order run, task, random.
 
     Raises ValueError for bad settings (unknown policy, ``episodes < 1``, a run on another
-    env, nothing to measure) and what :func:`misc.runs.load_run` raises."""
+    env, nothing to measure) and what :func:`misc.run.runs.load_run` raises."""
     episodes = _int(episodes, "episodes", 1)
     seed = _int(seed, "seed", 0)
     if isinstance(policies, str):
@@ -1060,7 +1060,7 @@ def two_ball(run_dir_two: Union[str, Path, None], run_dir_one: Union[str, Path, 
     ``episodes`` episodes reset with seeds ``seed + i``. A None run directory is skipped;
     both runs must have been trained on PlayGroundTwoBalls-v0. Rows: two, one, random.
 
-    Raises ValueError for bad settings and what :func:`misc.runs.load_run` raises."""
+    Raises ValueError for bad settings and what :func:`misc.run.runs.load_run` raises."""
     episodes = _int(episodes, "episodes", 1)
     seed = _int(seed, "seed", 0)
     if not (isinstance(radius, (int, float)) and not isinstance(radius, bool)

@@ -37,9 +37,9 @@ import sys
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Tuple
 
-from misc import checkpoint as ck
-from misc.config import TrainConfig, short_repr
-from misc.fsio import leftovers
+from misc.run import checkpoint as ck
+from misc.configuration.config import TrainConfig, short_repr
+from misc.core.fsio import leftovers
 
 LOCK_FILE = ".lock"
 
@@ -183,7 +183,7 @@ def _has_results(run_dir: Path) -> Optional[str]:
 
 def _never_checkpointed(run_dir: Path) -> bool:
     """Whether the run's marker says no checkpoint was ever written in ``run_dir``
-    (:data:`misc.checkpoint.NO_CHECKPOINT_MARKER`: made by a start from step 0, removed by
+    (:data:`misc.run.checkpoint.NO_CHECKPOINT_MARKER`: made by a start from step 0, removed by
     the first checkpoint). Directories of older versions have none: they count as
     checkpointed, so results without checkpoints there are still refused."""
     marker = run_dir / ck.NO_CHECKPOINT_MARKER
@@ -354,7 +354,7 @@ def resume_point(cfg: TrainConfig, resume: bool, engine: str) -> Tuple[Optional[
                           f"{ckpt.name}; resume it or choose another run_dir")
     _check_resumable(ck.load_config(run_dir), cfg, run_dir)
     state = ck.read_state(ckpt)
-    from misc.engines import checkpoint_engine
+    from misc.configuration.engines import checkpoint_engine
 
     if checkpoint_engine(state) != engine:
         raise ValueError(f"run directory {run_dir} holds a checkpoint of another engine "
@@ -363,7 +363,7 @@ def resume_point(cfg: TrainConfig, resume: bool, engine: str) -> Tuple[Optional[
 
 
 def start_run(cfg: TrainConfig, resume: bool, restart: bool, engine: str):
-    """Open ``cfg.run_dir`` for training (:func:`misc.rundir.open_run_dir`: lock, clean-up,
+    """Open ``cfg.run_dir`` for training (:func:`misc.run.rundir.open_run_dir`: lock, clean-up,
     refuse-rather-than-wipe) and find the resume point. Returns ``(handle, ckpt, state)``;
     the caller closes the handle (``abandon()`` when its set-up fails)."""
     handle = open_run_dir(cfg.run_dir, restart=restart)

@@ -10,7 +10,7 @@ from typing import Any, Dict, List, Optional, Tuple
 
 import numpy as np
 
-from misc.fsio import atomic_open
+from misc.core.fsio import atomic_open
 from misc.rewards.base import IntrinsicReward
 from misc.sb3.onpolicy import raw_step_states
 

@@ -3,7 +3,7 @@
 Each experiment is a list of rows (a method, its reward mode, the paper's figure), run
 for ``--seeds`` seeds at the paper's budget (``--quick``: a small budget that finishes
 in minutes, for a first look and for the tests). ``misc reproduce NAME`` lists the runs,
-skips the ones that are already finished, runs the rest as a sweep (:mod:`misc.sweep`,
+skips the ones that are already finished, runs the rest as a sweep (:mod:`misc.paper.sweep`,
 on Ray), then writes the table (and a figure) beside the paper's numbers, into
 ``report/`` of the runs folder (``RUNS/report/NAME.md``; without ``--runs``
 ``runs/reproduce/report/NAME.md``), or into ``--results DIR`` (``--out``).
@@ -19,8 +19,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
-from misc.fsio import atomic_write_text
-from misc.sweep import Trial
+from misc.core.fsio import atomic_write_text
+from misc.paper.sweep import Trial
 
 FETCH_PUSH = "bullet_envs/FetchPush-v0"
 FETCH_PNP = "bullet_envs/FetchPickAndPlace-v0"
@@ -87,7 +87,7 @@ EXPERIMENTS: Dict[str, Experiment] = {e.name: e for e in (
                    Row("miscf", "MISC-f", "misc-f", needs="misc", source_field="policy_from"),
                    Row("diayn", "DIAYN pre-training", "diayn", scored=False),
                    # DIAYN-init: the task reward from a DIAYN run's networks, the skill
-                   # input fixed to the skill with the highest task reward (misc.skills)
+                   # input fixed to the skill with the highest task reward (misc.run.skills)
                    Row("diaynf", "DIAYN-init", "diayn-f", needs="diayn",
                        source_field="policy_from"),
                    Row("miscr", "MISC-r", "misc-r", needs="misc"),
@@ -121,7 +121,7 @@ EXPERIMENTS: Dict[str, Experiment] = {e.name: e for e in (
 )}
 
 
-#: the paper's analyses (misc.analyses): name -> what it does; mi-before-after and
+#: the paper's analyses (misc.paper.analyses): name -> what it does; mi-before-after and
 #: mi-trajectory need a trained MISC run (``--from-run``; default: the MISC pre-training
 #: run of seed 0 of pickandplace-table, trained first if it is missing)
 ANALYSES: Dict[str, str] = {
@@ -162,7 +162,7 @@ def default_results(runs: Optional[str]) -> Path:
 
 
 def available(row: Row) -> bool:
-    from misc.modes import mode_names
+    from misc.configuration.modes import mode_names
 
     return row.reward in mode_names()
 
@@ -199,7 +199,7 @@ def trials(exp: Experiment, runs: Path, seeds: Sequence[int], quick: bool = Fals
 
 
 def _scores(exp: Experiment, runs: Path, row: Row, seeds) -> Dict[str, List[float]]:
-    from misc.sweep import DONE, run_status, summarise_run
+    from misc.paper.sweep import DONE, run_status, summarise_run
 
     best, final, steps = [], [], []
     for s in seeds:
@@ -239,7 +239,7 @@ def _metric_summary(run_dir: Path, metric: str) -> Dict[str, Any]:
 def write_report(exp: Experiment, runs: Path, seeds: Sequence[int], out_md: Path,
                  quick: bool, missing: Sequence[Row], command: str, reps: int = 2000) -> Path:
     """The table (markdown) and a figure of the finished runs of ``exp``."""
-    from misc.stats import aggregate, fmt_aggregate, fmt_pct
+    from misc.paper.stats import aggregate, fmt_aggregate, fmt_pct
 
     out_md = Path(out_md)
     out_md.parent.mkdir(parents=True, exist_ok=True)
@@ -294,7 +294,7 @@ def write_report(exp: Experiment, runs: Path, seeds: Sequence[int], out_md: Path
     groups = [(r.label, [str(Path(runs) / f"{r.key}-s{s}") for s in seeds])
               for r in exp.rows if data[r.key]["best"]]
     if groups:
-        from misc.plot import plot_runs
+        from misc.paper.plot import plot_runs
 
         pats, labels = [], []
         for label, dirs in groups:
@@ -305,7 +305,7 @@ def write_report(exp: Experiment, runs: Path, seeds: Sequence[int], out_md: Path
         plot_runs(pats, fig, metrics=[exp.metric], labels=labels, title=exp.name)
         lines += ["", f"![{exp.name}]({fig.name})"]
     if pct and scored:
-        from misc.stats import performance_profiles, plot_profiles
+        from misc.paper.stats import performance_profiles, plot_profiles
         import numpy as np
 
         taus = np.linspace(0, 1, 21)
@@ -331,7 +331,7 @@ def reproduce(name: str, *, quick: bool = False, seeds: Optional[int] = None,
     """Run experiment ``name`` (skipping finished runs) and write its report; returns the
     report's path (None for a dry run). ``name`` may also be one of :data:`ANALYSES`
     (``from_run`` / ``baseline_run``: the runs an analysis reads)."""
-    from misc.sweep import run_sweep
+    from misc.paper.sweep import run_sweep
 
     if name in ANALYSES:
         return analysis(name, quick=quick, from_run=from_run, runs=runs, results=results,
@@ -372,7 +372,7 @@ def _source_run(quick: bool, from_run: Optional[str], runs: Optional[str], dry_r
                 **sweep_kw) -> Optional[Path]:
     """The trained MISC run an analysis reads: ``from_run``, else seed 0 of the
     pickandplace-table's MISC pre-training (run first if it is not finished)."""
-    from misc.sweep import DONE, run_sweep, run_status
+    from misc.paper.sweep import DONE, run_sweep, run_status
 
     if from_run is not None:
         p = Path(from_run)
@@ -400,7 +400,7 @@ def analysis(name: str, *, quick: bool = False, from_run: Optional[str] = None,
 
     ``baseline_run``: the run an analysis compares with (wheel-balance: a task-reward
     run on PlayGround-v0; two-ball: MISC on the red ball only, on PlayGroundTwoBalls-v0)."""
-    from misc import analyses as an
+    from misc.paper import analyses as an
 
     if name not in ANALYSES:
         raise ValueError(f"unknown analysis {name!r}; choose one of {', '.join(ANALYSES)}")

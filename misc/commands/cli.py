@@ -9,7 +9,7 @@ Every bad input is one line on stderr and exit status 2, never a traceback:
 
 * flags are parsed with range checks (numbers) by argparse, whose errors are printed as
   one line (no usage block; ``--help`` has it). The flags that set TrainConfig fields
-  use that field's rule (:data:`misc.config.FIELD_RULES`), so ``--seed -1`` and
+  use that field's rule (:data:`misc.configuration.config.FIELD_RULES`), so ``--seed -1`` and
   ``seed: -1`` in a ``--config`` file are refused alike;
 * what the config, trainer or loaders report as ValueError, or as a path error
   (FileNotFoundError, NotADirectoryError, IsADirectoryError, FileExistsError,
@@ -42,11 +42,11 @@ BAD_INPUT_ERRORS = (ValueError, FileNotFoundError, NotADirectoryError, IsADirect
 EXIT_ENVIRONMENT = 1
 ENVIRONMENT_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EIO, errno.EMFILE,
                       errno.ENFILE, errno.ENOMEM)
-SEED_MAX = 2 ** 31 - 1          # = misc.config.SEED_MAX (not imported: --help stays light)
-EVAL_EPISODES_MAX = 100_000     # = misc.config.EVAL_EPISODES_MAX
+SEED_MAX = 2 ** 31 - 1          # = misc.configuration.config.SEED_MAX (not imported: --help stays light)
+EVAL_EPISODES_MAX = 100_000     # = misc.configuration.config.EVAL_EPISODES_MAX
 VIDEO_EPISODES_MAX = 1_000
-VIDEO_SIDE = (16, 4096)         # = misc.video.MIN_FRAME_SIDE, MAX_FRAME_SIDE
-VIDEO_FPS_MAX = 1000.0          # = misc.video.MAX_FPS
+VIDEO_SIDE = (16, 4096)         # = misc.commands.video.MIN_FRAME_SIDE, MAX_FRAME_SIDE
+VIDEO_FPS_MAX = 1000.0          # = misc.commands.video.MAX_FPS
 
 # Maps ``misc train`` flags (argparse dest) to TrainConfig fields.
 _TRAIN_FIELDS = {
@@ -119,11 +119,11 @@ def _number(kind: str, lo=None, hi=None, lo_open: bool = False):
 
 def _field(name: str):
     """The argparse type of the flag that sets TrainConfig field ``name``: the text parsed
-    (int / float / str) and checked with that field's rule of misc.config.FIELD_RULES,
+    (int / float / str) and checked with that field's rule of misc.configuration.config.FIELD_RULES,
     so that a flag and a config-file field are refused alike. Imported when parsing only
-    (misc.config is light: no torch, no envs)."""
+    (misc.configuration.config is light: no torch, no envs)."""
     def parse(text: str):
-        from misc.config import FIELD_RULES
+        from misc.configuration.config import FIELD_RULES
 
         rule = FIELD_RULES[name]
         try:
@@ -140,8 +140,8 @@ def _field(name: str):
 
 
 def _reward_modes() -> List[str]:
-    """The reward modes (misc.modes), without importing the reward methods' modules."""
-    from misc.modes import mode_names
+    """The reward modes (misc.configuration.modes), without importing the reward methods' modules."""
+    from misc.configuration.modes import mode_names
 
     return list(mode_names())
 
@@ -182,7 +182,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="env id, e.g. bullet_envs/FetchPush-v0 or bullet_envs/PlayGround-v0")
     t.add_argument("--algo", default=None, help="ddpg | td3 | sac | ppo")
     t.add_argument("--reward", default=None,
-                   help="reward mode: " + " | ".join(_reward_modes()) + " (misc/modes.py; "
+                   help="reward mode: " + " | ".join(_reward_modes()) + " (misc/configuration/modes.py; "
                         "the default is misc)")
     t.add_argument("--objective", default=None, metavar="SPEC",
                    help="controllable:goal state names, e.g. grip_pos:object_pos or "
@@ -228,10 +228,10 @@ def build_parser() -> argparse.ArgumentParser:
                        help="let the policy see the goal")
     t.add_argument("--device", type=_field("device"), default=None,
                    help="torch device: auto, cpu, cuda, cuda:N or mps")
-    from misc.engines import engine_names
+    from misc.configuration.engines import engine_names
 
     t.add_argument("--engine", default=None, choices=engine_names(),
-                   help="training engine (misc.engines): lean (the original's DDPG schedule, "
+                   help="training engine (misc.configuration.engines): lean (the original's DDPG schedule, "
                         "fast; default for DDPG without HER), sb3 (stable-baselines3: every "
                         "algorithm, HER), or one registered in Python")
     t.add_argument("--torch-threads", type=_field("torch_threads"), default=None, metavar="N",
@@ -464,16 +464,16 @@ def make_train_config(args: argparse.Namespace):
 
 
 def make_train_plan(args: argparse.Namespace):
-    """The run plan (:func:`misc.plan.make_plan`) of ``misc train`` flags: the YAML of
+    """The run plan (:func:`misc.configuration.plan.make_plan`) of ``misc train`` flags: the YAML of
     ``--config`` (if any) with the flags given on the command line written over it,
     resolved once.
 
-    The file's fields are checked as strictly as the flags (misc.config.FIELD_RULES:
+    The file's fields are checked as strictly as the flags (misc.configuration.config.FIELD_RULES:
     types, ranges, choices; unknown keys), the errors naming the field and the file. Then
     the paths: the run directory must be creatable (not a file, not under one, in a
     writable place) and ``estimator_from`` / ``policy_from`` existing directories; these
     errors name where the path came from (the flag, the file or the default)."""
-    from misc.config import TrainConfig, read_config_file, upgrade_legacy_fields
+    from misc.configuration.config import TrainConfig, read_config_file, upgrade_legacy_fields
 
     data: dict = {}
     origin: dict = {}
@@ -495,7 +495,7 @@ def make_train_plan(args: argparse.Namespace):
     cfg = TrainConfig.from_dict(data)
     resolved = cfg.resolve()
     _check_train_paths(resolved, origin)
-    from misc.plan import make_plan
+    from misc.configuration.plan import make_plan
 
     return make_plan(resolved, resolved=True)
 
@@ -511,8 +511,8 @@ def _default_preset(cfg, restart: bool):
     :data:`DEFAULT_PRESET`. With ``restart`` the directory's run is dropped: the default."""
     if restart:
         return DEFAULT_PRESET
-    from misc import checkpoint as ck
-    from misc.config import default_run_dir
+    from misc.run import checkpoint as ck
+    from misc.configuration.config import default_run_dir
 
     try:
         run_dir = Path(default_run_dir(cfg) if cfg.run_dir is None else cfg.run_dir)
@@ -524,7 +524,7 @@ def _default_preset(cfg, restart: bool):
 
 
 def _check_train_paths(cfg, origin: dict) -> None:
-    from misc.rundir import check_run_dir_path
+    from misc.run.rundir import check_run_dir_path
 
     try:
         check_run_dir_path(Path(cfg.run_dir))
@@ -551,18 +551,18 @@ def is_demo(args: argparse.Namespace) -> bool:
 
 def cmd_train(args: argparse.Namespace) -> int:
     if is_demo(args):
-        from misc.demo import run_demo
+        from misc.commands.demo import run_demo
         run_demo(progress=not args.no_progress, report=args.report is not False,
                  restart=args.restart)
         return 0
     plan = make_train_plan(args)  # bad input is reported before the heavy imports
-    from misc.train import train
+    from misc.run.train import train
 
     run_dir = Path(train(plan, progress=not args.no_progress, restart=args.restart,
                          trust_pickles=args.trust_pickles))
     print(f"run directory: {run_dir}")
     if args.report:
-        from misc.demo import write_report
+        from misc.commands.demo import write_report
         write_report(run_dir, progress=not args.no_progress)
     else:
         print(f"next: misc eval {run_dir} | misc video {run_dir} | misc plot {run_dir}")
@@ -609,8 +609,8 @@ def _pretrained_arg(args: argparse.Namespace):
 def cmd_eval(args: argparse.Namespace) -> int:
     agent = _pretrained_arg(args)
     _check_run_dir_arg(args.run_dir)
-    from misc.runs import load_run
-    from misc.evaluate import evaluate
+    from misc.run.runs import load_run
+    from misc.run.evaluate import evaluate
 
     loaded = load_run(args.run_dir, which=args.checkpoint, trust_pickles=args.trust_pickles)
     env = loaded.make_env()
@@ -640,7 +640,7 @@ def _print_goal_blind(loaded, episodes: int, seed: int) -> None:
     and why its success stays near zero."""
     import math
 
-    from misc.evaluate import goal_blind_figures
+    from misc.run.evaluate import goal_blind_figures
 
     f = goal_blind_figures(loaded, episodes, seed)
     for column, what, unit in (("mi_reward_mean", "MI reward per step", ""),
@@ -663,7 +663,7 @@ def cmd_video(args: argparse.Namespace) -> int:
     _check_run_dir_arg(args.run_dir)
     _check_out_file(args.out if args.out is not None else Path(args.run_dir) / "video.mp4",
                     "--out")
-    from misc.video import video_from_run
+    from misc.commands.video import video_from_run
 
     res = video_from_run(args.run_dir, out=args.out, episodes=args.episodes, seed=args.seed,
                          checkpoint=args.checkpoint, mi_strip=args.mi_strip,
@@ -677,7 +677,7 @@ def cmd_video(args: argparse.Namespace) -> int:
 # ---------------------------------------------------------------------------- plot
 def cmd_plot(args: argparse.Namespace) -> int:
     _check_out_file(args.out, "--out")
-    from misc.plot import metrics_arg, plot_runs
+    from misc.paper.plot import metrics_arg, plot_runs
 
     metrics = metrics_arg(args.metric or ["success_rate"])
     out = plot_runs(args.runs, args.out, metrics=metrics, labels=args.label, title=args.title,
@@ -715,8 +715,8 @@ def _seeds_arg(text: Optional[str]) -> list:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from misc.config import read_config_file
-    from misc.sweep import grid, parse_set, run_sweep
+    from misc.configuration.config import read_config_file
+    from misc.paper.sweep import grid, parse_set, run_sweep
 
     common: dict = {}
     if args.config is not None:
@@ -745,7 +745,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    from misc.reproduce import reproduce
+    from misc.paper.reproduce import reproduce
 
     command = "misc reproduce " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else ""
     reproduce(args.name, quick=args.quick, seeds=args.seeds, runs=args.runs,
@@ -756,7 +756,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def cmd_discover(args: argparse.Namespace) -> int:
-    from misc.analyses import controllable_states, discover_report
+    from misc.paper.analyses import controllable_states, discover_report
 
     rows = controllable_states(args.env, slices=args.slices, episodes=args.episodes,
                                steps_per_estimate=args.steps, seed=args.seed,

@@ -1,9 +1,9 @@
 """Training engines by name: ``engine:`` in a config, ``misc train --engine NAME``.
 
-An engine trains a run plan (:class:`misc.plan.RunPlan`: the resolved config, its reward
+An engine trains a run plan (:class:`misc.configuration.plan.RunPlan`: the resolved config, its reward
 mode and estimators, the env facts) into its run directory and loads the policy of its
 checkpoints back. It is an object with the methods of :class:`Engine`; the trainer
-(:func:`misc.train.train`) and the loader (:func:`misc.runs.load_run`) only ever call
+(:func:`misc.run.train.train`) and the loader (:func:`misc.run.runs.load_run`) only ever call
 those, so engines never import each other.
 
 The built-in engines are listed in :data:`BUILTIN` (name -> the module whose ``ENGINE``
@@ -12,7 +12,7 @@ is the engine object), imported on first use, so that listing the names (``misc 
 (``misc/NAME/engine.py`` defining ``ENGINE``) plus one line in :data:`BUILTIN`. Code of
 your own registers an engine in Python, before training::
 
-    from misc.engines import register_engine
+    from misc.configuration.engines import register_engine
     register_engine("mine", MyEngine())
 """
 from __future__ import annotations
@@ -45,7 +45,7 @@ class Engine(Protocol):
       (asked of the built-in engines in the order of :data:`BUILTIN`).
     * ``paper_algo_kwargs(algo)``: the paper's settings of ``algo`` on this engine (preset
       ``paper``).
-    * ``configure(cfg)``: called by :meth:`misc.config.TrainConfig.resolve` on the config
+    * ``configure(cfg)``: called by :meth:`misc.configuration.config.TrainConfig.resolve` on the config
       being resolved: records the engine's settings in ``cfg.algo_kwargs`` (every setting,
       defaults filled) and refuses settings it does not know.
     * ``check(plan)``: the engine's own rules (ValueError naming what it cannot do), run on
@@ -56,7 +56,7 @@ class Engine(Protocol):
       policy of checkpoint ``ckpt`` (``state``: its state.json) of a run of ``cfg``, as
       ``(model, normalizer)``: ``model.predict(obs, deterministic=True)`` returns
       ``(action, _)`` for one observation, normalised first by ``normalizer`` when it is
-      not None. ``facts``: the env facts (:class:`misc.plan.EnvFacts`) when the caller
+      not None. ``facts``: the env facts (:class:`misc.configuration.plan.EnvFacts`) when the caller
       has them (else None), ``intrinsic``: the run's estimator, already loaded (or None).
     """
 
@@ -87,7 +87,7 @@ def register_engine(name: str, engine: Engine, replace: bool = False) -> Engine:
     missing = [m for m in ("default_for", "paper_algo_kwargs", "configure", "check", "train",
                            "load_policy") if not callable(getattr(engine, m, None))]
     if missing:
-        raise ValueError(f"engine {name!r} lacks {', '.join(missing)} (see misc.engines.Engine)")
+        raise ValueError(f"engine {name!r} lacks {', '.join(missing)} (see misc.configuration.engines.Engine)")
     taken = name in BUILTIN or (name in _ENGINES and _ENGINES[name] is not engine)
     if taken and not replace:
         raise ValueError(f"engine name {name!r} is taken")

@@ -1,6 +1,6 @@
 """Learning curves of several runs and seeds: mean with a 95% confidence band.
 
-Inputs are run directories written by :func:`misc.train.train` (each holds ``eval.csv``
+Inputs are run directories written by :func:`misc.run.train.train` (each holds ``eval.csv``
 and ``config.yaml``). Runs are grouped by a label -- by default the run's reward mode and
 algorithm from its config (e.g. ``misc/ddpg``, ``task+her/ddpg``) -- and the seeds of one
 group are pooled: at every evaluation step the curve is the mean over seeds and the band
@@ -26,7 +26,7 @@ from typing import Dict, Iterable, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from misc.fsio import atomic_open
+from misc.core.fsio import atomic_open
 
 EVAL_FILE = "eval.csv"
 CONFIG_FILE = "config.yaml"
@@ -105,7 +105,7 @@ def _read_config(run_dir: Path) -> dict:
     path = run_dir / CONFIG_FILE
     if not path.is_file():
         return {}
-    from misc.config import read_config_file  # safe, bounded, no anchors or aliases
+    from misc.configuration.config import read_config_file  # safe, bounded, no anchors or aliases
 
     try:
         return read_config_file(path)

@@ -1,25 +1,25 @@
-"""A run resolved once: :func:`make_plan` turns a :class:`~misc.config.TrainConfig` into
+"""A run resolved once: :func:`make_plan` turns a :class:`~misc.configuration.config.TrainConfig` into
 an immutable :class:`RunPlan`, which the trainer hands to the run's engine
-(:mod:`misc.engines`).
+(:mod:`misc.configuration.engines`).
 
-``make_plan`` resolves the config (:meth:`~misc.config.TrainConfig.resolve`, once), checks
+``make_plan`` resolves the config (:meth:`~misc.configuration.config.TrainConfig.resolve`, once), checks
 its device, makes its env once to read the facts every engine needs (:class:`EnvFacts`:
 layout, observation key, action and goal sizes, horizon, the best task reward), checks the
-config against them (:meth:`~misc.config.TrainConfig.validate_env`), looks up the reward
+config against them (:meth:`~misc.configuration.config.TrainConfig.validate_env`), looks up the reward
 mode and the method's spec and settings once, describes the estimators to build or load
 (:class:`EstimatorPlan`: what, from where, what for), and runs the engine's own rules
 (``engine.check(plan)``). An engine builds the estimators of a plan with
-:func:`misc.intrinsic.build_estimators`.
+:func:`misc.run.intrinsic.build_estimators`.
 
-This module imports nothing heavy at import time and does not import :mod:`misc.config`
-(which uses it in :meth:`~misc.config.TrainConfig.validate`).
+This module imports nothing heavy at import time and does not import :mod:`misc.configuration.config`
+(which uses it in :meth:`~misc.configuration.config.TrainConfig.validate`).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from typing import Any, Callable, FrozenSet, Optional, Tuple
 
-from misc.modes import FRESH, FROM_RUN, NONE, RewardMode, get_mode
+from misc.configuration.modes import FRESH, FROM_RUN, NONE, RewardMode, get_mode
 
 #: what an estimator of a run is for (:attr:`EstimatorPlan.role`)
 REWARD, PRIORITY, LOGGED = "reward", "priority", "logged"
@@ -221,10 +221,10 @@ def resolve_device(device: str) -> str:
 
 def make_plan(cfg, *, resolved: bool = False) -> RunPlan:
     """The :class:`RunPlan` of ``cfg`` (see the module docstring). ``resolved``: ``cfg`` is
-    already the result of :meth:`~misc.config.TrainConfig.resolve` (it is not resolved
+    already the result of :meth:`~misc.configuration.config.TrainConfig.resolve` (it is not resolved
     again, and its method settings are recorded in it). ValueError for anything the run
     cannot do."""
-    from misc.engines import get_engine
+    from misc.configuration.engines import get_engine
 
     if not resolved:
         cfg = cfg.resolve()

@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple
 
-from misc.fsio import atomic_write_text
+from misc.core.fsio import atomic_write_text
 
 SWEEP_DIR = "_sweep"
 DONE, PARTIAL, NEW = "done", "partial", "new"
@@ -103,9 +103,9 @@ def grid(runs_common: Mapping[str, Any], axes: Mapping[str, Sequence[Any]],
 
 def _new_field_names(fields: Mapping[str, Any], axis: bool = False) -> Dict[str, Any]:
     """``fields`` with the old TrainConfig field names renamed (``w_mi`` -> ``w_intrinsic``,
-    ``mi.alpha`` -> ``intrinsic.alpha``: misc.config.LEGACY_FIELDS); a ValueError when a
+    ``mi.alpha`` -> ``intrinsic.alpha``: misc.configuration.config.LEGACY_FIELDS); a ValueError when a
     field is given under both names with different values (``axis``: at all)."""
-    from misc.config import LEGACY_FIELDS
+    from misc.configuration.config import LEGACY_FIELDS
 
     out: Dict[str, Any] = {}
     given: Dict[str, str] = {}
@@ -160,7 +160,7 @@ def trial_config(trial: Trial, runs: Path) -> Dict[str, Any]:
     (``TrainConfig.from_dict``), then the choices and the settings of nested fields
     (``TrainConfig.resolve``: an unknown ``algo_kwargs`` name of the lean engine, ...).
     A ValueError names the trial once."""
-    from misc.config import TrainConfig
+    from misc.configuration.config import TrainConfig
 
     cfg = _nest(trial.config)
     cfg["run_dir"] = str(trial.run_dir(runs))
@@ -178,12 +178,12 @@ def run_status(run_dir: Path) -> Tuple[str, int, Optional[int]]:
     """``(state, step, total_steps)`` of a run directory: ``done`` when its latest
     checkpoint has reached the run's total steps, ``partial`` when it holds a checkpoint
     short of that, ``new`` otherwise."""
-    from misc import checkpoint as ck
+    from misc.run import checkpoint as ck
 
     run_dir = Path(run_dir)
     total = None
     try:
-        from misc.config import read_config_file  # safe, bounded, no anchors or aliases
+        from misc.configuration.config import read_config_file  # safe, bounded, no anchors or aliases
 
         total = int(read_config_file(run_dir / ck.CONFIG_FILE).get("total_steps") or 0) or None
     except (OSError, ValueError, TypeError, AttributeError):
@@ -376,7 +376,7 @@ def run_sweep(trials: Sequence[Trial], runs, *, cpus: Optional[int] = None,
     for t in todo:
         cfg_path = meta / f"{t.name}.yaml"
         atomic_write_text(cfg_path, yaml.safe_dump(configs[t.name], sort_keys=False))
-        cmd = [sys.executable, "-m", "misc.cli", "train", "--config", str(cfg_path),
+        cmd = [sys.executable, "-m", "misc.commands.cli", "train", "--config", str(cfg_path),
                "--no-progress", "--no-report"]
         deps = [refs[a] if a in refs else dict(done_marker, name=a) for a in t.after]
         refs[t.name] = remote.remote(t.name, cmd, str(meta / f"{t.name}.log"), env, *deps)

@@ -10,9 +10,9 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 import bullet_envs  # noqa: F401  (registers the env ids)
-from misc.config import TrainConfig
+from misc.configuration.config import TrainConfig
 from misc.sb3.wrappers import RawTerminalObservation
-from misc.plan import method_env_wrapper as method_wrapper
+from misc.configuration.plan import method_env_wrapper as method_wrapper
 
 RAW_OBS_CLIP = 200.0
 
@@ -61,8 +61,8 @@ def _is_image(space) -> bool:
 def probe_env(cfg: TrainConfig) -> Tuple[Any, Optional[str], Optional[int]]:
     """``(obs_layout, obs_key, action_dim)`` of the config's env (made once, closed; with
     the method's wrapper, whose layout it reports): three of its
-    :class:`misc.plan.EnvFacts`."""
-    from misc.plan import probe_env as env_facts
+    :class:`misc.configuration.plan.EnvFacts`."""
+    from misc.configuration.plan import probe_env as env_facts
 
     facts = env_facts(cfg)
     return facts.layout, facts.obs_key, facts.action_dim

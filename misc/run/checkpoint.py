@@ -1,6 +1,6 @@
 """Run directories and checkpoints: atomic saving, finding the latest, loading a run back.
 
-Layout of a run directory (see :func:`misc.train.train`)::
+Layout of a run directory (see :func:`misc.run.train.train`)::
 
     run_dir/
       config.yaml                 the resolved TrainConfig
@@ -13,11 +13,11 @@ Layout of a run directory (see :func:`misc.train.train`)::
           normalizer.json         the observation normaliser's statistics (SB3, if any)
           replay_buffer.npz       the filled part of the replay buffer (optional)
           state.json              step count, counters, timing, file list; written last
-      .no-checkpoint-yet          while no checkpoint was ever written (misc.rundir)
+      .no-checkpoint-yet          while no checkpoint was ever written (misc.run.rundir)
 
 A checkpoint is written to a hidden temporary directory and moved into place with
 ``os.replace``, so a killed run leaves either a whole checkpoint or none; only
-directories with a readable ``state.json`` count (:mod:`misc.rundir` cleans up what a
+directories with a readable ``state.json`` count (:mod:`misc.run.rundir` cleans up what a
 killed save leaves behind).
 
 Loading is as safe as opening a data file: weights are read with
@@ -41,7 +41,7 @@ from typing import Any, Dict, List, Optional, Union
 
 import numpy as np
 
-from misc.fsio import atomic_open, temp_dir_in
+from misc.core.fsio import atomic_open, temp_dir_in
 
 CKPT_DIR = "checkpoints"
 CONFIG_FILE = "config.yaml"
@@ -56,7 +56,7 @@ FORMAT = "misc-checkpoint-v2"
 READ_FORMATS = ("misc-checkpoint-v1", FORMAT)
 NORMALIZER_FORMAT = "misc-normalizer-v1"
 PREFIX = "step_"
-#: a run directory in which no checkpoint was written yet (misc.rundir: a kill before the
+#: a run directory in which no checkpoint was written yet (misc.run.rundir: a kill before the
 #: first checkpoint is started again, not taken for deleted checkpoints)
 NO_CHECKPOINT_MARKER = ".no-checkpoint-yet"
 
@@ -170,7 +170,7 @@ def save_checkpoint(run_dir: Union[str, Path], step: int, model, *, intrinsic=No
         _move_into_place(tmp, final, ck_root, name)
     except Exception:
         # a failed save (a full disk ...) leaves nothing behind at once; a kill leaves its
-        # leftovers to misc.rundir.clean_leftovers at the next start
+        # leftovers to misc.run.rundir.clean_leftovers at the next start
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     marker = Path(run_dir) / NO_CHECKPOINT_MARKER
@@ -381,7 +381,7 @@ _file = checkpoint_file
 
 # -------------------------------------------------------------------------- loading
 def load_config(run_dir: Union[str, Path]):
-    from misc.config import TrainConfig
+    from misc.configuration.config import TrainConfig
 
     path = Path(run_dir) / CONFIG_FILE
     if not Path(run_dir).is_dir():

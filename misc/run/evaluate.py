@@ -65,9 +65,9 @@ def goal_blind_figures(loaded, episodes: int, seed: int = 0) -> Dict[str, float]
     the mean MI reward per step of the run's own estimator (``mi_reward_mean``, NaN
     without one) and the object's path per episode (``object_motion``, NaN without an
     object), the random policy's as ``random_mi_reward_mean`` / ``random_object_motion``.
-    ``loaded``: a :class:`misc.runs.LoadedRun`."""
-    from misc.analyses import _layout_of, collect_rollouts
-    from misc.metrics import mi_stats
+    ``loaded``: a :class:`misc.run.runs.LoadedRun`."""
+    from misc.paper.analyses import _layout_of, collect_rollouts
+    from misc.run.metrics import mi_stats
 
     env = loaded.make_env()
     try:

@@ -16,7 +16,7 @@ misc-p      task reward only, episodes replayed by MI priority (frozen estimator
 misc-f      policy (actor, critic) + normaliser from ``policy_from``, then task only
 misc-t      misc-r with an estimator trained on another task (input sizes must fit)
 per         task reward only, transitions replayed by TD-error priority (``per``
-            settings: alpha, beta0, eps; :mod:`misc.per`)
+            settings: alpha, beta0, eps; :mod:`misc.estimators.per`)
 ==========  =================================================================
 
 Example::
@@ -37,31 +37,31 @@ from pathlib import Path
 from typing import Any, Dict, Optional, Union
 
 ALGOS = ("ddpg", "td3", "sac", "ppo")
-from misc.presets import OFFPOLICY_ALGOS  # noqa: E402
-REWARDS = ("task", "misc", "misc-r", "misc-p", "misc-f", "misc-t", "diayn-f", "per")  # the table's (misc.modes)
+from misc.core.presets import OFFPOLICY_ALGOS  # noqa: E402
+REWARDS = ("task", "misc", "misc-r", "misc-p", "misc-f", "misc-t", "diayn-f", "per")  # the table's (misc.configuration.modes)
 #: rewards that need a frozen estimator from ``estimator_from``
 FROZEN_ESTIMATOR_REWARDS = ("misc-r", "misc-p", "misc-t")
 
 
 def _reward_modes() -> tuple:
-    """Every reward mode: the table's and one per intrinsic reward method (misc.modes)."""
-    from misc.modes import mode_names
+    """Every reward mode: the table's and one per intrinsic reward method (misc.configuration.modes)."""
+    from misc.configuration.modes import mode_names
 
     return mode_names()
 VEC_ENVS = ("dummy", "subproc")
 
 
 def _engine_names() -> tuple:
-    """Every training engine (:mod:`misc.engines`: the built-in ones and those registered)."""
-    from misc.engines import engine_names
+    """Every training engine (:mod:`misc.configuration.engines`: the built-in ones and those registered)."""
+    from misc.configuration.engines import engine_names
 
     return engine_names()
 
 
-#: default objective per env family (first match on the env id wins; misc.presets)
-from misc.presets import DEFAULT_OBJECTIVES, default_objective  # noqa: E402
+#: default objective per env family (first match on the env id wins; misc.core.presets)
+from misc.core.presets import DEFAULT_OBJECTIVES, default_objective  # noqa: E402
 
-from misc.presets import BASE_DEFAULTS, PRESETS  # noqa: E402  (one home for presets)
+from misc.core.presets import BASE_DEFAULTS, PRESETS  # noqa: E402  (one home for presets)
 
 
 #: the largest seed: numpy's legacy seeding takes seeds below 2**32 and a run adds its step
@@ -82,7 +82,7 @@ class FieldRule:
     ``choice`` (one of ``choices``) or ``mapping``; numbers lie in ``[lo, hi]``
     (``lo_open``: ``lo`` itself excluded); ``optional``: None allowed (left for
     :meth:`TrainConfig.resolve` to fill); ``pattern``: a full-match regex for a str. The
-    command line parses its flags with the same rules (misc.cli), and a YAML config file
+    command line parses its flags with the same rules (misc.commands.cli), and a YAML config file
     is checked with them field by field, so both refuse the same values."""
 
     kind: str
@@ -313,7 +313,7 @@ MAX_CONFIG_BYTES = 256 * 1024
 
 @functools.lru_cache(maxsize=None)
 def _yaml_loader():
-    """``(AliasRefused, ConfigLoader)``, made on first use (misc.config stays light)."""
+    """``(AliasRefused, ConfigLoader)``, made on first use (misc.configuration.config stays light)."""
     import yaml
 
     class AliasRefused(yaml.YAMLError):
@@ -386,8 +386,8 @@ def default_run_dir(cfg) -> str:
 
 
 def _paper_algo_kwargs(algo: str, engine: str) -> Dict[str, Any]:
-    """The paper's settings of ``algo`` on ``engine`` (the engine's own, misc.engines)."""
-    from misc.engines import get_engine
+    """The paper's settings of ``algo`` on ``engine`` (the engine's own, misc.configuration.engines)."""
+    from misc.configuration.engines import get_engine
 
     return _to_plain(get_engine(engine).paper_algo_kwargs(algo))
 
@@ -425,7 +425,7 @@ class TrainConfig:
     ``algo_kwargs`` go to make_offpolicy_model / make_ppo_model (SB3 names plus their
     extras such as ``net_arch``, ``action_l2``, ``random_eps``, ``mi_batch_episodes``).
     ``per`` holds the prioritised-replay settings of reward ``per`` (``alpha``, ``beta0``,
-    ``eps``; :class:`misc.per.PERSettings`), all of them after :meth:`resolve`.
+    ``eps``; :class:`misc.estimators.per.PERSettings`), all of them after :meth:`resolve`.
     """
 
     env_id: str = "bullet_envs/FetchPush-v0"
@@ -453,11 +453,11 @@ class TrainConfig:
     clip_obs: float = 5.0                   # clip of the normalised observations
     run_dir: Optional[str] = None           # None: runs/<env>-<algo>-<reward>-s<seed>
     device: str = "auto"
-    engine: Optional[str] = None            # misc.engines name; None: the default one (lean for DDPG without HER)
+    engine: Optional[str] = None            # misc.configuration.engines name; None: the default one (lean for DDPG without HER)
     torch_threads: int = 1                  # torch intra-op threads of the run (0: torch's default)
     intrinsic: Dict[str, Any] = field(default_factory=dict)   # intrinsic reward settings (+ "cls")
     algo_kwargs: Dict[str, Any] = field(default_factory=dict)  # algorithm overrides
-    per: Dict[str, Any] = field(default_factory=dict)  # reward per: alpha, beta0, eps (misc.per)
+    per: Dict[str, Any] = field(default_factory=dict)  # reward per: alpha, beta0, eps (misc.estimators.per)
 
     # -- the fields' old names (read and written by older code) -----------------------
     @property
@@ -515,10 +515,10 @@ class TrainConfig:
         return _to_plain(dataclasses.asdict(self))
 
     def to_yaml(self, path: Union[str, Path]) -> Path:
-        """Write atomically (:func:`misc.fsio.atomic_open`)."""
+        """Write atomically (:func:`misc.core.fsio.atomic_open`)."""
         import yaml
 
-        from misc.fsio import atomic_open
+        from misc.core.fsio import atomic_open
 
         path = Path(path)
         with atomic_open(path, "w") as f:
@@ -533,7 +533,7 @@ class TrainConfig:
         check_fields({name: getattr(self, name) for name in self.field_names()})
         if self.algo not in ALGOS:
             raise ValueError(f"unknown algo {self.algo!r}; choose one of {', '.join(ALGOS)}")
-        from misc.modes import get_mode
+        from misc.configuration.modes import get_mode
 
         mode = get_mode(self.reward)  # ValueError listing the modes
         if self.preset is not None and self.preset not in PRESETS:
@@ -565,7 +565,7 @@ class TrainConfig:
         Does not make the env; :meth:`validate` does (objective names)."""
         self._check_choices()
         cfg = copy.deepcopy(self)
-        from misc.engines import default_engine, get_engine
+        from misc.configuration.engines import default_engine, get_engine
 
         if cfg.engine is None:
             cfg.engine = default_engine(cfg)
@@ -591,7 +591,7 @@ class TrainConfig:
         for k, v in BASE_DEFAULTS.items():
             if getattr(cfg, k) is None:
                 setattr(cfg, k, v)
-        from misc.modes import get_mode
+        from misc.configuration.modes import get_mode
 
         mode = get_mode(cfg.reward)
         cfg._objective_by_default = False  # validate_env: who chose the objective
@@ -602,7 +602,7 @@ class TrainConfig:
         if mode.intrinsic == "fresh" and mode.method == "misc" and (
                 cfg.intrinsic.get("cls") in (None, "misc", "misc.rewards.misc_reward:MISCReward")):
             # every estimator setting is recorded in config.yaml (the paper's by default)
-            from misc.presets import PAPER_MISC
+            from misc.core.presets import PAPER_MISC
 
             cfg.intrinsic = {**copy.deepcopy(PAPER_MISC), "seed": cfg.seed, **cfg.intrinsic}
         if cfg.w_task is None:
@@ -622,13 +622,13 @@ class TrainConfig:
         check_algo_kwargs(cfg.algo_kwargs)
         cfg.intrinsic = _to_plain(cfg.intrinsic)
         if mode.fixed_skill:
-            # DIAYN-init: which skill is fixed, every setting recorded (misc.skills)
-            from misc.presets import diayn_init_settings
+            # DIAYN-init: which skill is fixed, every setting recorded (misc.run.skills)
+            from misc.core.presets import diayn_init_settings
 
             cfg.intrinsic = diayn_init_settings(cfg.intrinsic)
         if mode.prioritised:
             # every PER setting is recorded in config.yaml (the paper's by default)
-            from misc.per import PERSettings
+            from misc.estimators.per import PERSettings
 
             cfg.per = PERSettings.from_dict(cfg.per).to_dict()
         elif cfg.per:
@@ -652,7 +652,7 @@ class TrainConfig:
 
     def needs_intrinsic(self) -> bool:
         """Whether the run builds an intrinsic reward (trained or frozen)."""
-        from misc.modes import get_mode
+        from misc.configuration.modes import get_mode
 
         return get_mode(self.reward).needs_intrinsic(self.w_intrinsic or 0.0)
 
@@ -660,11 +660,11 @@ class TrainConfig:
         """Resolve, then (``make_env``) check the run as training would: the device exists
         on this machine, one env is made and the objective's state names are checked
         against its ``obs_layout`` (and a method's needs against the env), and the engine's
-        own rules (:func:`misc.plan.make_plan`). Returns the resolved config; raises
+        own rules (:func:`misc.configuration.plan.make_plan`). Returns the resolved config; raises
         ValueError (messages name the valid choices)."""
         if not make_env:
             return self.resolve()
-        from misc.plan import make_plan
+        from misc.configuration.plan import make_plan
 
         return make_plan(self).config
 
@@ -674,7 +674,7 @@ class TrainConfig:
 
     def validate_env(self, facts) -> "TrainConfig":
         """The checks of a resolved config against its env (``facts``: the
-        :class:`misc.plan.EnvFacts` of its env, with the method's wrapper): the objective's
+        :class:`misc.configuration.plan.EnvFacts` of its env, with the method's wrapper): the objective's
         state names against the layout, a method's needs and settings (recorded here, in
         ``intrinsic``: every setting of the method), and the memory of ``n_envs`` envs.
         Returns this config; ValueError naming what does not fit."""
@@ -685,7 +685,7 @@ class TrainConfig:
             from misc.rewards.registry import canonical_name
 
             cls_name = canonical_name(cls_name)  # a registered name, never a path
-        from misc.modes import get_mode
+        from misc.configuration.modes import get_mode
 
         method = get_mode(cfg.reward).method
         source_method = None
@@ -834,7 +834,7 @@ def check_algo_kwargs(algo_kwargs: Dict[str, Any]) -> None:
             raise ValueError(f"algo_kwargs {name} must be in [0, 1], got {v!r}")
 
 
-#: the file of a run directory that holds its resolved config (= misc.checkpoint.CONFIG_FILE)
+#: the file of a run directory that holds its resolved config (= misc.run.checkpoint.CONFIG_FILE)
 RUN_CONFIG_FILE = "config.yaml"
 #: how many runs deep estimator_method follows estimator_from / policy_from
 _MAX_SOURCE_DEPTH = 8
@@ -844,7 +844,7 @@ def source_config(cfg: "TrainConfig") -> Optional["TrainConfig"]:
     """The config of the run whose estimator ``cfg``'s reward mode loads frozen
     (``estimator_from`` / ``policy_from``), or None: a mode that loads none, or a source
     directory without a config.yaml (moved, or not shared with the run)."""
-    from misc.modes import FROM_RUN, get_mode
+    from misc.configuration.modes import FROM_RUN, get_mode
 
     mode = get_mode(cfg.reward)
     source = getattr(cfg, mode.source, None) if mode.intrinsic == FROM_RUN else None
@@ -862,7 +862,7 @@ def estimator_method(cfg: "TrainConfig", _depth: int = 0) -> Optional[str]:
     ``constant`` ...): its mode's method, else (a frozen estimator) the method of its
     source run, followed through chains of runs; ``intrinsic.cls`` when given. None when
     the run has none, or its source run is not there to ask."""
-    from misc.modes import FRESH, FROM_RUN, get_mode
+    from misc.configuration.modes import FRESH, FROM_RUN, get_mode
     from misc.rewards.registry import canonical_name
 
     mode = get_mode(cfg.reward)
@@ -889,7 +889,7 @@ def _method_needs(method: str, what: str) -> bool:
 
 
 def _objective_request(cfg: "TrainConfig", layout) -> str:
-    from misc.objective import names_hint
+    from misc.estimators.objective import names_hint
 
     return (f"give one with --objective CONTROLLABLE:GOAL (or objective: in the config "
             f"file); {names_hint(layout)}")
@@ -935,7 +935,7 @@ def check_objective(spec: str, layout, action_dim: Optional[int] = None,
                     env_id: Optional[str] = None):
     """Parse ``spec`` against ``layout``; a ValueError naming the bad state name and the
     valid names of ``layout`` (only those) otherwise."""
-    from misc.objective import Objective
+    from misc.estimators.objective import Objective
 
     try:
         return Objective.parse(spec, layout, action_dim=action_dim)

@@ -1,12 +1,12 @@
-"""The trainer: one :class:`~misc.config.TrainConfig` in, one run directory out.
+"""The trainer: one :class:`~misc.configuration.config.TrainConfig` in, one run directory out.
 
-:func:`train` plans the run once (:func:`misc.plan.make_plan`: the config resolved and
+:func:`train` plans the run once (:func:`misc.configuration.plan.make_plan`: the config resolved and
 checked, its env's facts read from one env, the estimators to build or load, the engine's
-own rules) and hands the plan to the run's engine (:mod:`misc.engines`): ``lean``
+own rules) and hands the plan to the run's engine (:mod:`misc.configuration.engines`): ``lean``
 (:mod:`misc.lean.trainer`, the original's DDPG schedule in one process) or ``sb3``
 (:mod:`misc.sb3.trainer`, stable-baselines3), or one registered in this process. Each
 engine's module docstring says what a run does, what a checkpoint holds and what a resume
-keeps; all of them lock the run directory for the whole run (:mod:`misc.rundir`), resume
+keeps; all of them lock the run directory for the whole run (:mod:`misc.run.rundir`), resume
 from its latest checkpoint, and stop after the current step with a checkpoint on SIGTERM
 or Ctrl-C (exit 143 / 130).
 
@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from misc.plan import RunPlan, make_plan
+from misc.configuration.plan import RunPlan, make_plan
 
 #: names that lived here before the SB3 loop moved to misc.sb3.trainer
 _SB3_NAMES = ("RunCallback", "sb3_logger", "EVAL_SEED_BASE", "_Run", "_restore", "_copy_policy",
@@ -36,16 +36,16 @@ def set_torch_threads(n: int) -> None:
 
 def train(cfg, resume: bool = True, progress: bool = True, restart: bool = False,
           trust_pickles: bool = False) -> Path:
-    """Train the run of ``cfg`` (a TrainConfig, or the :class:`~misc.plan.RunPlan` of one)
+    """Train the run of ``cfg`` (a TrainConfig, or the :class:`~misc.configuration.plan.RunPlan` of one)
     with its engine; returns its run directory.
 
     ``resume``: continue from the latest checkpoint when the run directory holds one
     (with ``resume=False`` such a directory is an error). ``restart``: delete the results
     of a run directory first and start from step 0 (needed for a directory with results
     but no checkpoint). ``trust_pickles``: admit the pickled files of checkpoints written
-    by older versions (:mod:`misc.checkpoint`). A SIGTERM or SIGINT stops the run after the
+    by older versions (:mod:`misc.run.checkpoint`). A SIGTERM or SIGINT stops the run after the
     current step with a checkpoint (exit 143 / 130, via SystemExit)."""
-    from misc.engines import get_engine
+    from misc.configuration.engines import get_engine
 
     plan = cfg if isinstance(cfg, RunPlan) else make_plan(cfg)
     set_torch_threads(plan.config.torch_threads)
@@ -58,7 +58,7 @@ def __getattr__(name):
         from misc.sb3 import trainer
 
         return getattr(trainer, name)
-    raise AttributeError(f"module 'misc.train' has no attribute {name!r}")
+    raise AttributeError(f"module 'misc.run.train' has no attribute {name!r}")
 
 
 __all__ = ["train", "set_torch_threads"]

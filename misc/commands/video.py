@@ -304,10 +304,10 @@ def video_from_run(run_dir, out=None, episodes: int = 2, seed: int = 0,
                    trust_pickles: bool = False, view: str = "follow") -> VideoResult:
     """Record the deterministic policy of a run's checkpoint to ``out`` (default
     ``RUN_DIR/video.mp4``), with the run's own estimator drawing the MI strip when the
-    run has one. Missing or corrupt checkpoints raise what :func:`misc.checkpoint.load_run`
+    run has one. Missing or corrupt checkpoints raise what :func:`misc.run.checkpoint.load_run`
     raises (FileNotFoundError / ValueError). ``view``: "follow" (default) or "arena", for
     envs with more than one overview camera (PlayGround)."""
-    from misc.runs import load_run
+    from misc.run.runs import load_run
 
     check_video_args(episodes=episodes, seed=seed, width=width, height=height, fps=fps)
     if out is not None and Path(out).suffix.lower() != ".mp4":

@@ -1,6 +1,6 @@
 """A run directory loaded for inference (``misc eval``, ``misc video``, ``--policy-from``):
 config, policy, intrinsic reward and normaliser of one checkpoint, read without running
-any code from the directory (:mod:`misc.checkpoint`)."""
+any code from the directory (:mod:`misc.run.checkpoint`)."""
 from __future__ import annotations
 
 import os
@@ -10,11 +10,11 @@ from typing import Any, Callable, Dict, Optional, Union
 
 import numpy as np
 
-from misc.checkpoint import (checkpoint_file, find_checkpoint, latest_checkpoint, load_config,
+from misc.run.checkpoint import (checkpoint_file, find_checkpoint, latest_checkpoint, load_config,
                              load_intrinsic, read_state)
-from misc.envs import make_env
-from misc.intrinsic import template_for
-from misc.plan import probe_env
+from misc.run.envs import make_env
+from misc.run.intrinsic import template_for
+from misc.configuration.plan import probe_env
 
 
 #: how many times load_run takes the newest checkpoint again when a training run pruned
@@ -95,8 +95,8 @@ def _inode(path: Path):
 def _load_checkpoint(run_dir: Path, ckpt: Path, cfg, device: str,
                      trust_pickles: bool) -> LoadedRun:
     """The estimator (frozen, bound to the env's layout) and the policy of the engine that
-    wrote the checkpoint (``engine.load_policy``, :mod:`misc.engines`)."""
-    from misc.engines import checkpoint_engine, get_engine
+    wrote the checkpoint (``engine.load_policy``, :mod:`misc.configuration.engines`)."""
+    from misc.configuration.engines import checkpoint_engine, get_engine
 
     state = read_state(ckpt)
     engine = get_engine(checkpoint_engine(state))

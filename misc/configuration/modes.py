@@ -6,8 +6,8 @@ A mode says where the intrinsic reward comes from (``intrinsic``: none, built fr
 trained online, or loaded from another run and frozen), the default weights of the task
 and intrinsic terms, whether the policy sees zero goals by default, whether the estimator
 only sets replay priorities (misc-p) and whether the actor/critic are copied from another
-run (misc-f; diayn-f: a DIAYN run's, with its skill input fixed, misc.skills), and whether
-transitions are replayed by TD-error priority (per, :mod:`misc.per`). Every intrinsic reward method registered with a
+run (misc-f; diayn-f: a DIAYN run's, with its skill input fixed, misc.run.skills), and whether
+transitions are replayed by TD-error priority (per, :mod:`misc.estimators.per`). Every intrinsic reward method registered with a
 :class:`~misc.rewards.registry.RewardSpec` (icm, empowerment, ...) gets a mode of its own
 name: the method trained online, its reward only (the task reward is still evaluated).
 """
@@ -30,7 +30,7 @@ class RewardMode:
     zero_goals: bool = False           # default: the policy sees zero goals
     priority_only: bool = False        # the estimator sets episode priorities, not rewards
     copy_policy: bool = False          # actor, critic and normaliser from ``source``
-    prioritised: bool = False          # transitions replayed by TD-error priority (misc.per)
+    prioritised: bool = False          # transitions replayed by TD-error priority (misc.estimators.per)
     fixed_skill: bool = False          # the copied policy's skill input fixed (DIAYN-init)
     offpolicy_only: bool = False
     summary: str = ""
@@ -66,11 +66,11 @@ MODES: Dict[str, RewardMode] = {m.name: m for m in (
     RewardMode("diayn-f", source="policy_from", copy_policy=True, fixed_skill=True,
                summary="DIAYN-init: actor, critic and normaliser of a DIAYN run, its skill "
                        "input fixed to one skill (the best on the task by default; "
-                       "misc.skills), then the task reward"),
+                       "misc.run.skills), then the task reward"),
     RewardMode("misc+diayn", intrinsic=FRESH, method="diayn", source="policy_from",
                copy_policy=True, w_task=0.0, w_intrinsic=1.0, zero_goals=True,
                summary="the policy of a MISC run (skill inputs added with zero weights), "
-                       "then DIAYN's reward (misc.skills)"),
+                       "then DIAYN's reward (misc.run.skills)"),
     RewardMode("discern", intrinsic=FRESH, method="discern", w_task=0.0, w_intrinsic=1.0,
                offpolicy_only=True,
                summary="DISCERN's goal reward only, trained online; the policy sees the "

@@ -1,7 +1,7 @@
 """The short MISC demo that ``misc train`` runs when given no arguments.
 
 It trains MISC (intrinsic MI reward only, goals hidden from the policy) with DDPG on
-``bullet_envs/FetchPush-v0`` under the ``demo`` preset of :mod:`misc.config` (its budget
+``bullet_envs/FetchPush-v0`` under the ``demo`` preset of :mod:`misc.configuration.config` (its budget
 is set there) and then writes into the run directory
 
 * ``plot.png``: the mean MI reward per step and the object's path length per episode over
@@ -35,9 +35,9 @@ def demo_config(run_dir=None):
 
 
 def demo_plan(run_dir=None):
-    """The run plan of the demo (:func:`misc.plan.make_plan`)."""
-    from misc.config import TrainConfig
-    from misc.plan import make_plan
+    """The run plan of the demo (:func:`misc.configuration.plan.make_plan`)."""
+    from misc.configuration.config import TrainConfig
+    from misc.configuration.plan import make_plan
 
     cfg = TrainConfig.from_dict({"env_id": DEMO_ENV, "reward": "misc", "preset": "demo",
                                  "run_dir": str(run_dir or DEMO_RUN_DIR)})
@@ -49,7 +49,7 @@ def report_metrics(run_dir):
     estimate."""
     import numpy as np
 
-    from misc.plot import read_eval_csv
+    from misc.paper.plot import read_eval_csv
 
     cols = read_eval_csv(Path(run_dir) / "eval.csv")
     if all(m in cols and np.isfinite(cols[m]).any() for m in REPORT_METRICS):
@@ -61,8 +61,8 @@ def write_report(run_dir, video_episodes: int = 2, progress: bool = True,
            echo: bool = True) -> Dict[str, Path]:
     """Write ``plot.png`` (:func:`report_metrics` over training) and ``video.mp4``
     (policy rollouts with the MI strip) into ``run_dir``; print and return their paths."""
-    from misc.plot import plot_runs
-    from misc.video import video_from_run
+    from misc.paper.plot import plot_runs
+    from misc.commands.video import video_from_run
 
     run_dir = Path(run_dir)
     plot = plot_runs([str(run_dir)], run_dir / "plot.png", metrics=report_metrics(run_dir))
@@ -79,7 +79,7 @@ def write_report(run_dir, video_episodes: int = 2, progress: bool = True,
 def run_demo(run_dir=None, progress: bool = True, report: bool = True,
              restart: bool = False) -> Dict[str, Path]:
     """Train the demo, then (``report``) write its plot and video. Returns the paths."""
-    from misc.train import train
+    from misc.run.train import train
 
     plan = demo_plan(run_dir)
     cfg = plan.config

@@ -6,8 +6,8 @@ import warnings
 from dataclasses import dataclass
 from typing import Optional
 
-from misc import checkpoint as ck
-from misc.config import TrainConfig, estimator_method, source_config  # noqa: F401 (re-exported)
+from misc.run import checkpoint as ck
+from misc.configuration.config import TrainConfig, estimator_method, source_config  # noqa: F401 (re-exported)
 from misc.rewards.base import IntrinsicReward
 
 
@@ -34,7 +34,7 @@ def make_intrinsic_from_config(cfg: TrainConfig, layout, action_dim) -> Intrinsi
         except TypeError as e:
             raise ValueError(f"intrinsic settings {sorted(mi)} do not fit intrinsic reward "
                              f"{canonical_name(cls_name)!r}: {e}") from None
-    from misc.objective import Objective
+    from misc.estimators.objective import Objective
     from misc.rewards.misc_reward import MISCReward
 
     if layout is None:
@@ -145,11 +145,11 @@ def load_source_estimator(run_dir, layout, action_dim, device, what: str) -> Int
 
 
 def make_intrinsic(cfg: TrainConfig, layout, action_dim) -> Optional[IntrinsicReward]:
-    """The intrinsic reward of the run's reward mode (:mod:`misc.modes`), or None: built
+    """The intrinsic reward of the run's reward mode (:mod:`misc.configuration.modes`), or None: built
     fresh (MISC from ``cfg.objective`` and ``cfg.intrinsic``; another method from its RewardSpec
     and ``cfg.intrinsic``), or loaded frozen from the run the mode names (``estimator_from`` /
     ``policy_from``)."""
-    from misc.modes import FRESH, FROM_RUN, get_mode
+    from misc.configuration.modes import FRESH, FROM_RUN, get_mode
 
     mode = get_mode(cfg.reward)
     if mode.intrinsic == FRESH:
@@ -197,7 +197,7 @@ class Estimators:
 
     ``target_clip(setting, gamma, task_high)``: the Bellman target clip of an engine
     setting (``"auto"``, None or ``(lo, hi)``), ``auto`` from the estimator's own clip
-    (:func:`misc.returns.auto_target_clip`)."""
+    (:func:`misc.estimators.returns.auto_target_clip`)."""
 
     intrinsic: Optional[IntrinsicReward] = None
     reward: Optional[IntrinsicReward] = None
@@ -208,14 +208,14 @@ class Estimators:
     w_intrinsic: float = 0.0
 
     def target_clip(self, setting, gamma: float, task_high: Optional[float]):
-        from misc.returns import auto_target_clip
+        from misc.estimators.returns import auto_target_clip
 
         return auto_target_clip(setting, gamma, self.w_task, self.w_intrinsic, self.reward,
                                 task_high)
 
 
 def build_estimators(plan) -> Estimators:
-    """The estimators of a :class:`misc.plan.RunPlan`: built fresh or loaded frozen as its
+    """The estimators of a :class:`misc.configuration.plan.RunPlan`: built fresh or loaded frozen as its
     ``estimators`` say (:func:`make_intrinsic`, bound to the plan's env facts)."""
     cfg, env, est = plan.config, plan.env, plan.estimators
     intrinsic = make_intrinsic(cfg, env.layout, env.action_dim)
@@ -238,7 +238,7 @@ def template_for(cfg, layout, action_dim, _depth: int = 0):
     source run's config (followed through chains of such runs), so that the estimator of
     any registered method (ICM, empowerment, ...) loads in ``misc eval`` and on resume.
     When the source run is not there, the run's own ``intrinsic.cls`` (if any) decides."""
-    from misc.modes import FRESH, FROM_RUN, get_mode
+    from misc.configuration.modes import FRESH, FROM_RUN, get_mode
     from misc.rewards.registry import canonical_name
 
     mode = get_mode(cfg.reward)

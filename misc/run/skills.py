@@ -3,7 +3,7 @@ start from a MISC policy that has no skill inputs.
 
 * :func:`method_wrapper`: the wrapper of the run's reward method (its RewardSpec's
   ``wrap_env``; DIAYN: :class:`bullet_envs.skills.SkillWrapper`), which the env factory
-  (:func:`misc.envs.make_env`, the lean engine's envs, ``misc eval`` / ``misc video``)
+  (:func:`misc.run.envs.make_env`, the lean engine's envs, ``misc eval`` / ``misc video``)
   puts on every env of the run.
 * MISC+DIAYN (``misc train --reward misc+diayn --policy-from MISC_RUN``): the MISC run's
   actor and critic (and their targets) are copied with their first layers *widened*: the
@@ -44,7 +44,7 @@ def method_wrapper(cfg) -> Optional[Callable[[Any], Any]]:
     """``env -> env``: the wrapper the run's reward method puts on every env (its
     RewardSpec's ``wrap_env`` with the settings of ``cfg.intrinsic``), or None (the task reward,
     MISC and the methods without one)."""
-    from misc.plan import method_env_wrapper
+    from misc.configuration.plan import method_env_wrapper
 
     return method_env_wrapper(cfg)
 
@@ -227,8 +227,8 @@ def widen_sb3_normalizer(venv, obs_key: Optional[str], k: int) -> None:
 
 # ------------------------------------------------------------------ DIAYN-init (narrowing)
 #: DIAYN-init's settings (``intrinsic:`` of a ``diayn-f`` run) and their check live in
-#: misc.presets (the config resolves them); re-exported here
-from misc.presets import DIAYN_INIT_DEFAULTS, diayn_init_settings  # noqa: E402,F401
+#: misc.core.presets (the config resolves them); re-exported here
+from misc.core.presets import DIAYN_INIT_DEFAULTS, diayn_init_settings  # noqa: E402,F401
 #: the file of a diayn-f run that records which skill it fixed and why
 DIAYN_INIT_FILE = "diayn_init.json"
 #: episode seeds of the skill selection: SKILL_SELECT_SEED_BASE + 1000 * seed + i, apart
@@ -391,7 +391,7 @@ def choose_skill(src_cfg, src_dir, policy: Callable[[Any], Any], make_env: Calla
     from pathlib import Path
 
     from bullet_envs.skills import SkillWrapper
-    from misc.evaluate import evaluate
+    from misc.run.evaluate import evaluate
 
     k = source_skills(src_cfg)
     if k == 0:

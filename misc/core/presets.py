@@ -38,7 +38,7 @@ PAPER_MISC: Dict[str, Any] = {
 #: 40 gradient steps per cycle then one target update, 3x256 ReLU nets, action L2 1.0,
 #: 30% uniform random actions else deterministic + N(0, 0.2), one estimator step on 256
 #: whole episodes per gradient step, the original's Bellman target clip ("auto",
-#: misc.returns), raw observations clipped to +-200, normaliser std floor 0.01.
+#: misc.estimators.returns), raw observations clipped to +-200, normaliser std floor 0.01.
 PAPER_LEAN_DDPG: Dict[str, Any] = {
     "learning_rate": 1e-3,
     "buffer_size": 1_000_000,
@@ -75,7 +75,7 @@ _PAPER_COMMON: Dict[str, Any] = dict(
     net_arch=[256, 256, 256],
     mi_updates_per_step=1.0,
     mi_batch_episodes=256,
-    target_clip="auto",  # the original's Bellman target clip (misc.returns)
+    target_clip="auto",  # the original's Bellman target clip (misc.estimators.returns)
 )
 PAPER_DDPG: Dict[str, Any] = dict(_PAPER_COMMON, action_l2=1.0, random_eps=0.3, noise=0.2)
 PAPER_SAC: Dict[str, Any] = dict(_PAPER_COMMON, ent_coef="auto")
@@ -189,7 +189,7 @@ def default_objective(env_id: str, table=None) -> Optional[str]:
 
 #: DIAYN-init's settings (``intrinsic:`` of a ``diayn-f`` run, every one recorded):
 #: ``skill`` -- the fixed skill, or ``best``: the skill whose episodes score the highest
-#: mean task reward (misc.skills); ``select_episodes`` -- episodes per skill for that choice
+#: mean task reward (misc.run.skills); ``select_episodes`` -- episodes per skill for that choice
 DIAYN_INIT_DEFAULTS: Dict[str, Any] = {"skill": "best", "select_episodes": 10}
 
 
@@ -220,7 +220,7 @@ def diayn_init_settings(settings: Optional[Dict[str, Any]]) -> Dict[str, Any]:
 
 def paper_algo_kwargs(algo: str) -> Dict[str, Any]:
     """A copy of the paper's settings of ``algo`` on stable-baselines3 (the SB3 engine's;
-    another engine has its own: ``misc.engines.get_engine(name).paper_algo_kwargs``)."""
+    another engine has its own: ``misc.configuration.engines.get_engine(name).paper_algo_kwargs``)."""
     if algo == "ppo":
         return copy.deepcopy(PAPER_PPO)
     return copy.deepcopy(dict(PAPER_SAC if algo == "sac" else PAPER_DDPG))
