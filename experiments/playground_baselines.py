@@ -21,7 +21,7 @@ import numpy as np
 import bullet_envs  # noqa: F401  (registers the ids)
 from bullet_envs.playground.scripted import ScriptedReacher
 
-EVAL_SEED_BASE = 1_000_000  # misc.run.train's evaluation seeds
+EVAL_SEED_BASE = 1_000_000  # misc.sb3.trainer's evaluation seeds
 
 
 def mean_task_reward(env, policy: str, seeds, rng) -> np.ndarray:

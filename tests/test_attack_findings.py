@@ -265,7 +265,7 @@ def test_kill_before_the_first_checkpoint_then_the_same_command_runs(tmp_path, m
     if engine == "lean":
         from misc.lean.trainer import LeanRun as owner
     else:
-        from misc.run.train import _Run as owner
+        from misc.sb3.trainer import _Run as owner
 
     def killed(*a, **k):
         raise Killed

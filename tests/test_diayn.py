@@ -438,7 +438,7 @@ def _start_policy(cfg):
     from misc.run.envs import make_vec_env, normalize, probe_env
     from misc.run.intrinsic import make_intrinsic
     from misc.sb3.build import build_model
-    from misc.run.train import _copy_policy
+    from misc.sb3.trainer import _copy_policy
 
     lay, _, act = probe_env(cfg)
     venv = normalize(make_vec_env(cfg), cfg)

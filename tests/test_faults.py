@@ -64,7 +64,7 @@ def test_kill_during_the_final_evaluation_then_resume(tmp_path, monkeypatch, eng
 
         monkeypatch.setattr(lean, "_eval_row", eval_then_die)
     else:
-        from misc.run.train import _Run
+        from misc.sb3.trainer import _Run
 
         real = _Run.evaluate
 
@@ -200,7 +200,7 @@ def test_resume_writes_no_duplicate_tensorboard_points(tmp_path, monkeypatch, en
 
         monkeypatch.setattr(lean, "_eval_row", die_at_300)
     else:
-        from misc.run.train import _Run
+        from misc.sb3.trainer import _Run
 
         real = _Run.evaluate
 

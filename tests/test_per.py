@@ -462,7 +462,7 @@ def test_misc_train_reward_per_runs_resumes_and_evaluates(tmp_path, capsys, algo
             lr.close()
     else:
         from misc.run.envs import make_vec_env
-        from misc.run.train import _restore
+        from misc.sb3.trainer import _restore
 
         model, venv = _restore(cfg, ckpt, state, make_vec_env(cfg), None)
         venv.close()

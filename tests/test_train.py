@@ -18,7 +18,8 @@ from misc.run import checkpoint as ck
 from misc.run.runs import load_run
 from misc.configuration.config import TrainConfig
 from misc.run.metrics import EVAL_COLUMNS
-from misc.run.train import RunCallback, train
+from misc.run.train import train
+from misc.sb3.trainer import RunCallback
 from tiny_goal_env import tiny_config
 
 TESTS = Path(__file__).resolve().parent
@@ -307,7 +308,7 @@ def test_demo_preset_finishes(tmp_path):
 def test_recorded_episodes_are_whole(tmp_path):
     from misc.sb3.build import build_model
     from misc.run.envs import make_vec_env, normalize
-    from misc.run.train import _Run
+    from misc.sb3.trainer import _Run
 
     cfg = tiny_config(tmp_path / "rec", total_steps=60, eval_every=0,
                       checkpoint_every=0).validate()

@@ -10,19 +10,15 @@ keeps; all of them lock the run directory for the whole run (:mod:`misc.run.rund
 from its latest checkpoint, and stop after the current step with a checkpoint on SIGTERM
 or Ctrl-C (exit 143 / 130).
 
-The SB3 trainer's pieces that tests and benchmarks use (``RunCallback``, ``sb3_logger``,
-``_Run``, ``_restore``, ``_copy_policy``) are still importable from here.
+The SB3 trainer's pieces that lived here before the SB3 loop moved to
+:mod:`misc.sb3.trainer` (``RunCallback``, ``sb3_logger``, ``_Run``, ...) still resolve as
+old names, with a DeprecationWarning (:data:`misc.MOVED_NAMES`).
 """
 from __future__ import annotations
 
 from pathlib import Path
 
 from misc.configuration.plan import RunPlan, make_plan
-
-#: names that lived here before the SB3 loop moved to misc.sb3.trainer
-_SB3_NAMES = ("RunCallback", "sb3_logger", "EVAL_SEED_BASE", "_Run", "_restore", "_copy_policy",
-              "_skill_inputs", "_attach", "_goal_key")
-
 
 def set_torch_threads(n: int) -> None:
     """torch's intra-op threads for this process (0 leaves torch's default). One thread per
@@ -54,11 +50,10 @@ def train(cfg, resume: bool = True, progress: bool = True, restart: bool = False
 
 
 def __getattr__(name):
-    if name in _SB3_NAMES:
-        from misc.sb3 import trainer
+    """The old names of the SB3 loop's pieces (misc.MOVED_NAMES: now misc.sb3.trainer's)."""
+    import misc
 
-        return getattr(trainer, name)
-    raise AttributeError(f"module 'misc.run.train' has no attribute {name!r}")
+    return misc.moved_name(__name__, name)
 
 
 __all__ = ["train", "set_torch_threads"]
