@@ -26,7 +26,7 @@ def export(src: Path, dst: Path) -> Path:
     for name in (ck.CONFIG_FILE, ck.EVAL_FILE):
         shutil.copy2(src / name, dst / name)
     files = {}
-    epath = ck._file(ckpt, state, "estimator")
+    epath = ck.checkpoint_file(ckpt, state, "estimator")
     out_ckpt = dst / ck.CKPT_DIR / ckpt.name
     out_ckpt.mkdir(parents=True, exist_ok=True)
     if epath is not None:

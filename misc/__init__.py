@@ -43,6 +43,9 @@ MOVED = {
     **{f"misc.{m}": f"misc.estimators.{m}" for m in (
         "mine", "objective", "returns", "per", "normalizer")},
     **{f"misc.{m}": f"misc.core.{m}" for m in ("presets", "fsio")},
+    # the env wrappers: the run layer builds every engine's envs (vecnormalize.pkl files
+    # of older runs name misc.sb3.wrappers.FlooredVecNormalize)
+    "misc.sb3.wrappers": "misc.run.wrappers",
 }
 
 #: module -> {old name: the module that defines it now}: names that left a module that
@@ -52,6 +55,9 @@ MOVED_NAMES = {
     "misc.run.train": dict.fromkeys(("RunCallback", "sb3_logger", "EVAL_SEED_BASE", "_Run",
                                      "_restore", "_copy_policy", "_skill_inputs", "_attach",
                                      "_goal_key"), "misc.sb3.trainer"),
+    # the SB3 model's loader: it builds an SB3 model, the sb3 engine's business
+    "misc.run.checkpoint": dict.fromkeys(("load_model", "model_counters", "MODEL_COUNTERS"),
+                                         "misc.sb3.build"),
 }
 
 

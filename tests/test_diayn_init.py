@@ -83,7 +83,7 @@ def test_lean_narrowed_policy_acts_as_the_source_with_that_skill(tmp_path):
     src = _diayn_run(tmp_path, "lean")
     src_cfg = ck.load_config(src)
     c = ck.latest_checkpoint(src)
-    state = load_agent_state(ck._file(c, ck.read_state(c), "model"))
+    state = load_agent_state(ck.checkpoint_file(c, ck.read_state(c), "model"))
     s = LeanDDPGSettings.from_kwargs(src_cfg.algo_kwargs)
     spec_src = EnvSpec(src_cfg.env_id, method_wrapper(src_cfg))
     spec = EnvSpec(src_cfg.env_id, None)

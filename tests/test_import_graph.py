@@ -1,5 +1,6 @@
-"""The run layer has no import cycle, counting imports inside functions too: each module of
-``misc`` may depend on the ones below it, never on one that depends on it."""
+"""The import graph of ``misc``, imports inside functions counted: no cycle, and the role
+packages form layers (misc/__init__.py names them): a module imports its own layer and the
+ones below it, never one above."""
 import ast
 from pathlib import Path
 
@@ -76,44 +77,60 @@ def test_the_graph_sees_function_level_imports():
     assert find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
 
 
-# ------------------------------------------------------------------ layers and engines
+# ----------------------------------------------------------------------------- layers
+#: the layers, top first: a module may import its own layer and the layers below it
+LAYERS = (
+    ("misc.commands", "misc.pretrained"),  # the command line; the shipped agents it reads
+    ("misc.paper",),                       # analyses, plots, sweeps, statistics, tables
+    ("misc.lean", "misc.sb3"),             # the engines (never each other)
+    ("misc.run",),                         # what every engine shares
+    ("misc.configuration",),               # config, modes, engine registry, plan
+    ("misc.rewards",),                     # intrinsic rewards and their registry
+    ("misc.estimators",),                  # MINE, objectives, returns, PER, normalisers
+    ("misc.core",),                        # presets, file I/O
+)
 #: the engines' packages (misc.configuration.engines names them; each is one folder)
-ENGINE_PACKAGES = ("misc.lean", "misc.sb3")
-#: the layers below the run: they never import the run's modules or an engine
-LOWER_LAYERS = ("misc.rewards", "misc.estimators.mine", "misc.estimators.objective", "misc.core.presets", "misc.estimators.normalizer")
-UPPER_LAYERS = ("misc.configuration.config", "misc.run.checkpoint", "misc.run.intrinsic", "misc.run.train", "misc.configuration.plan",
-                "misc.configuration.engines", "misc.run.runs", "misc.run.rundir", "misc.commands.cli") + ENGINE_PACKAGES
+ENGINE_PACKAGES = LAYERS[2]
+#: (module, imported module) pairs allowed to run upward, each with its reason: none
+UPWARD_ALLOWED: dict = {}
 
 
 def _within(module: str, packages) -> str:
     return next((p for p in packages if module == p or module.startswith(p + ".")), "")
 
 
+def layer_of(module: str) -> int:
+    """The index of ``module``'s layer in :data:`LAYERS` (0 is the top); -1 for none."""
+    return next((i for i, layer in enumerate(LAYERS) if _within(module, layer)), -1)
+
+
+def test_every_module_sits_in_a_layer():
+    loose = sorted(m for m in import_graph() if m != "misc" and layer_of(m) < 0)
+    assert not loose, f"add their packages to LAYERS: {loose}"
+
+
+def test_no_import_runs_up_a_layer():
+    upward = sorted((m, d) for m, deps in import_graph().items() for d in deps
+                    if layer_of(d) < layer_of(m) and (m, d) not in UPWARD_ALLOWED)
+    assert not upward, "\n".join(f"{m} ({'/'.join(LAYERS[layer_of(m)])}) imports {d} "
+                                  f"({'/'.join(LAYERS[layer_of(d)])})" for m, d in upward)
+
+
+def test_the_root_package_imports_nothing_of_its_own():
+    """misc/__init__.py names old paths and their homes; it imports none of them itself."""
+    assert import_graph()["misc"] == set()
+
+
+def test_the_layer_check_sees_an_upward_import():
+    assert layer_of("misc.run.train") > layer_of("misc.sb3.trainer") > layer_of("misc.paper.plot")
+    assert layer_of("misc.core.presets") == len(LAYERS) - 1 and layer_of("misc") == -1
+
+
 def test_no_engine_imports_another():
     """misc.lean.* and misc.sb3.* never import each other: what both need lives below
-    them (misc.configuration.plan, misc.run.intrinsic, misc.run.envs, ...), and the trainer and the loader reach
-    an engine only through misc.configuration.engines."""
+    them (misc.configuration.plan, misc.run.intrinsic, misc.run.envs, ...), and the trainer
+    and the loader reach an engine only through misc.configuration.engines."""
     bad = sorted((m, d) for m, deps in import_graph().items() for d in deps
                  if _within(m, ENGINE_PACKAGES) and _within(d, ENGINE_PACKAGES)
                  and _within(m, ENGINE_PACKAGES) != _within(d, ENGINE_PACKAGES))
     assert not bad, bad
-
-
-def test_lower_layers_do_not_import_upward():
-    """Rewards, the MI estimator, objectives, presets and the normaliser never import the
-    config, checkpoints, the run's modules or an engine."""
-    bad = sorted((m, d) for m, deps in import_graph().items() for d in deps
-                 if _within(m, LOWER_LAYERS) and _within(d, UPPER_LAYERS))
-    assert not bad, bad
-
-
-def test_config_and_the_registry_import_no_engine():
-    """misc.configuration.config keeps the config and its generic rules: an engine's settings are its
-    own (engine.configure); misc.configuration.engines names the built-in engines by module path."""
-    g = import_graph()
-    for module in ("misc.configuration.config", "misc.configuration.engines", "misc.configuration.plan", "misc.run.runs", "misc.run.rundir",
-                   "misc.run.intrinsic", "misc.run.train"):
-        engines = sorted(d for d in g[module] if _within(d, ENGINE_PACKAGES))
-        if module == "misc.run.train":  # only the old names of the SB3 loop (module __getattr__)
-            engines = [d for d in engines if d not in ("misc.sb3", "misc.sb3.trainer")]
-        assert not engines, (module, engines)

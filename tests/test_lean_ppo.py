@@ -22,7 +22,7 @@ from misc.lean.ppo import (ActorCritic, FlatVecEnv, LeanPPO, ObsNormalizer, PPOS
 from misc.core.presets import PAPER_PPO
 from misc.rewards.base import ConstantReward, IntrinsicReward
 from misc.sb3.onpolicy import RawTerminalObservation, make_ppo_model, resolve_policy_kwargs
-from misc.sb3.wrappers import ClipObservation, FlooredVecNormalize
+from misc.run.wrappers import ClipObservation, FlooredVecNormalize
 
 OBS, ACT = 4, 2
 ARCH = {"pi": [16, 8], "vf": [12, 8]}

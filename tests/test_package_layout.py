@@ -29,8 +29,9 @@ def _fresh_import(old: str):
     """Import ``old`` as a first import would (forgetting an earlier alias import)."""
     sys.modules.pop(old, None)
     parent, _, child = old.rpartition(".")
-    if getattr(sys.modules[parent], child, None) is not None:
-        delattr(sys.modules[parent], child)
+    parent = importlib.import_module(parent)
+    if child in vars(parent):
+        delattr(parent, child)
     return importlib.import_module(old)
 
 
@@ -80,18 +81,45 @@ def test_a_pickle_that_names_an_old_path_loads():
     assert type(loaded) is PERSettings and loaded == settings
 
 
-def test_names_that_left_misc_train_resolve():
+@pytest.mark.parametrize("module", sorted(misc.MOVED_NAMES))
+def test_names_that_left_a_module_resolve_there(module):
+    here = importlib.import_module(module)
+    for name, home in misc.MOVED_NAMES[module].items():
+        with pytest.warns(DeprecationWarning, match=rf"{home}.{name}"):
+            assert getattr(here, name) is getattr(importlib.import_module(home), name)
+    with pytest.raises(AttributeError, match="no attribute 'nope'"):
+        here.nope
+
+
+def test_the_old_spelling_of_the_sb3_loop_names():
     from misc.sb3 import trainer
 
-    run_train = importlib.import_module("misc.run.train")
-    for name in misc.MOVED_NAMES["misc.run.train"]:
-        with pytest.warns(DeprecationWarning, match=rf"misc.sb3.trainer.{name}"):
-            assert getattr(run_train, name) is getattr(trainer, name)
     with pytest.warns(DeprecationWarning):
-        from misc.train import RunCallback, _Run  # the old spelling, as tests once had it
+        from misc.train import RunCallback, _Run  # as tests and benchmarks once had it
     assert RunCallback is trainer.RunCallback and _Run is trainer._Run
-    with pytest.raises(AttributeError, match="no attribute 'nope'"):
-        run_train.nope
+    with pytest.warns(DeprecationWarning, match="misc.sb3.build.load_model"):
+        from misc.checkpoint import load_model
+    from misc.sb3.build import load_model as home
+
+    assert load_model is home
+
+
+def test_a_normaliser_pickled_under_misc_sb3_wrappers_loads():
+    """vecnormalize.pkl files of older runs name misc.sb3.wrappers.FlooredVecNormalize."""
+    from stable_baselines3.common.vec_env import DummyVecEnv
+    import gymnasium as gym
+
+    from misc.run.wrappers import FlooredVecNormalize
+
+    v = FlooredVecNormalize(DummyVecEnv([lambda: gym.make("Pendulum-v1")]), std_floor=0.02)
+    data = pickle.dumps(v)
+    assert b"misc.run.wrappers" in data
+    old = data.replace(b"\x8c\x11misc.run.wrappers", b"\x8c\x11misc.sb3.wrappers")
+    assert old != data
+    sys.modules.pop("misc.sb3.wrappers", None)
+    with pytest.warns(DeprecationWarning, match="misc.run.wrappers"):
+        loaded = pickle.loads(old)
+    assert type(loaded) is FlooredVecNormalize and loaded.std_floor == 0.02
 
 
 def test_python_dash_m_an_old_name_runs_the_new_module():

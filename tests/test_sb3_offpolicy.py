@@ -20,7 +20,7 @@ from misc.sb3.buffers import (
     IntrinsicReplayBuffer,
 )
 from misc.sb3.offpolicy import PAPER_DDPG, PAPER_SAC, MISCDDPG, MISCSAC, MISCTD3, make_offpolicy_model
-from misc.sb3.wrappers import ClipObservation, ZeroGoalWrapper
+from misc.run.wrappers import ClipObservation, ZeroGoalWrapper
 
 HORIZON = 5
 

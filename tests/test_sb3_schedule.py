@@ -16,7 +16,7 @@ from bullet_envs.layout import ObsLayout
 from misc.rewards import ConstantReward
 from misc.sb3.offpolicy import PAPER_DDPG, PAPER_SAC, MISCDDPG, MISCSAC, MISCTD3, make_offpolicy_model
 from misc.sb3.onpolicy import RawTerminalObservation
-from misc.sb3.wrappers import FlooredVecNormalize
+from misc.run.wrappers import FlooredVecNormalize
 
 HORIZON = 5
 

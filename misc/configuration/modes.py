@@ -110,7 +110,7 @@ def mode_names() -> Tuple[str, ...]:
 
     registry = sys.modules.get("misc.rewards.registry")  # imported only if already in use
     if registry is not None:
-        names |= set(registry._SPECS)
+        names |= set(registry.registered_names())
     return tuple(MODES) + tuple(sorted(names - _RESERVED))
 
 

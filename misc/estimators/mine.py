@@ -26,7 +26,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-_ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU, "leaky_relu": nn.LeakyReLU,
+ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU, "leaky_relu": nn.LeakyReLU,
                 "silu": nn.SiLU}
 
 
@@ -52,15 +52,15 @@ class StatisticsNetwork(nn.Module):
         if not hidden or any(h <= 0 for h in hidden):
             raise ValueError(f"StatisticsNetwork: hidden must be a non-empty list of positive "
                              f"widths, got {hidden}")
-        if activation not in _ACTIVATIONS:
+        if activation not in ACTIVATIONS:
             raise ValueError(f"StatisticsNetwork: unknown activation {activation!r}; choose "
-                             f"from {', '.join(_ACTIVATIONS)}")
+                             f"from {', '.join(ACTIVATIONS)}")
         self.c_dim, self.g_dim, self.hidden, self.activation = int(c_dim), int(g_dim), hidden, activation
         self.first = nn.Linear(self.c_dim + self.g_dim, hidden[0])
         layers = []
         for a, b in zip(hidden[:-1], hidden[1:]):
-            layers += [_ACTIVATIONS[activation](), nn.Linear(a, b)]
-        layers += [_ACTIVATIONS[activation](), nn.Linear(hidden[-1], 1)]
+            layers += [ACTIVATIONS[activation](), nn.Linear(a, b)]
+        layers += [ACTIVATIONS[activation](), nn.Linear(hidden[-1], 1)]
         self.rest = nn.Sequential(*layers)
 
     # The first layer split into its c and g halves (views of the weight, no copies).

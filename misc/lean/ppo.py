@@ -8,7 +8,7 @@ per-step overhead of its wrapper stack. The algorithm is SB3's, numerically:
   the MLPs, 0.01 for the action head, 1 for the value head, biases 0), state-independent
   ``log_std`` and Adam with ``eps=1e-5`` (its ``foreach`` form: the same arithmetic as
   SB3's default single-tensor loop, in fewer calls);
-* :class:`ObsNormalizer` is ``misc.sb3.wrappers.FlooredVecNormalize`` with ``norm_obs``
+* :class:`ObsNormalizer` is ``misc.run.wrappers.FlooredVecNormalize`` with ``norm_obs``
   only: SB3's ``RunningMeanStd`` (float64, count starting at 1e-4) updated with every
   step's observations (and the reset ones), ``clip((obs - mean) / max(std, 0.01), +-5)``
   cast to float32 (VecNormalize's ``epsilon`` only enters its reward normalisation, which

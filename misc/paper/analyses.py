@@ -55,6 +55,10 @@ from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
+# the episodes the analyses measure (re-exported: Rollouts, collect_rollouts lived here)
+from misc.run.rollouts import (MAX_STEPS, Rollouts, collect_rollouts, flat_states, int_arg,
+                               layout_of)
+
 DEFAULT_ENV = "bullet_envs/FetchPickAndPlace-v0"
 #: the paper's Table "MI between action and state" (FetchPickAndPlace, random rollouts)
 PAPER_CONTROLLABLE = {"grip_pos": 0.202, "grip_velp": 0.048, "object_pos": 0.000,
@@ -70,21 +74,12 @@ PAPER_PAIRS: Tuple[Tuple[str, str], ...] = tuple(PAPER_BEFORE_AFTER)
 TARGETS = ("next", "delta")
 HOLDOUT = 0.25          # share of the episodes held out for the reported estimate
 MIN_EPISODES = 4        # at least 3 to train on and 1 to measure on
-MAX_STEPS = 1000        # episode cap for envs without a time limit
 #: least standard deviation of the standardised inputs, in the state's own units (the
 #: original's observation normaliser used the same floor)
 STD_FLOOR = 0.01
 
 
 # ----------------------------------------------------------------------------- checks
-def _int(value, name: str, lo: int, hi: Optional[int] = None) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) \
-            or value < lo or (hi is not None and value > hi):
-        rng = f">= {lo}" if hi is None else f"in [{lo}, {hi}]"
-        raise ValueError(f"{name} must be an integer {rng}, got {value!r}")
-    return int(value)
-
-
 def _make_env(env_id: str, **kwargs):
     """``gym.make(env_id)``; ValueError (one line) for an id that is not registered."""
     import gymnasium as gym
@@ -100,89 +95,6 @@ def _make_env(env_id: str, **kwargs):
         return gym.make(env_id, **kwargs)
     except gym.error.Error as e:
         raise ValueError(f"unknown env {env_id!r}: {e}; e.g. {DEFAULT_ENV}") from None
-
-
-def _layout_of(env):
-    """The flat-state layout and obs key of ``env`` (the outermost wrapper's, else the
-    unwrapped env's); ValueError when the env publishes no ``obs_layout``."""
-    try:
-        layout = env.get_wrapper_attr("obs_layout")
-    except AttributeError:
-        layout = getattr(env.unwrapped, "obs_layout", None)
-    try:
-        key = env.get_wrapper_attr("obs_key")
-    except AttributeError:
-        key = getattr(env.unwrapped, "obs_key", None)
-    if layout is None:
-        spec = getattr(env, "spec", None)
-        raise ValueError(f"env {getattr(spec, 'id', env)!r} has no obs_layout (named state "
-                         f"slices), so its state cannot be analysed by name")
-    return layout, key
-
-
-def _flat(obs, key) -> np.ndarray:
-    x = obs[key] if key is not None else obs
-    return np.asarray(x, dtype=np.float32).reshape(-1)
-
-
-# --------------------------------------------------------------------------- rollouts
-@dataclass
-class Rollouts:
-    """Episodes of equal length: ``states (B, T+1, obs_dim)`` float32 flat states (the
-    layout's vector, ``obs[obs_key]``), ``actions (B, T, act_dim)`` float32, ``seeds``
-    (the reset seed of each episode)."""
-
-    states: np.ndarray
-    actions: np.ndarray
-    layout: Any
-    seeds: List[int]
-
-    @property
-    def episodes(self) -> int:
-        return int(self.states.shape[0])
-
-
-def collect_rollouts(env, episodes: int, seed: int = 0,
-                     policy: Optional[Callable[[Any], np.ndarray]] = None,
-                     max_steps: Optional[int] = None,
-                     on_episode: Optional[Callable[[int], None]] = None) -> Rollouts:
-    """``episodes`` episodes of ``policy(obs) -> action`` (None: uniform random actions
-    from ``env.action_space``, seeded with ``seed``) in a single gymnasium env; episode
-    ``i`` starts from ``env.reset(seed=seed + i)``. Episodes that end at different times
-    are cut to the shortest (the MI bound batches whole episodes of one length).
-    ``on_episode(n)`` is called after each episode with the number done so far."""
-    episodes = _int(episodes, "episodes", 1)
-    seed = _int(seed, "seed", 0)
-    layout, key = _layout_of(env)
-    limit = int(max_steps or getattr(getattr(env, "spec", None), "max_episode_steps", None)
-                or MAX_STEPS)
-    if policy is None:
-        env.action_space.seed(seed)
-
-        def policy(_obs):
-            return env.action_space.sample()
-    all_s, all_a = [], []
-    for i in range(episodes):
-        obs, _ = env.reset(seed=seed + i)
-        states, actions = [_flat(obs, key)], []
-        for _ in range(limit):
-            action = np.asarray(policy(obs), dtype=np.float32).reshape(-1)
-            obs, _r, terminated, truncated, _info = env.step(action)
-            states.append(_flat(obs, key))
-            actions.append(action)
-            if terminated or truncated:
-                break
-        all_s.append(np.stack(states))
-        all_a.append(np.stack(actions))
-        if on_episode is not None:
-            on_episode(i + 1)
-    length = min(len(a) for a in all_a)
-    if length < 2:
-        raise ValueError(f"episodes of {length} step(s) are too short for the MI bound "
-                         f"(at least 2 steps)")
-    return Rollouts(np.stack([s[:length + 1] for s in all_s]),
-                    np.stack([a[:length] for a in all_a]), layout,
-                    [seed + i for i in range(episodes)])
 
 
 # ------------------------------------------------------------------------- estimation
@@ -206,8 +118,8 @@ def train_estimator(spec: str, layout, states: np.ndarray, actions: Optional[np.
     from misc.estimators.objective import Objective
     from misc.rewards.misc_reward import MISCReward
 
-    steps = _int(steps, "steps", 1)
-    batch_episodes = _int(batch_episodes, "batch_episodes", 1)
+    steps = int_arg(steps, "steps", 1)
+    batch_episodes = int_arg(batch_episodes, "batch_episodes", 1)
     action_dim = None if actions is None else int(actions.shape[-1])
     est = MISCReward(Objective.parse(spec, layout, action_dim), hidden=tuple(hidden), lr=lr,
                      seed=seed)
@@ -317,14 +229,14 @@ def controllable_states(env_id: str = DEFAULT_ENV, slices: Optional[Sequence[str
     fewer than :data:`MIN_EPISODES` episodes, a non-positive budget, a bad ``target``."""
     if target not in TARGETS:
         raise ValueError(f"target must be one of {', '.join(TARGETS)}, got {target!r}")
-    episodes = _int(episodes, "episodes", MIN_EPISODES)
-    steps_per_estimate = _int(steps_per_estimate, "steps_per_estimate", 1)
-    batch_episodes = _int(batch_episodes, "batch_episodes", 1)
-    seed = _int(seed, "seed", 0)
+    episodes = int_arg(episodes, "episodes", MIN_EPISODES)
+    steps_per_estimate = int_arg(steps_per_estimate, "steps_per_estimate", 1)
+    batch_episodes = int_arg(batch_episodes, "batch_episodes", 1)
+    seed = int_arg(seed, "seed", 0)
     if rollouts is None:
         env = _make_env(env_id)
         try:
-            layout, _ = _layout_of(env)
+            layout, _ = layout_of(env)
             names = _check_slices(slices, layout)
             with _progress(progress, episodes, f"discover {env_id}: random episodes",
                            "episodes") as bar:
@@ -539,14 +451,14 @@ def mi_before_after(run_dir: Union[str, Path], pairs=None, episodes: int = 100,
     :func:`misc.run.runs.load_run` raises and ValueError for bad settings."""
     from misc.run.runs import load_run
 
-    episodes = _int(episodes, "episodes", MIN_EPISODES)
-    steps = _int(steps, "steps", 1)
-    seed = _int(seed, "seed", 0)
-    batch_episodes = _int(batch_episodes, "batch_episodes", 1)
+    episodes = int_arg(episodes, "episodes", MIN_EPISODES)
+    steps = int_arg(steps, "steps", 1)
+    seed = int_arg(seed, "seed", 0)
+    batch_episodes = int_arg(batch_episodes, "batch_episodes", 1)
     loaded = load_run(run_dir, which=checkpoint)
     env = loaded.make_env()
     try:
-        layout, _ = _layout_of(env)
+        layout, _ = layout_of(env)
         todo = _pairs(pairs, layout, getattr(loaded.intrinsic, "objective", None))
         before = collect_rollouts(env, episodes, seed=seed)
         after = collect_rollouts(env, episodes, seed=seed, policy=loaded.predict)
@@ -646,8 +558,8 @@ def mi_trajectory(run_dir: Union[str, Path], out_png: Union[str, Path],
     :func:`misc.run.runs.load_run` raises."""
     from misc.run.runs import load_run
 
-    episode_seed = _int(episode_seed, "episode_seed", 0)
-    n_frames = _int(n_frames, "n_frames", 2, 8)
+    episode_seed = int_arg(episode_seed, "episode_seed", 0)
+    n_frames = int_arg(n_frames, "n_frames", 2, 8)
     out_png = Path(out_png)
     if out_png.is_dir():
         raise ValueError(f"out_png {out_png} is a directory; give a file name")
@@ -659,18 +571,18 @@ def mi_trajectory(run_dir: Union[str, Path], out_png: Union[str, Path],
                          f"reward), so there is no MI reward to plot")
     env = _render_env(loaded, frame_size)
     try:
-        layout, key = _layout_of(env)
+        layout, key = layout_of(env)
         horizon = int(getattr(env.spec, "max_episode_steps", None) or MAX_STEPS)
         planned = set(np.linspace(0, horizon, n_frames).round().astype(int).tolist())
         obs, _ = env.reset(seed=episode_seed)
-        states, actions, frames = [_flat(obs, key)], [], {0: env.render()}
+        states, actions, frames = [flat_states(obs, key).reshape(-1)], [], {0: env.render()}
         info: dict = {}
         task_return = 0.0
         for t in range(1, horizon + 1):
             action = np.asarray(loaded.predict(obs), dtype=np.float32).reshape(-1)
             obs, r, terminated, truncated, info = env.step(action)
             task_return += float(r)
-            states.append(_flat(obs, key))
+            states.append(flat_states(obs, key).reshape(-1))
             actions.append(action)
             done = bool(terminated or truncated)
             if t in planned or done:
@@ -819,7 +731,7 @@ def path_straightness(xy: np.ndarray, min_length: float = 1e-6) -> float:
 def _episodes(env, episodes: int, seed: int, policy=None) -> List[np.ndarray]:
     """Flat states ``(T_i+1, d)`` of ``episodes`` whole episodes (each to its own end) of
     ``policy`` (None: seeded uniform random actions); episode ``i`` reset with ``seed+i``."""
-    _, key = _layout_of(env)
+    _, key = layout_of(env)
     limit = int(getattr(getattr(env, "spec", None), "max_episode_steps", None) or MAX_STEPS)
     if policy is None:
         env.action_space.seed(seed)
@@ -829,11 +741,11 @@ def _episodes(env, episodes: int, seed: int, policy=None) -> List[np.ndarray]:
     out = []
     for i in range(episodes):
         obs, _ = env.reset(seed=seed + i)
-        states = [_flat(obs, key)]
+        states = [flat_states(obs, key).reshape(-1)]
         for _ in range(limit):
             obs, _r, terminated, truncated, _info = env.step(
                 np.asarray(policy(obs), dtype=np.float32).reshape(-1))
-            states.append(_flat(obs, key))
+            states.append(flat_states(obs, key).reshape(-1))
             if terminated or truncated:
                 break
         out.append(np.stack(states))
@@ -879,7 +791,7 @@ def _policy_episodes(policies, env_id: str, episodes: int, seed: int, checkpoint
         run = loaded.get(p)
         env = run.make_env() if run is not None else _make_env(env_id)
         try:
-            layout, _ = _layout_of(env)
+            layout, _ = layout_of(env)
             trajs = _episodes(env, episodes, seed, None if run is None else run.predict)
         finally:
             env.close()
@@ -951,8 +863,8 @@ def wheel_balance(run_dir: Union[str, Path, None] = None, episodes: int = 20, se
 
     Raises ValueError for bad settings (unknown policy, ``episodes < 1``, a run on another
     env, nothing to measure) and what :func:`misc.run.runs.load_run` raises."""
-    episodes = _int(episodes, "episodes", 1)
-    seed = _int(seed, "seed", 0)
+    episodes = int_arg(episodes, "episodes", 1)
+    seed = int_arg(seed, "seed", 0)
     if isinstance(policies, str):
         policies = (policies,)
     names = list(policies)
@@ -1061,8 +973,8 @@ def two_ball(run_dir_two: Union[str, Path, None], run_dir_one: Union[str, Path, 
     both runs must have been trained on PlayGroundTwoBalls-v0. Rows: two, one, random.
 
     Raises ValueError for bad settings and what :func:`misc.run.runs.load_run` raises."""
-    episodes = _int(episodes, "episodes", 1)
-    seed = _int(seed, "seed", 0)
+    episodes = int_arg(episodes, "episodes", 1)
+    seed = int_arg(seed, "seed", 0)
     if not (isinstance(radius, (int, float)) and not isinstance(radius, bool)
             and math.isfinite(radius) and radius > 0):
         raise ValueError(f"radius must be a positive number of metres, got {radius!r}")

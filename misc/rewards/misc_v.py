@@ -59,7 +59,7 @@ import torch
 from torch import nn
 
 from bullet_envs.layout import ObsLayout
-from misc.estimators.mine import _ACTIVATIONS
+from misc.estimators.mine import ACTIVATIONS
 from misc.estimators.objective import Objective
 from misc.core.presets import PAPER_MISC
 from misc.rewards.base import IntrinsicReward
@@ -80,15 +80,15 @@ class InfoNCECritic(nn.Module):
     def __init__(self, c_dim: int, g_dim: int, hidden: Sequence[int] = (128,),
                  embed_dim: int = 32, activation: str = "relu"):
         super().__init__()
-        if activation not in _ACTIVATIONS:
+        if activation not in ACTIVATIONS:
             raise ValueError(f"unknown activation {activation!r}; choose from "
-                             f"{', '.join(_ACTIVATIONS)}")
+                             f"{', '.join(ACTIVATIONS)}")
         self.embed_dim = int(embed_dim)
 
         def net(n_in, n_out):
             layers, width = [], n_in
             for h in hidden:
-                layers += [nn.Linear(width, h), _ACTIVATIONS[activation]()]
+                layers += [nn.Linear(width, h), ACTIVATIONS[activation]()]
                 width = h
             return nn.Sequential(*layers, nn.Linear(width, n_out))
 
@@ -216,8 +216,8 @@ class MISCVReward(SettingsMixin, ObjectiveInputs, IntrinsicReward):
             raise ValueError(f"misc-v negatives must be one of {', '.join(NEGATIVES)}, got "
                              f"{negatives!r}")
         self.negatives = negatives
-        if activation not in _ACTIVATIONS:
-            raise ValueError(f"misc-v activation must be one of {', '.join(_ACTIVATIONS)}, "
+        if activation not in ACTIVATIONS:
+            raise ValueError(f"misc-v activation must be one of {', '.join(ACTIVATIONS)}, "
                              f"got {activation!r}")
         self.activation = activation
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Any, Callable, Dict, FrozenSet, Mapping, Optional, Type
+from typing import Any, Callable, Dict, FrozenSet, Mapping, Optional, Tuple, Type
 
 from misc.rewards.base import ConstantReward, IntrinsicReward
 from misc.rewards.misc_reward import MISCReward
@@ -134,6 +134,12 @@ def spec(name: str) -> RewardSpec:
     return _SPECS[name]
 
 
+def registered_names() -> Tuple[str, ...]:
+    """The names of the specs registered in this process so far (imports no method module:
+    :func:`specs` loads them all first)."""
+    return tuple(sorted(_SPECS))
+
+
 def specs() -> Dict[str, RewardSpec]:
     from misc.rewards import methods
 
@@ -190,5 +196,5 @@ def name_of(obj_or_cls) -> str:
                      f"{cls.__name__}) before training with it")
 
 
-__all__ = ["register", "register_spec", "spec", "specs", "names", "canonical_name",
+__all__ = ["register", "register_spec", "spec", "specs", "registered_names", "names", "canonical_name",
            "get_reward_class", "name_of", "RewardSpec", "BuildContext", "NEEDS"]

@@ -522,7 +522,7 @@ def load_normalizer(path: Path, venv=None, trust_pickles: bool = False):
     data = _read_json(path, "normaliser", MAX_NORMALIZER_BYTES)
     if not isinstance(data, dict) or data.get("format") != NORMALIZER_FORMAT:
         raise ValueError(f"{path} is not a normaliser file (format {NORMALIZER_FORMAT!r})")
-    from misc.sb3.wrappers import FlooredVecNormalize
+    from misc.run.wrappers import FlooredVecNormalize
 
     obs = data.get("obs_rms")
     if isinstance(obs, dict) and "mean" not in obs:
@@ -576,68 +576,14 @@ def _load_pickled_normalizer(path: Path, venv, trust_pickles: bool):
     return norm
 
 
-# ----------------------------------------------------------------------------- model
-#: model counters kept in state.json (an SB3 zip's counters sit in its pickled data)
-MODEL_COUNTERS = ("_n_updates", "_episode_num", "_mi_update_debt")
-
-
-def model_counters(model) -> Dict[str, Any]:
-    return {k: getattr(model, k) for k in MODEL_COUNTERS
-            if isinstance(getattr(model, k, None), (int, float))}
-
-
-def load_model(ckpt: Path, state: Dict[str, Any], cfg, venv, intrinsic=None,
-               device: str = "auto", tensorboard_log: Optional[str] = None):
-    """The SB3 model of checkpoint ``ckpt``, safely: a fresh model is built from ``cfg`` on
-    ``venv`` (:func:`misc.sb3.build.build_model`), then its parameters and optimiser
-    states are read from the zip's ``.pth`` entries with ``torch.load(weights_only=True)``
-    and its counters from state.json. The zip's pickled ``data`` entry is never read."""
-    import zipfile
-
-    path = checkpoint_file(ckpt, state, "model")
-    if path is None:
-        raise ValueError(f"checkpoint {ckpt} names no model file")
-    if not zipfile.is_zipfile(path):
-        raise ValueError(f"corrupt model file {path} (not a zip archive)")
-    from stable_baselines3.common.save_util import load_from_zip_file
-    from stable_baselines3.common.utils import get_device
-
-    from misc.sb3.build import build_model
-
-    kw_cfg = cfg
-    if device != "auto":
-        import copy
-
-        kw_cfg = copy.deepcopy(cfg)
-        kw_cfg.device = device
-    model = build_model(kw_cfg, venv, intrinsic, tensorboard_log=tensorboard_log)
-    try:
-        _, params, variables = load_from_zip_file(str(path), load_data=False,
-                                                  device=get_device(model.device),
-                                                  print_system_info=False)
-    except pickle.UnpicklingError as e:
-        raise ValueError(f"model file {path} holds objects other than weights; refused "
-                         f"({' '.join(str(e).split())[:160]})") from None
-    except (zipfile.BadZipFile, EOFError, KeyError, RuntimeError, OSError, ValueError) as e:
-        raise ValueError(f"corrupt model file {path} ({type(e).__name__}: {e})") from None
-    try:
-        model.set_parameters(params, exact_match=True, device=model.device)
-        for name, value in (variables or {}).items():
-            target = model
-            for part in name.split("."):
-                target = getattr(target, part)
-            target.data = value.data.to(target.device)
-    except (ValueError, KeyError, RuntimeError, AttributeError) as e:
-        raise ValueError(f"model file {path} does not fit the model of {cfg.algo} on "
-                         f"{cfg.env_id} ({type(e).__name__}: {e})") from None
-    model.num_timesteps = int(state["step"])
-    for k, v in (state.get("counters") or {}).items():
-        if k in MODEL_COUNTERS and isinstance(v, (int, float)):
-            setattr(model, k, type(getattr(model, k, v))(v))
-    return model
-
-
 __all__ = ["save_checkpoint", "find_checkpoint", "latest_checkpoint", "list_checkpoints",
            "checkpoint_file",
-           "read_state", "load_config", "load_intrinsic", "load_normalizer", "load_model",
+           "read_state", "load_config", "load_intrinsic", "load_normalizer",
            "save_normalizer", "UnsafeFileError"]
+
+
+def __getattr__(name):
+    """Old names (misc.MOVED_NAMES): the SB3 model's loader is misc.sb3.build's now."""
+    import misc
+
+    return misc.moved_name(__name__, name)

@@ -11,7 +11,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 import bullet_envs  # noqa: F401  (registers the env ids)
 from misc.configuration.config import TrainConfig
-from misc.sb3.wrappers import RawTerminalObservation
+from misc.run.wrappers import RawTerminalObservation
 from misc.configuration.plan import method_env_wrapper as method_wrapper
 
 RAW_OBS_CLIP = 200.0
@@ -33,7 +33,7 @@ def make_env(cfg: TrainConfig, seed: Optional[int] = None, render_mode: Optional
     (:func:`method_wrapper`: DIAYN's skills), Monitor, ZeroGoalWrapper (when ``zero_goals``
     and the env has a ``desired_goal``; without one there is no goal to hide) and
     ClipObservation to [-200, 200] (Box / Dict-of-Box observations)."""
-    from misc.sb3.wrappers import ClipObservation, ZeroGoalWrapper
+    from misc.run.wrappers import ClipObservation, ZeroGoalWrapper
 
     if render_mode is not None:
         env_kwargs["render_mode"] = render_mode
@@ -85,10 +85,10 @@ def _norm_keys(space) -> Optional[List[str]]:
 def normalize(venv, cfg: TrainConfig):
     """VecNormalize of observations only (rewards untouched: the paper's set-up and the
     intrinsic reward is added later anyway), clipped to ``cfg.clip_obs``, with the
-    original's std floor of 0.01 (:class:`~misc.sb3.wrappers.FlooredVecNormalize`)."""
+    original's std floor of 0.01 (:class:`~misc.run.wrappers.FlooredVecNormalize`)."""
     if not cfg.norm_obs:
         return venv
-    from misc.sb3.wrappers import STD_FLOOR, FlooredVecNormalize
+    from misc.run.wrappers import STD_FLOOR, FlooredVecNormalize
 
     return FlooredVecNormalize(venv, norm_obs=True, norm_reward=False, clip_obs=cfg.clip_obs,
                                norm_obs_keys=_norm_keys(venv.observation_space),

@@ -66,12 +66,12 @@ def goal_blind_figures(loaded, episodes: int, seed: int = 0) -> Dict[str, float]
     without one) and the object's path per episode (``object_motion``, NaN without an
     object), the random policy's as ``random_mi_reward_mean`` / ``random_object_motion``.
     ``loaded``: a :class:`misc.run.runs.LoadedRun`."""
-    from misc.paper.analyses import _layout_of, collect_rollouts
     from misc.run.metrics import mi_stats
+    from misc.run.rollouts import collect_rollouts, layout_of
 
     env = loaded.make_env()
     try:
-        layout, _ = _layout_of(env)
+        layout, _ = layout_of(env)
         runs = {"": collect_rollouts(env, episodes, seed=seed, policy=loaded.predict),
                 "random_": collect_rollouts(env, episodes, seed=seed)}
     finally:

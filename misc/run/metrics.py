@@ -12,7 +12,8 @@ import numpy as np
 
 from misc.core.fsio import atomic_open
 from misc.rewards.base import IntrinsicReward
-from misc.sb3.onpolicy import raw_step_states
+from misc.run.rollouts import flat_states
+from misc.run.wrappers import raw_step_states
 
 EVAL_COLUMNS = ("step", "episodes", "success_rate", "mean_task_reward", "mi_estimate",
                 # the run's intrinsic reward (any method) over recent training episodes
@@ -55,9 +56,7 @@ class EpisodeRecorder:
             vn = model.get_vec_normalize_env()
             obs = vn.get_original_obs() if vn is not None else model._last_obs
             if obs is not None:
-                from misc.sb3.onpolicy import _flat
-
-                self._last = _flat(obs, self.obs_key).reshape(self.n_envs, -1).copy()
+                self._last = flat_states(obs, self.obs_key).reshape(self.n_envs, -1).copy()
                 self._last_goal = self._raw_goals(obs)
 
     def step(self, model, loc: Dict[str, Any]) -> None:

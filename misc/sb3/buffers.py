@@ -19,7 +19,7 @@ What the buffers expect and see
   the stored arrays, i.e. on raw flat state vectors: ``obs[obs_key]`` for Dict observations
   (``"observation"`` for Fetch), the observation itself for Box observations. If raw
   observations are clipped to [-200, 200] (the paper's set-up), do it with
-  :class:`misc.sb3.wrappers.ClipObservation` *below* the VecNormalize: the buffer then holds
+  :class:`misc.run.wrappers.ClipObservation` *below* the VecNormalize: the buffer then holds
   clipped raw values (Fetch states never reach 200, so this changes nothing in practice).
   The VecNormalize itself (``norm_obs=True, norm_reward=False, clip_obs=5``) wraps the
   VecEnv and is passed by SB3 to ``sample(env=...)``; only the policy/critic inputs are

@@ -1,13 +1,18 @@
-"""One entry point from a resolved :class:`~misc.configuration.config.TrainConfig` to an SB3 model."""
+"""One entry point from a resolved :class:`~misc.configuration.config.TrainConfig` to an SB3
+model: a fresh one (:func:`build_model`) or one read back from a checkpoint, safely
+(:func:`load_model`; the checkpoint's files are :mod:`misc.run.checkpoint`'s)."""
 from __future__ import annotations
 
 import copy
-from typing import Optional
+import pickle
+from pathlib import Path
+from typing import Any, Dict, Optional
 
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 from misc.configuration.plan import estimator_plan, resolve_device
 from misc.rewards.base import IntrinsicReward
+from misc.run.checkpoint import checkpoint_file
 
 
 def model_intrinsics(cfg, intrinsic):
@@ -52,4 +57,62 @@ def build_model(cfg, venv, intrinsic: Optional[IntrinsicReward],
                                 seed=cfg.seed, tensorboard_log=tensorboard_log, per=per, **kw)
 
 
-__all__ = ["build_model", "model_intrinsics"]
+# ----------------------------------------------------------------------------- model
+#: model counters kept in state.json (an SB3 zip's counters sit in its pickled data)
+MODEL_COUNTERS = ("_n_updates", "_episode_num", "_mi_update_debt")
+
+
+def model_counters(model) -> Dict[str, Any]:
+    """The counters of :data:`MODEL_COUNTERS` that ``model`` has (for state.json)."""
+    return {k: getattr(model, k) for k in MODEL_COUNTERS
+            if isinstance(getattr(model, k, None), (int, float))}
+
+
+def load_model(ckpt: Path, state: Dict[str, Any], cfg, venv, intrinsic=None,
+               device: str = "auto", tensorboard_log: Optional[str] = None):
+    """The SB3 model of checkpoint ``ckpt``, safely: a fresh model is built from ``cfg`` on
+    ``venv`` (:func:`misc.sb3.build.build_model`), then its parameters and optimiser
+    states are read from the zip's ``.pth`` entries with ``torch.load(weights_only=True)``
+    and its counters from state.json. The zip's pickled ``data`` entry is never read."""
+    import zipfile
+
+    path = checkpoint_file(ckpt, state, "model")
+    if path is None:
+        raise ValueError(f"checkpoint {ckpt} names no model file")
+    if not zipfile.is_zipfile(path):
+        raise ValueError(f"corrupt model file {path} (not a zip archive)")
+    from stable_baselines3.common.save_util import load_from_zip_file
+    from stable_baselines3.common.utils import get_device
+
+    kw_cfg = cfg
+    if device != "auto":
+        kw_cfg = copy.deepcopy(cfg)
+        kw_cfg.device = device
+    model = build_model(kw_cfg, venv, intrinsic, tensorboard_log=tensorboard_log)
+    try:
+        _, params, variables = load_from_zip_file(str(path), load_data=False,
+                                                  device=get_device(model.device),
+                                                  print_system_info=False)
+    except pickle.UnpicklingError as e:
+        raise ValueError(f"model file {path} holds objects other than weights; refused "
+                         f"({' '.join(str(e).split())[:160]})") from None
+    except (zipfile.BadZipFile, EOFError, KeyError, RuntimeError, OSError, ValueError) as e:
+        raise ValueError(f"corrupt model file {path} ({type(e).__name__}: {e})") from None
+    try:
+        model.set_parameters(params, exact_match=True, device=model.device)
+        for name, value in (variables or {}).items():
+            target = model
+            for part in name.split("."):
+                target = getattr(target, part)
+            target.data = value.data.to(target.device)
+    except (ValueError, KeyError, RuntimeError, AttributeError) as e:
+        raise ValueError(f"model file {path} does not fit the model of {cfg.algo} on "
+                         f"{cfg.env_id} ({type(e).__name__}: {e})") from None
+    model.num_timesteps = int(state["step"])
+    for k, v in (state.get("counters") or {}).items():
+        if k in MODEL_COUNTERS and isinstance(v, (int, float)):
+            setattr(model, k, type(getattr(model, k, v))(v))
+    return model
+
+
+__all__ = ["build_model", "model_intrinsics", "load_model", "model_counters", "MODEL_COUNTERS"]

@@ -39,7 +39,9 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from misc.run.episodes import pop_completed, train_on_episodes
 from misc.rewards.base import IntrinsicReward
-from misc.sb3.wrappers import RawTerminalObservation  # noqa: F401  (re-exported: its old home)
+from misc.run.rollouts import flat_states
+# re-exported (their old home): RawTerminalObservation, raw_step_states
+from misc.run.wrappers import RawTerminalObservation, raw_step_states  # noqa: F401
 
 from misc.core.presets import PAPER_PPO  # noqa: E402,F401  (the paper's settings)
 
@@ -58,15 +60,6 @@ def resolve_policy_kwargs(policy_kwargs: Optional[Dict[str, Any]]) -> Dict[str, 
             raise ValueError(f"unknown activation_fn {act!r}; choose one of "
                              f"{', '.join(ACTIVATIONS)}") from None
     return pk
-
-
-def _flat(obs, obs_key: Optional[str]) -> np.ndarray:
-    """The flat state vector(s) of an observation (Dict obs: ``obs[obs_key]``)."""
-    if isinstance(obs, dict):
-        if obs_key is None:
-            raise ValueError("Dict observations need obs_key to pick the state vector")
-        obs = obs[obs_key]
-    return np.asarray(obs, dtype=np.float32)
 
 
 class _IntrinsicRolloutMixin:
@@ -205,33 +198,6 @@ class IntrinsicDictRolloutBuffer(_IntrinsicRolloutMixin, DictRolloutBuffer):
                              mi_batch_episodes)
 
 
-def raw_step_states(vec_normalize, new_obs, dones, infos, obs_key: Optional[str],
-                    n_envs: int) -> Tuple[np.ndarray, np.ndarray]:
-    """Raw flat states after a VecEnv step, inside an SB3 callback's ``on_step``.
-
-    Returns ``(raw_new, raw_next)``, both (n_envs, D) float32: ``raw_new`` is what the
-    envs show now (the reset state where an episode just ended), ``raw_next`` the state
-    each transition ended in (the terminal observation where an episode ended: taken
-    from ``raw_terminal_observation`` (see :class:`RawTerminalObservation`), else from
-    ``terminal_observation``, un-normalised -- lossy where VecNormalize clipped).
-    """
-    obs = vec_normalize.get_original_obs() if vec_normalize is not None else new_obs
-    raw_new = _flat(obs, obs_key).reshape(n_envs, -1).copy()
-    raw_next = raw_new.copy()
-    for i in np.flatnonzero(dones):
-        info = infos[i]
-        if "raw_terminal_observation" in info:
-            term = info["raw_terminal_observation"]
-        elif "terminal_observation" in info:
-            term = info["terminal_observation"]
-            if vec_normalize is not None:
-                term = vec_normalize.unnormalize_obs(term)
-        else:
-            continue
-        raw_next[i] = _flat(term, obs_key).reshape(-1)
-    return raw_new, raw_next
-
-
 class _CaptureCallback(BaseCallback):
     """Chained in front of the user's callback by MISCPPO.collect_rollouts: records the raw
     step data into the rollout buffer, then forwards every event to ``inner``."""
@@ -250,7 +216,7 @@ class _CaptureCallback(BaseCallback):
             obs = vn.get_original_obs()
         elif obs is None:
             obs = self.algo._last_obs
-        return _flat(obs, self.algo.obs_key).reshape(self.algo.n_envs, -1).copy()
+        return flat_states(obs, self.algo.obs_key).reshape(self.algo.n_envs, -1).copy()
 
     def _on_rollout_start(self) -> None:
         self._raw_last = self._raw_current_obs()

@@ -52,7 +52,7 @@ from misc.run.intrinsic import build_estimators
 from misc.run.metrics import EpisodeRecorder, EvalCSV, eval_rows_kept, mi_stats
 from misc.configuration.plan import RunPlan, estimator_plan, make_plan, resolve_device
 from misc.run.rundir import start_run
-from misc.sb3.build import build_model
+from misc.sb3.build import build_model, load_model, model_counters
 
 #: the engine's registry name (misc.configuration.engines); its checkpoints' state.json name no engine
 #: (misc.configuration.engines.UNNAMED_CHECKPOINT_ENGINE)
@@ -166,7 +166,7 @@ class _Run:
         extra = {"episodes": self.recorder.count, "last_eval_step": self.last_eval,
                  "wall_time": self.wall_time(), "env_id": self.cfg.env_id,
                  "algo": self.cfg.algo, "reward": self.cfg.reward,
-                 "counters": ck.model_counters(self.model)}
+                 "counters": model_counters(self.model)}
         path = ck.save_checkpoint(self.run_dir, step, self.model, intrinsic=self.intrinsic,
                                   normalizer=self.normalizer(),
                                   save_replay_buffer=self.cfg.save_replay_buffer,
@@ -361,7 +361,7 @@ def _restore(cfg, ckpt, state, venv, intrinsic, trust_pickles: bool = False,
                           trust_pickles=trust_pickles)
         intrinsic.frozen = frozen
     device = plan.device if plan is not None else resolve_device(cfg.device)
-    model = ck.load_model(ckpt, state, cfg, venv, intrinsic, device=device)
+    model = load_model(ckpt, state, cfg, venv, intrinsic, device=device)
     rpath = ck.checkpoint_file(ckpt, state, "replay_buffer")
     if rpath is not None and getattr(model, "replay_buffer", None) is not None:
         # only a .npz is read without unpickling (SB3 unpickles any other name)
@@ -388,7 +388,7 @@ def load_policy(cfg, ckpt: Path, state: Dict[str, Any], *, facts=None, intrinsic
                 device: str = "cpu", trust_pickles: bool = False):
     """``(model, normalizer)`` of an SB3 checkpoint, for inference (:func:`misc.run.runs.load_run`):
     the model rebuilt from ``cfg`` on one env and its weights read safely
-    (:func:`misc.run.checkpoint.load_model`), the observation normaliser if the run had one."""
+    (:func:`misc.sb3.build.load_model`), the observation normaliser if the run had one."""
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     normalizer = None
@@ -397,7 +397,7 @@ def load_policy(cfg, ckpt: Path, state: Dict[str, Any], *, facts=None, intrinsic
         normalizer = ck.load_normalizer(npath, trust_pickles=trust_pickles)
     venv = DummyVecEnv([lambda: make_env(cfg, monitor=False)])  # the spaces (and HER's env)
     try:
-        model = ck.load_model(ckpt, state, cfg, venv, intrinsic, device=device)
+        model = load_model(ckpt, state, cfg, venv, intrinsic, device=device)
     finally:
         if not cfg.her:
             venv.close()

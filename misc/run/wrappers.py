@@ -1,4 +1,6 @@
-"""Observation wrappers used by the off-policy set-ups.
+"""The run's env wrappers (every engine's envs, :mod:`misc.run.envs`), and the raw states of
+a VecEnv step. Here since the run layer builds the envs; ``misc.sb3.wrappers`` is its old
+name (misc.MOVED).
 
 * :class:`ZeroGoalWrapper` -- unsupervised MISC pre-training: the policy sees zeros in
   place of ``desired_goal``; the env's own reward, ``info["is_success"]`` and
@@ -13,6 +15,9 @@
   ``norm_eps``), clipped to ``clip_obs``. SB3 divides by ``sqrt(var + 1e-8)``, which turns
   a near-constant feature (e.g. the object's position while nothing touches it: std ~1e-4)
   into noise of up to +-5, the clip.
+* :func:`raw_step_states` -- the raw flat states after a VecEnv step (through the
+  VecNormalize and :class:`RawTerminalObservation`'s record), for the callbacks that
+  record episodes (:mod:`misc.run.metrics`, :mod:`misc.sb3.onpolicy`).
 """
 from __future__ import annotations
 
@@ -24,8 +29,10 @@ from gymnasium import spaces
 from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.vec_env import VecEnvWrapper, VecNormalize
 
+from misc.run.rollouts import flat_states
+
 __all__ = ["ZeroGoalWrapper", "ClipObservation", "RawTerminalObservation", "FlooredVecNormalize",
-           "STD_FLOOR"]
+           "STD_FLOOR", "raw_step_states"]
 
 #: the original normaliser's std floor (baselines HER ``norm_eps``)
 STD_FLOOR = 0.01
@@ -172,3 +179,30 @@ class FlooredVecNormalize(VecNormalize):
 
     def _unnormalize_obs(self, obs: np.ndarray, obs_rms: RunningMeanStd) -> np.ndarray:
         return obs * self.obs_std(obs_rms) + obs_rms.mean
+
+
+def raw_step_states(vec_normalize, new_obs, dones, infos, obs_key: Optional[str],
+                    n_envs: int) -> Tuple[np.ndarray, np.ndarray]:
+    """Raw flat states after a VecEnv step, inside an SB3 callback's ``on_step``.
+
+    Returns ``(raw_new, raw_next)``, both (n_envs, D) float32: ``raw_new`` is what the
+    envs show now (the reset state where an episode just ended), ``raw_next`` the state
+    each transition ended in (the terminal observation where an episode ended: taken
+    from ``raw_terminal_observation`` (see :class:`RawTerminalObservation`), else from
+    ``terminal_observation``, un-normalised -- lossy where VecNormalize clipped).
+    """
+    obs = vec_normalize.get_original_obs() if vec_normalize is not None else new_obs
+    raw_new = flat_states(obs, obs_key).reshape(n_envs, -1).copy()
+    raw_next = raw_new.copy()
+    for i in np.flatnonzero(dones):
+        info = infos[i]
+        if "raw_terminal_observation" in info:
+            term = info["raw_terminal_observation"]
+        elif "terminal_observation" in info:
+            term = info["terminal_observation"]
+            if vec_normalize is not None:
+                term = vec_normalize.unnormalize_obs(term)
+        else:
+            continue
+        raw_next[i] = flat_states(term, obs_key).reshape(-1)
+    return raw_new, raw_next
