@@ -139,3 +139,11 @@ def test_the_root_of_misc_holds_only_packages():
     for old, new in misc.MOVED.items():
         assert not (ROOT / (old.replace(".", "/") + ".py")).exists(), old
         assert (ROOT / (new.replace(".", "/") + ".py")).is_file(), new
+
+
+def test_the_readme_layout_names_every_package():
+    readme = (ROOT / "README.md").read_text()
+    layout = readme[readme.index("## Layout"):readme.index("## Results")]
+    for d in sorted((ROOT / "misc").iterdir()):
+        if (d / "__init__.py").is_file():
+            assert f"misc/{d.name}/" in layout, f"README's Layout does not list misc/{d.name}/"
