@@ -194,7 +194,7 @@ def main(argv=None) -> int:
                 "substep_s": next(iter(prof.values()))[1],
                 "substeps_per_step": next(iter(prof.values()))[2],
                 "profiles": {str(a): tr.round(7).tolist() for a, (tr, _, _) in prof.items()}}
-        from misc.fsio import atomic_open
+        from misc.core.fsio import atomic_open
 
         with atomic_open(DATA, "w") as f:
             json.dump(data, f)

@@ -40,7 +40,7 @@ ENV = "bullet_envs/PlayGround-v0"
 
 
 def _cfg(reward: str, run_dir: Path, steps: int):
-    from misc.config import TrainConfig
+    from misc.configuration.config import TrainConfig
 
     return TrainConfig(env_id=ENV, algo="ppo", reward=reward, preset="paper",
                        total_steps=steps, eval_every=0, checkpoint_every=0, device="cpu",
@@ -90,11 +90,11 @@ def time_lean(reward: str, steps: int, tmp: Path) -> Dict[str, float]:
 def time_sb3(reward: str, steps: int, tmp: Path) -> Dict[str, float]:
     from stable_baselines3.common.callbacks import BaseCallback
 
-    from misc.envs import make_vec_env, normalize, probe_env
-    from misc.intrinsic import make_intrinsic
-    from misc.metrics import EpisodeRecorder
+    from misc.run.envs import make_vec_env, normalize, probe_env
+    from misc.run.intrinsic import make_intrinsic
+    from misc.run.metrics import EpisodeRecorder
     from misc.sb3.build import build_model
-    from misc.train import sb3_logger
+    from misc.sb3.trainer import sb3_logger
 
     cfg = _cfg(reward, tmp / f"sb3-{reward}", steps)
     layout, obs_key, action_dim = probe_env(cfg)

@@ -36,8 +36,8 @@ import numpy as np
 import torch
 
 from bullet_envs.layout import ObsLayout
-from misc.mine import StatisticsNetwork, dv_bound, pair_mi, within_permutations
-from misc.objective import Objective
+from misc.estimators.mine import StatisticsNetwork, dv_bound, pair_mi, within_permutations
+from misc.estimators.objective import Objective
 from misc.rewards import BuildContext, MISCReward, spec
 
 FETCH = ObsLayout((("grip_pos", 3), ("object_pos", 3), ("object_rel_pos", 3),

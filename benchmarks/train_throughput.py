@@ -37,7 +37,7 @@ OUT = ROOT / "docs" / "results" / "train_throughput.md"
 
 def _cfg(reward: str, run_dir: Path, batch: int, device: str, estimator_from=None, engine="lean",
          steps: int = 10 ** 9):
-    from misc.config import TrainConfig
+    from misc.configuration.config import TrainConfig
 
     kw = dict(env_id=ENV, reward=reward, preset="paper", run_dir=str(run_dir), total_steps=steps,
               eval_every=0, checkpoint_every=0, device=device, engine=engine,
@@ -53,8 +53,8 @@ def _cfg(reward: str, run_dir: Path, batch: int, device: str, estimator_from=Non
 
 def make_misc_source(tmp: Path, device: str) -> Path:
     """A one-cycle MISC run whose estimator misc-r loads."""
-    from misc.config import TrainConfig
-    from misc.train import train
+    from misc.configuration.config import TrainConfig
+    from misc.run.train import train
 
     cfg = TrainConfig(env_id=ENV, reward="misc", preset="paper", run_dir=str(tmp / "src"),
                       total_steps=1600, eval_every=0, checkpoint_every=0, eval_episodes=1,
@@ -94,7 +94,7 @@ def time_lean(reward: str, batch: int, threads: int, device: str, cycles: int, w
 
 def time_sb3(reward: str, batch: int, threads: int, device: str, cycles: int, src: Path,
              tmp: Path) -> Dict[str, float]:
-    from misc.train import train
+    from misc.run.train import train
 
     torch.set_num_threads(threads)
     walls = []
