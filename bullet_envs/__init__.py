@@ -4,12 +4,16 @@ Importing this package registers every env id with gymnasium::
 
     import gymnasium as gym
     import bullet_envs  # noqa: F401
-    env = gym.make("bullet_envs/FetchPush-v0")
+    env = gym.make("bullet_envs/FetchPush-v1")
 
-or without an explicit import: ``gym.make("bullet_envs:bullet_envs/FetchPush-v0")``.
+or without an explicit import: ``gym.make("bullet_envs:bullet_envs/FetchPush-v1")``.
+
+The ``-vN`` of an id is its physics version (:mod:`bullet_envs.versions`): a change that
+alters rollouts bumps it. :data:`ALL_IDS` lists the current ids; the ``-v0`` ids of
+:data:`DEPRECATED_IDS` still work for one release, build the ``-v1`` physics and warn
+(``-v0`` named several physics versions). ``physics_version(env_id)`` and
+``env.unwrapped.physics_version`` give the version.
 """
-from gymnasium.envs.registration import register, registry
-
 from bullet_envs.quiet import quiet_output
 
 with quiet_output():  # PyBullet prints a "pybullet build time" banner from C on import
@@ -19,31 +23,39 @@ from bullet_envs.layout import ObsLayout  # noqa: E402
 
 __version__ = "0.1.0"
 
-FETCH_TASKS = ("Reach", "Push", "PickAndPlace", "Slide")
-FETCH_IDS = tuple(f"bullet_envs/Fetch{t}{d}-v0" for t in FETCH_TASKS for d in ("", "Dense"))
-PLAYGROUND_IDS = (
-    "bullet_envs/PlayGround-v0",
-    "bullet_envs/PlayGroundTwoBalls-v0",
-    "bullet_envs/PlayGroundImage-v0",
+from bullet_envs.versions import (  # noqa: E402
+    DEPRECATED_ALIASES,
+    PHYSICS_VERSIONS,
+    EnvIdDeprecationWarning,
+    PhysicsVersion,
+    canonical_id,
+    physics_info,
+    physics_version,
+    register_all,
 )
+
+FETCH_TASKS = ("Reach", "Push", "PickAndPlace", "Slide")
+#: the current ids (each builds the physics PHYSICS_VERSIONS names)
+FETCH_IDS = tuple(f"bullet_envs/Fetch{t}{d}-v{physics_version(f'bullet_envs/Fetch{t}{d}')}"
+                  for t in FETCH_TASKS for d in ("", "Dense"))
+PLAYGROUND_IDS = tuple(f"bullet_envs/{n}-v{physics_version(f'bullet_envs/{n}')}"
+                       for n in ("PlayGround", "PlayGroundTwoBalls", "PlayGroundImage"))
 ALL_IDS = FETCH_IDS + PLAYGROUND_IDS
+#: the deprecated aliases, registered for one release (``-v0``: each builds its ``-v1``
+#: and warns with an :class:`EnvIdDeprecationWarning`)
+DEPRECATED_IDS = tuple(DEPRECATED_ALIASES)
 
+_SPECS = {f"bullet_envs/Fetch{t}{d}": (f"bullet_envs.fetch:Fetch{t}Env", 50, {"reward_type": r})
+          for t in FETCH_TASKS for d, r in (("", "sparse"), ("Dense", "dense"))}
+_SPECS.update({
+    "bullet_envs/PlayGround": ("bullet_envs.playground:PlayGroundEnv", 200, {}),
+    "bullet_envs/PlayGroundTwoBalls": ("bullet_envs.playground:PlayGroundEnv", 200,
+                                       {"blue_ball": True}),
+    "bullet_envs/PlayGroundImage": ("bullet_envs.playground:PlayGroundEnv", 200,
+                                    {"observation": "image"}),
+})
+register_all(_SPECS)
 
-def _register(env_id, entry_point, max_episode_steps, kwargs):
-    if env_id not in registry:
-        register(id=env_id, entry_point=entry_point, max_episode_steps=max_episode_steps,
-                 kwargs=kwargs)
-
-
-for _task in FETCH_TASKS:
-    for _suffix, _reward in (("", "sparse"), ("Dense", "dense")):
-        _register(f"bullet_envs/Fetch{_task}{_suffix}-v0", f"bullet_envs.fetch:Fetch{_task}Env",
-                  50, {"reward_type": _reward})
-
-_register("bullet_envs/PlayGround-v0", "bullet_envs.playground:PlayGroundEnv", 200, {})
-_register("bullet_envs/PlayGroundTwoBalls-v0", "bullet_envs.playground:PlayGroundEnv", 200,
-          {"blue_ball": True})
-_register("bullet_envs/PlayGroundImage-v0", "bullet_envs.playground:PlayGroundEnv", 200,
-          {"observation": "image"})
-
-__all__ = ["ObsLayout", "FETCH_IDS", "PLAYGROUND_IDS", "ALL_IDS"]
+__all__ = ["ObsLayout", "FETCH_IDS", "PLAYGROUND_IDS", "ALL_IDS", "DEPRECATED_IDS",
+           "PHYSICS_VERSIONS", "DEPRECATED_ALIASES", "PhysicsVersion", "EnvIdDeprecationWarning",
+           "physics_version", "physics_info", "canonical_id"]

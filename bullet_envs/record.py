@@ -1,7 +1,7 @@
 """Render scripted (or random) rollouts of any bullet_envs id to an MP4, headless.
 
-    python -m bullet_envs.record bullet_envs/FetchPickAndPlace-v0 --out pick.mp4
-    python -m bullet_envs.record bullet_envs/PlayGround-v0 --episodes 2 --out playground.mp4
+    python -m bullet_envs.record bullet_envs/FetchPickAndPlace-v1 --out pick.mp4
+    python -m bullet_envs.record bullet_envs/PlayGround-v1 --episodes 2 --out playground.mp4
 
 The scripted controllers read only the observation: Fetch's reach / push / pick-and-place /
 slide policies (bullet_envs.fetch.scripted) and PlayGround's turn-and-drive reacher
@@ -38,7 +38,8 @@ def scripted_policy(env):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bullet_envs.record",
                                  description="Render rollouts of a bullet_envs id to MP4.")
-    ap.add_argument("env_id", help=f"one of: {', '.join(bullet_envs.ALL_IDS)}")
+    ap.add_argument("env_id", help=f"one of: {', '.join(bullet_envs.ALL_IDS)} (or a "
+                                   "deprecated -v0 id)")
     ap.add_argument("--out", default=None, help="output MP4 (default: <EnvName>.mp4)")
     ap.add_argument("--episodes", type=int, default=1)
     ap.add_argument("--seed", type=int, default=0)
@@ -46,7 +47,7 @@ def main(argv=None) -> int:
     ap.add_argument("--width", type=int, default=480)
     ap.add_argument("--height", type=int, default=480)
     args = ap.parse_args(argv)
-    if args.env_id not in bullet_envs.ALL_IDS:
+    if args.env_id not in bullet_envs.ALL_IDS + bullet_envs.DEPRECATED_IDS:
         print(f"error: unknown env id {args.env_id!r}; valid ids: {', '.join(bullet_envs.ALL_IDS)}",
               file=sys.stderr)
         return 2

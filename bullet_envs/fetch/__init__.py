@@ -1,7 +1,7 @@
 """PyBullet re-creations of Gymnasium-Robotics' Fetch{Reach,Push,PickAndPlace,Slide}-v4.
 
-Registered as ``bullet_envs/Fetch{Task}-v0`` (sparse reward) and
-``bullet_envs/Fetch{Task}Dense-v0`` (dense) with a 50-step TimeLimit. Each env class only
+Registered as ``bullet_envs/Fetch{Task}-v1`` (sparse reward) and
+``bullet_envs/Fetch{Task}Dense-v1`` (dense) with a 50-step TimeLimit. Each env class only
 binds its task table (:mod:`bullet_envs.fetch.tasks`) to the shared
 :class:`~bullet_envs.fetch.base.FetchEnv`.
 """

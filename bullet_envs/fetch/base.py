@@ -29,6 +29,7 @@ from bullet_envs.fetch.robot import FetchRobot
 from bullet_envs.fetch.tasks import PYRAMID_CREEP_SPEED, FetchTask
 from bullet_envs.layout import ObsLayout
 from bullet_envs.sim import RENDERERS, BulletSim, SimEnvMixin
+from bullet_envs.versions import PhysicsVersionedEnv
 
 FINGER_TIP_BELOW_GRIP = 0.0185  # fingertips below the grip site (assets/fetch/build_urdf.py)
 CUBE_HALF = 0.025
@@ -140,7 +141,7 @@ def quat_to_euler_xyz(x: float, y: float, z: float, w: float):
 MIN_FRAME_SIDE, MAX_FRAME_SIDE = 8, 4096
 
 
-class FetchEnv(SimEnvMixin, gym.Env):
+class FetchEnv(SimEnvMixin, PhysicsVersionedEnv, gym.Env):
     """One Fetch task (``task``) on PyBullet. See the module docstring for the interface.
 
     Args:
@@ -196,6 +197,10 @@ class FetchEnv(SimEnvMixin, gym.Env):
         self._goal_t = tuple(self.goal)
         self._view = self._proj = None
         self._get_obs()  # defines the grip position the first action is relative to
+
+    def _physics_name(self) -> str:
+        """The current id's name (``physics_version`` without a spec)."""
+        return f"bullet_envs/Fetch{self.task.name}{'' if self._sparse else 'Dense'}"
 
     def _pick_renderer(self, renderer: str) -> str:
         """The renderer passed to BulletSim. Without rendering no plugin is loaded; with it,

@@ -3,9 +3,9 @@
 A Pioneer 2DX-like robot in a walled arena has to reach a red ball. Registered ids
 (all with ``max_episode_steps=200``, truncation by gymnasium's TimeLimit):
 
-* ``bullet_envs/PlayGround-v0``: 21 float32 numbers, see :data:`STATE_FIELDS`.
-* ``bullet_envs/PlayGroundTwoBalls-v0``: a blue ball as well, 24 numbers.
-* ``bullet_envs/PlayGroundImage-v0``: ``Dict(image=uint8 (64, 64, 3) robot camera,
+* ``bullet_envs/PlayGround-v1``: 21 float32 numbers, see :data:`STATE_FIELDS`.
+* ``bullet_envs/PlayGroundTwoBalls-v1``: a blue ball as well, 24 numbers.
+* ``bullet_envs/PlayGroundImage-v1``: ``Dict(image=uint8 (64, 64, 3) robot camera,
   states=float32 (6,) wheel states)``.
 
 Units: metres, radians, seconds; velocities in the world frame. One env step is 0.1 s.
@@ -33,6 +33,7 @@ from bullet_envs.playground.scene import (BALL, DISTRACTIONS, FELL_OFF_DEPTH, FL
                                           load_distraction, sample_position)
 from bullet_envs.playground.task import ON_SUCCESS, REWARD_TYPES, TASK, facing_error
 from bullet_envs.sim import BulletSim, SimEnvMixin
+from bullet_envs.versions import PhysicsVersionedEnv
 
 ENV_STEP = 0.1            # seconds per env step
 SPEC_SUBSTEPS = 40        # the original: 40 physics steps of 2.5 ms
@@ -44,11 +45,11 @@ FOLLOW_MIN_DISTANCE = 3.0  # metres from the "follow" overview camera to its tar
 ROBOT_FIELDS = (("robot_pos", 3), ("robot_rpy", 3), ("robot_vel", 3), ("robot_angvel", 3),
                 ("left_wheel", 3), ("right_wheel", 3))
 WHEEL_FIELDS = (("left_wheel", 3), ("right_wheel", 3))
-#: the 21-number layout of PlayGround-v0 (blue_ball_pos follows ball_pos when enabled)
+#: the 21-number layout of PlayGround-v1 (blue_ball_pos follows ball_pos when enabled)
 STATE_FIELDS = (("ball_pos", 3),) + ROBOT_FIELDS
 
 
-class PlayGroundEnv(SimEnvMixin, gym.Env):
+class PlayGroundEnv(SimEnvMixin, PhysicsVersionedEnv, gym.Env):
     """Reach the red ball with a two-wheeled robot.
 
     Action: ``Box(-1, 1, (2,), float32)`` = [left wheel, right wheel]. Finite values
@@ -291,6 +292,13 @@ class PlayGroundEnv(SimEnvMixin, gym.Env):
             self.sim.close()
 
     # ============================================================== helpers
+    def _physics_name(self) -> str:
+        """The current id's name that the observation and balls match (``physics_version``
+        without a spec)."""
+        return "bullet_envs/" + ("PlayGroundImage" if self.observation_type == "image"
+                                 else "PlayGroundTwoBalls" if self.blue_ball
+                                 else "PlayGround")
+
     @property
     def timeout_steps(self) -> int:
         if self._timeout_steps is not None:

@@ -6,7 +6,7 @@ sets the turn command ``k_turn * e - k_damp * w``; the forward command shrinks a
 grows, so the robot turns (nearly) in place first and then drives. A full turn command
 (+-1) would spin the robot at up to ~19 rad/s, hence the small gains. Works on any state
 observation with an :class:`~bullet_envs.layout.ObsLayout` that has ``ball_pos``,
-``robot_pos``, ``robot_rpy`` and ``robot_angvel`` (PlayGround-v0, PlayGroundTwoBalls-v0).
+``robot_pos``, ``robot_rpy`` and ``robot_angvel`` (PlayGround-v1, PlayGroundTwoBalls-v1).
 """
 from __future__ import annotations
 
