@@ -419,7 +419,7 @@ def test_misc_discern_is_misc_plus_discern():
                                         "w_discern": 0.5})
     misc, disc = s.parts
     assert isinstance(misc, MISCReward) and isinstance(disc, DiscernReward)
-    assert misc.estimators.objective.spec == "grip_pos:object_pos" and misc.seed == disc.seed == 2
+    assert misc.objective.spec == "grip_pos:object_pos" and misc.seed == disc.seed == 2
     rng = np.random.default_rng(8)
     tr, g = episodes(rng, B=8)
     acts = rng.uniform(-1, 1, (8, 5, 3)).astype(np.float32)

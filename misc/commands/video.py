@@ -304,7 +304,7 @@ def video_from_run(run_dir, out=None, episodes: int = 2, seed: int = 0,
                    trust_pickles: bool = False, view: str = "follow") -> VideoResult:
     """Record the deterministic policy of a run's checkpoint to ``out`` (default
     ``RUN_DIR/video.mp4``), with the run's own estimator drawing the MI strip when the
-    run has one. Missing or corrupt checkpoints raise what :func:`misc.run.checkpoint.load_run`
+    run has one. Missing or corrupt checkpoints raise what :func:`misc.run.runs.load_run`
     raises (FileNotFoundError / ValueError). ``view``: "follow" (default) or "arena", for
     envs with more than one overview camera (PlayGround)."""
     from misc.run.runs import load_run

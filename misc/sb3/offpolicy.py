@@ -38,7 +38,7 @@ of the normalised *and clipped* terminal observation (off by centimetres on Fetc
 a feature was clipped, and never bit-exact). ``_store_transition`` here takes
 ``infos[i]["raw_terminal_observation"]`` instead, which
 :class:`misc.sb3.onpolicy.RawTerminalObservation` (put *under* the VecNormalize, as
-``misc.run.train.make_vec_env`` does) copies there before VecNormalize normalises it; without
+``misc.run.envs.make_vec_env`` does) copies there before VecNormalize normalises it; without
 that wrapper it falls back to SB3's reconstruction and warns once.
 
 Every class takes ``intrinsic`` (an IntrinsicReward or None), ``mi_updates_per_step``
