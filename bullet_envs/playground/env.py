@@ -365,22 +365,24 @@ class PlayGroundEnv(SimEnvMixin, PhysicsVersionedEnv, gym.Env):
     def _observe(self, image: Optional[np.ndarray] = None):
         """Observation and the planar robot-ball distance; caches poses for the task.
         ``image``: reuse this camera image instead of rendering (image observations)."""
-        cid = self._cid
-        ball = pybullet.getBasePositionAndOrientation(self.ball, physicsClientId=cid)[0]
-        pos, orn = self._robot_pose = self.robot.pose()
-        (ql, vl), (qr, vr) = self.robot.wheel_states()
-        wheels = (math.sin(ql), math.cos(ql), vl, math.sin(qr), math.cos(qr), vr)
-        self._ball_pos = ball
-        dist = math.hypot(pos[0] - ball[0], pos[1] - ball[1])
+        cid, robot = self._cid, self.robot
+        # PyBullet getters take the client id by position here: the keyword costs ~0.2 us
+        ball = self._ball_pos = pybullet.getBasePositionAndOrientation(self.ball, cid)[0]
         if self.observation_type == "image":
-            self._robot_rpy = pybullet.getEulerFromQuaternion(orn, physicsClientId=cid)
+            pos, orn = self._robot_pose = robot.pose()
+        else:  # the velocity too, from the same read of the base state
+            pose, (vel, angvel) = robot.pose_velocity()
+            pos, orn = self._robot_pose = pose
+        (ql, vl), (qr, vr) = robot.wheel_states()
+        wheels = (math.sin(ql), math.cos(ql), vl, math.sin(qr), math.cos(qr), vr)
+        dist = math.hypot(pos[0] - ball[0], pos[1] - ball[1])
+        rpy = self._robot_rpy = pybullet.getEulerFromQuaternion(orn, cid)
+        if self.observation_type == "image":
             obs = {"image": self._camera(pos, orn) if image is None else image,
                    "states": np.array(wheels, dtype=np.float32)}
             return obs, dist
-        rpy = self._robot_rpy = pybullet.getEulerFromQuaternion(orn, physicsClientId=cid)
-        vel, angvel = self.robot.velocity()
         if self.blue is not None:
-            blue = pybullet.getBasePositionAndOrientation(self.blue, physicsClientId=cid)[0]
+            blue = pybullet.getBasePositionAndOrientation(self.blue, cid)[0]
             values = ball + blue + pos + rpy + vel + angvel + wheels
         else:
             values = ball + pos + rpy + vel + angvel + wheels
@@ -394,11 +396,12 @@ class PlayGroundEnv(SimEnvMixin, PhysicsVersionedEnv, gym.Env):
     def _fell_off(self) -> bool:
         """Whether the robot or any object has left the floor (see the class docstring)."""
         cid, lim, low = self._cid, FLOOR_HALF, -FELL_OFF_DEPTH
-        p = self._robot_pose[0]
-        if not (abs(p[0]) <= lim and abs(p[1]) <= lim and p[2] >= low):
-            return True
-        for body, _, _ in self._objects:
-            p = pybullet.getBasePositionAndOrientation(body, physicsClientId=cid)[0]
+        # the robot's and the red ball's positions as the observation just read them
+        for p in (self._robot_pose[0], self._ball_pos):
+            if not (abs(p[0]) <= lim and abs(p[1]) <= lim and p[2] >= low):
+                return True
+        for body, _, _ in self._objects[1:]:  # _objects[0] is the red ball
+            p = pybullet.getBasePositionAndOrientation(body, cid)[0]
             if not (abs(p[0]) <= lim and abs(p[1]) <= lim and p[2] >= low):
                 return True
         return False

@@ -159,18 +159,20 @@ class Pioneer:
         self._target[:] = _F32.unpack(_F32.pack(*self._target))
         self._force[:] = _F32.unpack(_F32.pack(*self._force))
         if self.use_plugin:
-            for i in range(2):  # floats: desired q, desired qdot, kd, kp, max force
-                pybullet.executePluginCommand(
-                    self.plugin, "", self._plugin_ints[i],
-                    [0.0, self._target[i], ROBOT.p_gain, 0.0, self._force[i]],
-                    physicsClientId=self.client)
+            cmd, plugin, cid, kd = pybullet.executePluginCommand, self.plugin, self.client, ROBOT.p_gain
+            # floats: desired q, desired qdot, kd, kp, max force (arguments by position: the
+            # hot path, where PyBullet's keyword parsing costs ~0.2 us a call)
+            cmd(plugin, "", self._plugin_ints[0], [0.0, self._target[0], kd, 0.0, self._force[0]],
+                cid)
+            cmd(plugin, "", self._plugin_ints[1], [0.0, self._target[1], kd, 0.0, self._force[1]],
+                cid)
 
     def step_physics(self, substeps: int) -> None:
         """Run ``substeps`` physics steps with the current wheel command."""
         cid, step = self.client, pybullet.stepSimulation
         if self.use_plugin:
             for _ in range(substeps):
-                step(physicsClientId=cid)
+                step(cid)  # by position: ~0.2 us a call less than physicsClientId=cid
             return
         tau = self._py_torque
         for _ in range(substeps):  # reference path: the controller in Python
@@ -208,24 +210,30 @@ class Pioneer:
 
     def pose(self):
         """((x, y, z), (qx, qy, qz, qw)) of the chassis centre (the box centre)."""
-        pos, orn = pybullet.getBasePositionAndOrientation(self.body, physicsClientId=self.client)
+        pos, orn = pybullet.getBasePositionAndOrientation(self.body, self.client)
         return pybullet.multiplyTransforms(pos, orn, *self._com_to_chassis)
 
     def velocity(self):
         """((vx, vy, vz), (wx, wy, wz)) of the chassis centre in the world frame (m/s,
         rad/s)."""
+        return self.pose_velocity()[1]
+
+    def pose_velocity(self):
+        """``(pose(), velocity())`` from one read of the base state (what the env observes
+        every step; the same numbers as the two calls)."""
         cid = self.client
-        (v, w) = pybullet.getBaseVelocity(self.body, physicsClientId=cid)
-        com, orn = pybullet.getBasePositionAndOrientation(self.body, physicsClientId=cid)
-        pos = pybullet.multiplyTransforms(com, orn, *self._com_to_chassis)[0]
+        com, orn = pybullet.getBasePositionAndOrientation(self.body, cid)
+        pose = pybullet.multiplyTransforms(com, orn, *self._com_to_chassis)
+        v, w = pybullet.getBaseVelocity(self.body, cid)
+        pos = pose[0]
         rx, ry, rz = pos[0] - com[0], pos[1] - com[1], pos[2] - com[2]
-        return ((v[0] + w[1] * rz - w[2] * ry, v[1] + w[2] * rx - w[0] * rz,
-                 v[2] + w[0] * ry - w[1] * rx), tuple(w))
+        return pose, ((v[0] + w[1] * rz - w[2] * ry, v[1] + w[2] * rx - w[0] * rz,
+                       v[2] + w[0] * ry - w[1] * rx), tuple(w))
 
     def wheel_states(self):
         """((q_left, qdot_left), (q_right, qdot_right)) in rad and rad/s."""
-        (ql, vl, _, _), (qr, vr, _, _) = pybullet.getJointStates(
-            self.body, self.wheels, physicsClientId=self.client)
+        (ql, vl, _, _), (qr, vr, _, _) = pybullet.getJointStates(self.body, self.wheels,
+                                                                 self.client)
         return (ql, vl), (qr, vr)
 
     def camera_frame(self, pos, orn):
