@@ -42,9 +42,11 @@ ENV = "bullet_envs/PlayGround-v0"
 def _cfg(reward: str, run_dir: Path, steps: int):
     from misc.configuration.config import TrainConfig
 
+    # empowerment as in the paper's navigation comparison: I(A; ball_pos), the goal state only
+    extra = {"intrinsic": {"state": "ball_pos"}} if reward == "empowerment" else {}
     return TrainConfig(env_id=ENV, algo="ppo", reward=reward, preset="paper",
                        total_steps=steps, eval_every=0, checkpoint_every=0, device="cpu",
-                       run_dir=str(run_dir)).validate()
+                       run_dir=str(run_dir), **extra).validate()
 
 
 def env_rate(n_envs: int, steps: int, seed: int = 0) -> float:

@@ -14,6 +14,14 @@ spot (a frozen estimator costs the same whatever it learned). ``--engines sb3`` 
 the stable-baselines3 engine on the same schedule (n_envs 32, 40 gradient steps per 1,600
 env steps, batch 256), from the difference of two training budgets so that set-up time
 cancels. Figures depend on what else runs on the machine: run it on a quiet one.
+
+The PPO rows (``--ppo-rewards``, default task, misc, icm and empowerment; ``--ppo-rewards ""``
+leaves them out) time PPO on PlayGround-v0 at the paper's settings (3 envs, rollouts of
+1,024 steps per env, 20 epochs) with both PPO loops (``--ppo-engines lean,sb3``: the lean
+PPO engine and the SB3 engine), each beside the env's own rate: 3 raw envs with random
+actions, measured right before and right after the loop. The loops themselves are the ones
+of ``benchmarks/ppo_loop_throughput.py``. Empowerment is timed on the goal state only
+(I(A; ball_pos)), as in the paper's navigation comparison.
 """
 from __future__ import annotations
 
@@ -109,6 +117,34 @@ def time_sb3(reward: str, batch: int, threads: int, device: str, cycles: int, sr
     return {"steps_per_s": cycles * 1600 / wall, "wall": wall}
 
 
+def ppo_rows(rewards: List[str], engines: List[str], steps: int, env_steps: int,
+             tmp: Path) -> List[str]:
+    """Markdown rows of the PPO loops on PlayGround-v0, each beside the env's own rate."""
+    if not rewards or not engines:
+        return []
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "ppo_loop_throughput", Path(__file__).resolve().parent / "ppo_loop_throughput.py")
+    loops = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(loops)
+    rows: List[str] = []
+    env_after = loops.env_rate(3, env_steps)
+    for k, reward in enumerate(rewards):
+        for engine in engines:
+            env_before = env_after
+            r = (loops.time_lean if engine == "lean" else loops.time_sb3)(reward, steps, tmp)
+            env_after = loops.env_rate(3, env_steps, seed=k + 1)
+            env = (env_before + env_after) / 2
+            split = ("-" if engine != "lean" else " / ".join(
+                f"{100 * r[key]:.0f}" for key in ("env", "collect_other", "intrinsic", "update")))
+            line = (f"| {engine} | {reward} | {r['rate']:,.0f} | {env:,.0f} | "
+                    f"{r['rate'] / env:.2f} | {1.536e6 / r['rate'] / 60:.0f} | {split} |")
+            print(line, flush=True)
+            rows.append(line)
+    return rows
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--rewards", default="task,misc,misc-r")
@@ -118,6 +154,15 @@ def main(argv=None) -> int:
     p.add_argument("--engines", default="lean", help="lean and/or sb3")
     p.add_argument("--cycles", type=int, default=5, help="timed cycles of 1,600 env steps")
     p.add_argument("--warmup", type=int, default=2)
+    p.add_argument("--fetch-rewards", dest="rewards_fetch", default=None,
+                   help="alias of --rewards; '' leaves the FetchPush rows out")
+    p.add_argument("--ppo-rewards", default="task,misc,icm,empowerment",
+                   help="PPO rows on PlayGround-v0 ('' for none)")
+    p.add_argument("--ppo-engines", default="lean,sb3", help="lean and/or sb3 for the PPO rows")
+    p.add_argument("--ppo-steps", type=int, default=30_720,
+                   help="env steps per PPO loop (whole rollouts of 3,072)")
+    p.add_argument("--ppo-env-steps", type=int, default=3_072,
+                   help="env steps of each measurement of the env's own rate")
     p.add_argument("--write", action="store_true", help=f"write {OUT.relative_to(ROOT)}")
     p.add_argument("--out", default=None, help="write the results to this file instead")
     p.add_argument("--note", default="", help="a sentence on the machine's state for the results "
@@ -125,7 +170,16 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     if args.cycles < 1 or args.warmup < 1:
         p.error("--cycles and --warmup must be >= 1")
+    if args.rewards_fetch is not None:
+        args.rewards = args.rewards_fetch
+    if args.ppo_steps < 1 or args.ppo_env_steps < 3:
+        p.error("--ppo-steps must be >= 1 and --ppo-env-steps >= 3")
     rewards = [r for r in args.rewards.split(",") if r]
+    ppo_rewards = [r for r in args.ppo_rewards.split(",") if r]
+    ppo_engines = [e for e in args.ppo_engines.split(",") if e]
+    for e in ppo_engines:
+        if e not in ("lean", "sb3"):
+            p.error(f"--ppo-engines: unknown engine {e!r} (lean, sb3)")
     batches = [int(b) for b in args.batches.split(",") if b]
     threads = [int(t) for t in args.threads.split(",") if t]
     devices = [d for d in args.devices.split(",") if d]
@@ -156,6 +210,7 @@ def main(argv=None) -> int:
                                     f"{r['steps_per_s']:,.0f} | {m_for_4m:.0f} | {split} |")
                             print(line, flush=True)
                             rows.append(line)
+        ppo = ppo_rows(ppo_rewards, ppo_engines, args.ppo_steps, args.ppo_env_steps, tmp)
     cmd = "OMP_NUM_THREADS=1 python " + " ".join(shlex.quote(a) for a in [sys.argv[0], *(argv or sys.argv[1:])])
     import pybullet  # noqa: F401
     from importlib.metadata import version
@@ -180,6 +235,22 @@ def main(argv=None) -> int:
         "| engine | device | batch | torch threads | reward | env steps/s | minutes per 4 M steps | time split (%) |",
         "|---|---|---:|---:|---|---:|---:|---|",
     ]
+    if not rows:
+        head = head[:-4]
+    if ppo:
+        head_ppo = [
+            "",
+            f"PPO on PlayGround-v0, the paper's settings (3 envs, rollouts of 1,024 steps per env, "
+            f"20 epochs), {args.ppo_steps:,} env steps per loop; the env's own rate is 3 raw envs "
+            "with random actions, the mean of a measurement right before and one right after the "
+            "loop. Time split (lean loop only) = env step / other collection / intrinsic reward "
+            "and GAE / updates (% of the loop's wall time).",
+            "",
+            "| engine | reward | loop steps/s | env's own rate | loop / env rate | minutes per "
+            "1.536 M steps | time split (%) |",
+            "|---|---|---:|---:|---:|---:|---|",
+        ]
+        rows = rows + head_ppo + ppo
     text = "\n".join(head + rows) + "\n"
     print()
     print(text)
