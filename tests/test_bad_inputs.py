@@ -18,8 +18,8 @@ import yaml
 from misc.commands.cli import main
 from misc.configuration.config import FIELD_RULES, TrainConfig
 
-REACH = "bullet_envs/FetchReach-v0"
-IMAGE = "bullet_envs/PlayGroundImage-v0"
+REACH = "bullet_envs/FetchReach-v1"
+IMAGE = "bullet_envs/PlayGroundImage-v1"
 #: flags that make a training run tiny, for the cases that reach the trainer's checks
 TINY = ["--steps", "50", "--n-envs", "1", "--eval-every", "50", "--eval-episodes", "1",
         "--checkpoint-every", "50", "--no-progress", "--no-report"]
@@ -357,7 +357,7 @@ def test_stored_resolved_configs_still_pass():
     """The stricter rules accept every config the trainer writes (resolved configs)."""
     for preset, algo in ((None, "ddpg"), ("demo", "ddpg"), ("paper", "sac"), ("demo", "ppo")):
         cfg = TrainConfig(preset=preset, algo=algo,
-                          env_id="bullet_envs/PlayGround-v0" if algo == "ppo" else
-                          "bullet_envs/FetchPush-v0").resolve()
+                          env_id="bullet_envs/PlayGround-v1" if algo == "ppo" else
+                          "bullet_envs/FetchPush-v1").resolve()
         back = TrainConfig.from_dict(cfg.to_dict(), source="config file stored.yaml")
         assert dataclasses.asdict(back.resolve()) == dataclasses.asdict(cfg)

@@ -74,7 +74,7 @@ def test_yaml_round_trip(tmp_path):
 
 
 @pytest.mark.parametrize("field, value, needle", [
-    ("env_id", "bullet_envs/FetchPushh-v0", "bullet_envs/FetchPush-v0"),
+    ("env_id", "bullet_envs/FetchPushh-v1", "bullet_envs/FetchPush-v1"),
     ("algo", "dqn", "ddpg, td3, sac, ppo"),
     ("reward", "curiosity", "misc-r"),
     ("preset", "fast", "paper, demo"),

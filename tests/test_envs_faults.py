@@ -287,7 +287,7 @@ def test_no_pybullet_banner_on_stdout_or_stderr():
 
 def test_silencing_does_not_swallow_errors():
     res = _run("import gymnasium, bullet_envs\n"
-               "gymnasium.make('bullet_envs/PlayGround-v0', arena='round')\n")
+               "gymnasium.make('bullet_envs/PlayGround-v1', arena='round')\n")
     assert res.returncode != 0
     assert res.stdout == ""
     assert res.stderr.lstrip().startswith("Traceback") and "unknown arena" in res.stderr

@@ -114,7 +114,7 @@ def _spec_reset(task, seed):
 
 @pytest.mark.parametrize("task", ["Reach", "Push", "PickAndPlace", "Slide"])
 def test_reset_follows_spec_procedure(envs, task):
-    env = envs[f"bullet_envs/Fetch{task}-v0"]
+    env = envs[f"bullet_envs/Fetch{task}-v1"]
     for seed in range(100, 140):
         obs, _ = env.reset(seed=seed)
         obj, goal = _spec_reset(task, seed)
@@ -124,8 +124,8 @@ def test_reset_follows_spec_procedure(envs, task):
 
 
 def test_compute_reward_vectorised_and_consistent(envs):
-    sparse = envs["bullet_envs/FetchPush-v0"].unwrapped
-    dense = envs["bullet_envs/FetchPushDense-v0"].unwrapped
+    sparse = envs["bullet_envs/FetchPush-v1"].unwrapped
+    dense = envs["bullet_envs/FetchPushDense-v1"].unwrapped
     rng = np.random.default_rng(0)
     a = rng.normal(size=(64, 3)) * 0.05
     b = rng.normal(size=(64, 3)) * 0.05
@@ -177,7 +177,7 @@ def test_bad_input_errors():
     with pytest.raises(TypeError, match="colour"):
         FetchPushEnv(colour="red")
     with pytest.raises(TypeError, match="colour"):
-        gym.make("bullet_envs/FetchSlide-v0", colour="red")
+        gym.make("bullet_envs/FetchSlide-v1", colour="red")
     with pytest.raises(ValueError, match="reward_type"):
         FetchPushEnv(reward_type="shaped")
     with pytest.raises(ValueError, match="render_mode"):
@@ -250,7 +250,7 @@ def test_object_rot_and_velocities_in_observation():
 
 
 def test_never_terminates():
-    env = gym.make("bullet_envs/FetchReach-v0")
+    env = gym.make("bullet_envs/FetchReach-v1")
     env.reset(seed=0)
     for t in range(50):
         _, _, terminated, truncated, _ = env.step(env.action_space.sample())
