@@ -1,15 +1,14 @@
-"""Keep the small part of a finished run in the repository: its config, its evaluation log
-and (for MISC runs) the estimator of its latest checkpoint, laid out as a run directory
-that ``--estimator-from`` accepts. Policies, optimisers and replay buffers stay behind
-(megabytes to gigabytes); ``misc eval`` / ``misc video`` need the full run.
+"""Kept for old commands: ``misc export RUN_DIR OUT_DIR`` does this now
+(:func:`misc.run.export.export_run`: config, eval log, and one checkpoint with the policy,
+the observation normaliser and the estimator, no replay buffer or optimiser states;
+``misc eval`` / ``misc video`` / ``--estimator-from`` read it).
 
     python experiments/export_run.py runs/repro/push-misc-s0 docs/results/push_runs/push-misc-s0
+    # is
+    misc export runs/repro/push-misc-s0 docs/results/push_runs/push-misc-s0
 """
 from __future__ import annotations
 
-import argparse
-import json
-import shutil
 import sys
 from pathlib import Path
 
@@ -17,34 +16,17 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
-def export(src: Path, dst: Path) -> Path:
-    from misc.run import checkpoint as ck
+def export(src: Path, dst: Path, **kw) -> Path:
+    """:func:`misc.run.export.export_run`; returns the export's directory."""
+    from misc.run.export import export_run
 
-    ckpt = ck.find_checkpoint(src, "latest")
-    state = ck.read_state(ckpt)
-    dst.mkdir(parents=True, exist_ok=True)
-    for name in (ck.CONFIG_FILE, ck.EVAL_FILE):
-        shutil.copy2(src / name, dst / name)
-    files = {}
-    epath = ck.checkpoint_file(ckpt, state, "estimator")
-    out_ckpt = dst / ck.CKPT_DIR / ckpt.name
-    out_ckpt.mkdir(parents=True, exist_ok=True)
-    if epath is not None:
-        shutil.copy2(epath, out_ckpt / epath.name)
-        files["estimator"] = epath.name
-    kept = dict(state, files=files, exported_from=str(src),
-                note="exported: estimator only (no policy, optimiser or replay buffer)")
-    (out_ckpt / ck.STATE_FILE).write_text(json.dumps(kept, indent=1))
-    return dst
+    return export_run(src, dst, **kw).out_dir
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("run_dir")
-    ap.add_argument("out_dir")
-    args = ap.parse_args(argv)
-    print(export(Path(args.run_dir), Path(args.out_dir)))
-    return 0
+    from misc.commands.cli import main as cli
+
+    return cli(["export", *(sys.argv[1:] if argv is None else argv)])
 
 
 if __name__ == "__main__":

@@ -38,7 +38,8 @@ def test_scripted_success_rate():
 
 
 def test_export_run_and_reproduction_table(tmp_path, capsys):
-    """An exported MISC run serves as --estimator-from; the table reads best/final success."""
+    """An exported MISC run (experiments/export_run.py: misc export) serves as
+    --estimator-from; the table reads best/final success."""
     import tiny_goal_env  # noqa: F401
     from misc.run.train import train
     from tiny_goal_env import tiny_config
@@ -47,7 +48,7 @@ def test_export_run_and_reproduction_table(tmp_path, capsys):
                             eval_every=20, checkpoint_every=0), progress=False)
     out = load("export_run").export(src, tmp_path / "kept" / "m-s0")
     assert sorted(p.name for p in out.rglob("*") if p.is_file()) == \
-        ["config.yaml", "estimator.pt", "eval.csv", "state.json"]
+        ["agent.pt", "config.yaml", "estimator.pt", "eval.csv", "state.json"]
     cfg = tiny_config(tmp_path / "r", engine="lean", reward="misc-r", estimator_from=str(out),
                       total_steps=20, eval_every=0, checkpoint_every=0)
     train(cfg, progress=False)   # the exported estimator loads, frozen

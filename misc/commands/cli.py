@@ -1,4 +1,4 @@
-"""The ``misc`` command line: train, eval, video, plot, sweep and reproduce.
+"""The ``misc`` command line: train, eval, video, export, plot, sweep and reproduce.
 
 ``misc train`` with no arguments runs the short MISC demo on FetchPush (preset
 ``demo``) and ends with a plot and a video in the run directory. Every subcommand has
@@ -314,6 +314,32 @@ def build_parser() -> argparse.ArgumentParser:
                         "only for runs from a source you trust: unpickling can run code")
     v.set_defaults(parser=v, func=cmd_video)
 
+    # ------------------------------------------------------------------ export
+    x = sub.add_parser(
+        "export", help="a finished run's small part, re-evaluable (config, eval log, policy)",
+        description="Write OUT_DIR: a run directory that misc eval, misc video, "
+                    "--estimator-from and --policy-from (PPO) read, with the config, the "
+                    "eval log and one checkpoint holding only what evaluation needs: the "
+                    "policy (DDPG/TD3/SAC: the actor), the observation normaliser and the "
+                    "estimator, without replay buffer, optimiser states or TensorBoard "
+                    "logs. Evaluating it gives the same figures as the full run; it cannot "
+                    "be resumed for training. Its state.json records where it came from, "
+                    "what was kept and left out, the code and the physics version.",
+        formatter_class=_Formatter)
+    x.add_argument("run_dir", metavar="RUN_DIR", help="run directory written by 'misc train'")
+    x.add_argument("out_dir", metavar="OUT_DIR",
+                   help="the export's directory (new, or empty; --force to replace an export)")
+    x.add_argument("--checkpoint", default="latest",
+                   help="which checkpoint: latest (the final policy of a finished run), or a "
+                        "checkpoint name / step")
+    x.add_argument("--force", action="store_true",
+                   help="replace an OUT_DIR that holds an earlier export (or a kept run: "
+                        "config and checkpoint, no training logs); never a training run")
+    x.add_argument("--trained-commit", default=None, metavar="SHA",
+                   help="the commit of the code that trained the run, recorded in the "
+                        "export when the run did not record one itself")
+    x.set_defaults(parser=x, func=cmd_export)
+
     # ------------------------------------------------------------------ plot
     p = sub.add_parser(
         "plot", help="learning curves of several runs and seeds",
@@ -478,6 +504,7 @@ def make_train_plan(args: argparse.Namespace):
     data: dict = {}
     origin: dict = {}
     if args.config is not None:
+        _refuse_export_config(args)
         source = f"config file {args.config}"
         loaded = upgrade_legacy_fields(read_config_file(args.config), source)  # w_mi, mi
         TrainConfig.from_dict(loaded, source=source)  # unknown keys, types, ranges
@@ -498,6 +525,17 @@ def make_train_plan(args: argparse.Namespace):
     from misc.configuration.plan import make_plan
 
     return make_plan(resolved, resolved=True)
+
+
+def _refuse_export_config(args: argparse.Namespace) -> None:
+    """``--config EXPORT/config.yaml`` without ``--run-dir``: a resume of the export
+    (refused: it cannot be trained on), not a new run in the folder its run_dir names."""
+    from misc.run.export import export_of, refusal_message
+
+    where = Path(args.config).parent
+    if args.run_dir is None and export_of(where) is not None:
+        raise ValueError(f"{refusal_message(where)} (to train a new run with its settings, "
+                         "give --run-dir)")
 
 
 #: the preset of ``misc train`` when neither --preset nor --config names one
@@ -671,6 +709,18 @@ def cmd_video(args: argparse.Namespace) -> int:
                          trust_pickles=args.trust_pickles, view=args.view)
     print(f"video: {res.path}  ({len(res.successes)} episodes, success rate "
           f"{res.success_rate:.2f})")
+    return 0
+
+
+# ---------------------------------------------------------------------------- export
+def cmd_export(args: argparse.Namespace) -> int:
+    _check_run_dir_arg(args.run_dir)
+    from misc.run.export import export_run
+
+    res = export_run(args.run_dir, args.out_dir, which=args.checkpoint, force=args.force,
+                     trained_commit=args.trained_commit)
+    print(res.report())
+    print(f"next: misc eval {res.out_dir} | misc video {res.out_dir}")
     return 0
 
 

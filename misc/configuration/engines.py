@@ -58,6 +58,13 @@ class Engine(Protocol):
       ``(action, _)`` for one observation, normalised first by ``normalizer`` when it is
       not None. ``facts``: the env facts (:class:`misc.configuration.plan.EnvFacts`) when the caller
       has them (else None), ``intrinsic``: the run's estimator, already loaded (or None).
+    * ``export_policy(cfg, ckpt, state, out_dir)`` (optional; ``misc export`` refuses the
+      runs of an engine without it): writes into the folder ``out_dir`` the policy file of
+      checkpoint ``ckpt`` with only what ``load_policy`` needs to act (no optimiser
+      states), and returns ``{"file": name, "holds": what it holds, "whole": whether
+      every network of the policy is in it, "left_out": [what was left out]}`` plus
+      anything its ``load_policy`` reads back from ``state["export"]["policy"]``
+      (:mod:`misc.run.export`).
     """
 
     name: str

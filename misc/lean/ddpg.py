@@ -166,11 +166,21 @@ class DDPG:
                 "n_updates": self.n_updates, "n_target_updates": self.n_target_updates,
                 "sizes": [self.in_dim, self.act_dim, *self.hidden]}
 
-    def load_state_dict(self, state: Dict[str, object], optimizers: bool = True) -> None:
+    def load_state_dict(self, state: Dict[str, object], optimizers: bool = True,
+                        actor_only: bool = False) -> None:
+        """Restore networks (and optimisers). A state with the actor alone (an export,
+        ``misc export``) loads only with ``actor_only`` and without ``optimizers``: the
+        critic and target networks then keep their fresh weights (acting needs none)."""
         sizes = [int(v) for v in state["sizes"]]
         mine = [self.in_dim, self.act_dim, *self.hidden]
         if sizes != mine:
             raise ValueError(f"saved networks have sizes (in, act, hidden...) {sizes}, this agent {mine}")
+        if "critic" not in state:
+            if optimizers or not actor_only:
+                raise ValueError("the saved agent holds the actor only (an export, misc export): "
+                                 "it can act, not be trained on; use the full run")
+            self.actor.load_state_dict(state["actor"])
+            return
         self.actor.load_state_dict(state["actor"])
         self.critic.load_state_dict(state["critic"])
         self.actor_target.load_state_dict(state["actor_target"])

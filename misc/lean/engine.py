@@ -61,6 +61,14 @@ class LeanEngine:
                              "cannot be loaded")
         return load_policy(cfg, path, device=device, facts=facts), None
 
+    def export_policy(self, cfg, ckpt: Path, state: Dict[str, Any], out_dir: Path) -> Dict[str, Any]:
+        """``agent.pt`` with the actor and the normalisers only
+        (:func:`misc.lean.trainer.export_agent`)."""
+        from misc.run import checkpoint as ck
+        from misc.lean.trainer import export_agent
+
+        return export_agent(ck.checkpoint_file(ckpt, state, "model"), out_dir)
+
 
 ENGINE = LeanEngine()
 

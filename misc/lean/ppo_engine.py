@@ -60,6 +60,14 @@ class LeanPPOEngine:
                              "cannot be loaded")
         return load_policy(cfg, path, facts=facts), None
 
+    def export_policy(self, cfg, ckpt: Path, state: Dict[str, Any], out_dir: Path) -> Dict[str, Any]:
+        """``agent.pt`` with the policy (actor and value net) and its normaliser only
+        (:func:`misc.lean.ppo_trainer.export_agent`)."""
+        from misc.run import checkpoint as ck
+        from misc.lean.ppo_trainer import export_agent
+
+        return export_agent(ck.checkpoint_file(ckpt, state, "model"), out_dir)
+
 
 ENGINE = LeanPPOEngine()
 

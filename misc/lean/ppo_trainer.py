@@ -208,6 +208,27 @@ def load_agent_state(path) -> Dict[str, Any]:
     return state
 
 
+def export_agent(agent_path, out_dir) -> Dict[str, Any]:
+    """Write ``out_dir/agent.pt`` with what acting needs of the agent file ``agent_path``:
+    the policy (actor and value net) and its observation normaliser (``policy_only``; no
+    Adam state, generators, episode statistics or recent episodes). Returns the export's
+    record of the policy."""
+    state = load_agent_state(agent_path)
+    e = state["engine"]
+    out = {"format": AGENT_FORMAT, "policy_only": True,
+           "engine": {"policy": e["policy"], "normalizer": e.get("normalizer"),
+                      "num_timesteps": e.get("num_timesteps", 0),
+                      "n_updates": e.get("n_updates", 0), "n_episodes": e.get("n_episodes", 0)},
+           "dims": state["dims"], "settings": state.get("settings")}
+    with open(Path(out_dir) / AGENT_FILE, "wb") as f:
+        torch.save(out, f)
+    return {"file": AGENT_FILE, "whole": True,
+            "holds": "the PPO policy (actor and value net) and its observation normaliser "
+                     "(agent.pt)",
+            "left_out": ["the Adam state", "the random generators", "the episode statistics "
+                         "and the recent training episodes"]}
+
+
 def load_policy(cfg: TrainConfig, agent_path, facts=None) -> LeanPPOPolicy:
     """The policy of a lean PPO checkpoint's ``agent.pt`` (``misc eval`` / ``misc video``
     through :mod:`misc.lean.ppo_engine`). ``facts``: the env facts of ``cfg``'s env (with
@@ -428,6 +449,10 @@ class LeanPPORun:
 
     def restore(self, ckpt: Path, state: Dict[str, Any]) -> None:
         agent = load_agent_state(ck.checkpoint_file(ckpt, state, "model"))
+        if agent.get("policy_only"):
+            from misc.run.export import refusal_message
+
+            raise ValueError(refusal_message(ckpt.parent.parent))
         _check_dims(agent, self.spec)
         eng = self.engine
         eng.load_state_dict(agent["engine"])
@@ -612,6 +637,6 @@ def _progress(total: int, initial: int, enabled: bool, label: str):
     return Progress(total=total, initial=initial, label=label)
 
 
-__all__ = ["train", "LeanPPORun", "LeanPPOPolicy", "load_policy", "load_agent_state",
+__all__ = ["train", "LeanPPORun", "LeanPPOPolicy", "load_policy", "load_agent_state", "export_agent",
            "check_supported", "check_plan", "PPOEnvSpec", "make_envs", "LeanUnsupported", "ENGINE",
            "AGENT_FILE", "AGENT_FORMAT"]

@@ -203,14 +203,21 @@ class LeanAgent:
                 "torch_rng": torch.get_rng_state(),
                 "dims": [self.spec.obs_dim, self.spec.goal_dim, self.spec.act_dim]}
 
-    def load_state_dict(self, state: Dict[str, Any], optimizers: bool = True, rng: bool = True) -> None:
+    def load_state_dict(self, state: Dict[str, Any], optimizers: bool = True, rng: bool = True,
+                        policy_only: bool = False) -> None:
+        """``policy_only``: admit an export's agent (the actor and the normalisers alone,
+        :func:`export_agent`), for acting."""
         if state.get("format") != AGENT_FORMAT:
             raise ValueError(f"not a lean DDPG agent (format {state.get('format')!r})")
         dims = [int(v) for v in state["dims"]]
         mine = [self.spec.obs_dim, self.spec.goal_dim, self.spec.act_dim]
         if dims != mine:
             raise ValueError(f"saved agent has (obs, goal, action) sizes {dims}, this env {mine}")
-        self.ddpg.load_state_dict(state["ddpg"], optimizers=optimizers)
+        if state.get("policy_only") and (rng or optimizers or not policy_only):
+            raise ValueError("the saved agent holds the actor and normalisers only (an export, "
+                             "misc export): it can act, not be trained on; use the full run")
+        self.ddpg.load_state_dict(state["ddpg"], optimizers=optimizers,
+                                  actor_only=policy_only)
         self.o_norm.load_state_dict(state["o_norm"])
         self.g_norm.load_state_dict(state["g_norm"])
         if rng:
@@ -250,7 +257,7 @@ class LeanPolicy:
     def __init__(self, spec: EnvSpec, s: LeanDDPGSettings, state: Dict[str, Any], zero_goals: bool,
                  device: str = "cpu"):
         self.agent = LeanAgent(spec, s, None, device, 0)
-        self.agent.load_state_dict(state, optimizers=False, rng=False)
+        self.agent.load_state_dict(state, optimizers=False, rng=False, policy_only=True)
         self.spec, self.zero_goals, self.obs_clip = spec, zero_goals, s.obs_clip
 
     def __call__(self, obs) -> np.ndarray:
@@ -270,6 +277,24 @@ class LeanPolicy:
     def predict(self, obs, deterministic: bool = True):
         """SB3-style ``(action, None)``."""
         return self(obs), None
+
+
+def export_agent(agent_path, out_dir) -> Dict[str, Any]:
+    """Write ``out_dir/agent.pt`` with what acting needs of the agent file ``agent_path``:
+    the actor and the observation and goal normalisers (``policy_only``; no critic, target
+    networks, Adam states or generators). Returns the export's record of the policy."""
+    state = load_agent_state(agent_path)
+    d = state["ddpg"]
+    out = {"format": AGENT_FORMAT, "policy_only": True,
+           "ddpg": {"actor": d["actor"], "sizes": d["sizes"], "n_updates": d["n_updates"],
+                    "n_target_updates": d["n_target_updates"]},
+           "o_norm": state["o_norm"], "g_norm": state["g_norm"], "dims": state["dims"]}
+    with open(Path(out_dir) / AGENT_FILE, "wb") as f:
+        torch.save(out, f)
+    return {"file": AGENT_FILE, "whole": False,
+            "holds": "the DDPG actor and the observation and goal normalisers (agent.pt)",
+            "left_out": ["the critic and the target networks", "the Adam states of actor and "
+                         "critic", "the random generators"]}
 
 
 def load_policy(cfg: TrainConfig, agent_path, device: str = "cpu", facts=None) -> LeanPolicy:
@@ -589,6 +614,9 @@ class LeanRun:
                              f"this run is a lean {self.cfg.algo} run")
         c = ck.find_checkpoint(run_dir, "latest")
         st = ck.read_state(c)
+        from misc.run.export import refuse_policy_source
+
+        refuse_policy_source(run_dir, st)
         state = load_agent_state(ck.checkpoint_file(c, st, "model"))
         k = skill_size(self.spec.layout)
         if k:  # misc+diayn: zero-weight skill inputs added to the source policy
@@ -792,5 +820,6 @@ def _progress(total: int, initial: int, enabled: bool, label: str):
     return Progress(total=total, initial=initial, label=label)
 
 
-__all__ = ["train", "LeanRun", "LeanAgent", "LeanPolicy", "load_policy", "check_supported", "check_plan",
+__all__ = ["train", "LeanRun", "LeanAgent", "LeanPolicy", "load_policy", "export_agent",
+           "check_supported", "check_plan",
            "EnvSpec", "BatchEnv", "LeanUnsupported"]

@@ -379,6 +379,17 @@ def checkpoint_file(ckpt: Path, state: Dict[str, Any], key: str) -> Optional[Pat
 _file = checkpoint_file
 
 
+#: the key of an export's state.json that describes it (:mod:`misc.run.export`)
+EXPORT_KEY = "export"
+
+
+def is_export(state: Dict[str, Any]) -> bool:
+    """Whether a checkpoint's state.json is an export's (``misc export``; or the older
+    ``experiments/export_run.py``, which recorded ``exported_from``): the policy and
+    estimator for evaluation, without replay buffer or optimiser states."""
+    return isinstance(state, dict) and (EXPORT_KEY in state or "exported_from" in state)
+
+
 # -------------------------------------------------------------------------- loading
 def load_config(run_dir: Union[str, Path]):
     from misc.configuration.config import TrainConfig
@@ -577,7 +588,7 @@ def _load_pickled_normalizer(path: Path, venv, trust_pickles: bool):
 
 
 __all__ = ["save_checkpoint", "find_checkpoint", "latest_checkpoint", "list_checkpoints",
-           "checkpoint_file",
+           "checkpoint_file", "is_export", "EXPORT_KEY",
            "read_state", "load_config", "load_intrinsic", "load_normalizer",
            "save_normalizer", "UnsafeFileError"]
 

@@ -365,7 +365,14 @@ def resume_point(cfg: TrainConfig, resume: bool, engine: str) -> Tuple[Optional[
 def start_run(cfg: TrainConfig, resume: bool, restart: bool, engine: str):
     """Open ``cfg.run_dir`` for training (:func:`misc.run.rundir.open_run_dir`: lock, clean-up,
     refuse-rather-than-wipe) and find the resume point. Returns ``(handle, ckpt, state)``;
-    the caller closes the handle (``abandon()`` when its set-up fails)."""
+    the caller closes the handle (``abandon()`` when its set-up fails). An export
+    (``misc export``) is refused before anything in it is touched."""
+    from misc.run.export import refuse_training
+
+    try:
+        refuse_training(cfg.run_dir)
+    except ValueError as e:
+        raise RunDirError(str(e)) from None
     handle = open_run_dir(cfg.run_dir, restart=restart)
     try:
         ckpt, state = resume_point(cfg, resume, engine)

@@ -12,7 +12,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 
 from misc.configuration.plan import estimator_plan, resolve_device
 from misc.rewards.base import IntrinsicReward
-from misc.run.checkpoint import checkpoint_file
+from misc.run.checkpoint import EXPORT_KEY, MODEL_FILE, checkpoint_file
 
 
 def model_intrinsics(cfg, intrinsic):
@@ -98,8 +98,13 @@ def load_model(ckpt: Path, state: Dict[str, Any], cfg, venv, intrinsic=None,
                          f"({' '.join(str(e).split())[:160]})") from None
     except (zipfile.BadZipFile, EOFError, KeyError, RuntimeError, OSError, ValueError) as e:
         raise ValueError(f"corrupt model file {path} ({type(e).__name__}: {e})") from None
+    rec = state.get(EXPORT_KEY)
+    exported = rec.get("policy") if isinstance(rec, dict) else None
     try:
-        model.set_parameters(params, exact_match=True, device=model.device)
+        if exported is not None:  # an export: the policy's weights alone (export_model)
+            _load_exported_policy(model, params, exported, path, cfg)
+        else:
+            model.set_parameters(params, exact_match=True, device=model.device)
         for name, value in (variables or {}).items():
             target = model
             for part in name.split("."):
@@ -115,4 +120,91 @@ def load_model(ckpt: Path, state: Dict[str, Any], cfg, venv, intrinsic=None,
     return model
 
 
-__all__ = ["build_model", "model_intrinsics", "load_model", "model_counters", "MODEL_COUNTERS"]
+# ---------------------------------------------------------------------------- export
+#: what an export keeps of an off-policy policy: the actor, the only network ``predict``
+#: uses (critic and target networks are for training). PPO's policy is kept whole (its
+#: actor and value net are small, and misc-f / lean PPO start from both).
+EXPORT_POLICY_PREFIXES = {"ddpg": ("actor.",), "td3": ("actor.",), "sac": ("actor.",)}
+#: the entries of an SB3 zip that an export keeps besides ``policy.pth``
+EXPORT_ZIP_KEEP = ("pytorch_variables.pth", "_stable_baselines3_version")
+_LEFT_OUT = {"data": "SB3's pickled model data (data: settings and last observations; misc "
+                     "never reads it, the model is rebuilt from config.yaml)",
+             "system_info.txt": "the training machine's system_info.txt"}
+
+
+def export_model(ckpt: Path, state: Dict[str, Any], cfg, out_dir: Path) -> Dict[str, Any]:
+    """Write the policy of SB3 checkpoint ``ckpt`` as ``out_dir/model.zip`` for evaluation:
+    ``policy.pth`` (off-policy algorithms: the actor's weights only, see
+    :data:`EXPORT_POLICY_PREFIXES`) and :data:`EXPORT_ZIP_KEEP`, no optimiser states and
+    no pickled ``data``. Returns the export's record of the policy (``file``, ``holds``,
+    ``prefixes``, ``whole``, ``left_out``), which :func:`load_model` reads back."""
+    import io
+    import zipfile
+
+    import torch
+
+    path = checkpoint_file(ckpt, state, "model")
+    if path is None:
+        raise ValueError(f"checkpoint {ckpt} names no model file")
+    if not zipfile.is_zipfile(path):
+        raise ValueError(f"corrupt model file {path} (not a zip archive)")
+    try:
+        with zipfile.ZipFile(path) as z:
+            names = z.namelist()
+            if "policy.pth" not in names:
+                raise ValueError(f"model file {path} holds no policy.pth")
+            policy = torch.load(io.BytesIO(z.read("policy.pth")), map_location="cpu",
+                                weights_only=True)
+            keep = {n: z.read(n) for n in EXPORT_ZIP_KEEP if n in names}
+    except pickle.UnpicklingError as e:
+        raise ValueError(f"model file {path} holds objects other than weights; refused "
+                         f"({' '.join(str(e).split())[:160]})") from None
+    except (zipfile.BadZipFile, EOFError, KeyError, RuntimeError, OSError) as e:
+        raise ValueError(f"corrupt model file {path} ({type(e).__name__}: {e})") from None
+    prefixes = EXPORT_POLICY_PREFIXES.get(cfg.algo)
+    dropped = []
+    if prefixes:
+        dropped = sorted({k.split(".")[0] for k in policy if not k.startswith(prefixes)})
+        policy = type(policy)((k, v) for k, v in policy.items() if k.startswith(prefixes))
+        if not policy:
+            raise ValueError(f"model file {path}: no {'/'.join(prefixes)} weights in its policy")
+    buf = io.BytesIO()
+    torch.save(policy, buf)
+    with zipfile.ZipFile(out_dir / MODEL_FILE, "w", zipfile.ZIP_DEFLATED) as z:
+        z.writestr("policy.pth", buf.getvalue())
+        for n, data in keep.items():
+            z.writestr(n, data)
+    left = [f"the {', '.join(dropped)} networks of the policy"] if dropped else []
+    left += [f"the optimiser state ({n})" for n in names if n.endswith("optimizer.pth")]
+    left += [_LEFT_OUT.get(n, n) for n in names if n not in ("policy.pth", *keep)
+             and not n.endswith("optimizer.pth")]
+    holds = (f"the actor of the {cfg.algo.upper()} policy (policy.pth)" if prefixes else
+             f"the whole {cfg.algo.upper()} policy, actor and value net (policy.pth)")
+    return {"file": MODEL_FILE, "holds": holds, "whole": not dropped,
+            "prefixes": list(prefixes) if prefixes else None, "left_out": left}
+
+
+def _load_exported_policy(model, params: Dict[str, Any], exported: Dict[str, Any], path: Path,
+                          cfg) -> None:
+    """Load an export's ``policy.pth`` (:func:`export_model`) into ``model``'s policy: the
+    weights it names must be exactly those of the policy (under ``prefixes`` when the
+    export kept part of it); the rest keep their fresh values (not used by predict)."""
+    pol = params.get("policy")
+    others = sorted(set(params) - {"policy"})
+    if pol is None or others:
+        raise ValueError(f"model file {path} of an export holds {others or 'no policy'}; an "
+                         "export's model holds policy.pth only")
+    prefixes = exported.get("prefixes") or ()
+    if not isinstance(prefixes, (list, tuple)) or not all(isinstance(p, str) for p in prefixes):
+        raise ValueError(f"export of {path}: prefixes must be a list of names")
+    prefixes = tuple(prefixes)
+    want = [k for k in model.policy.state_dict() if not prefixes or k.startswith(prefixes)]
+    missing, extra = sorted(set(want) - set(pol)), sorted(set(pol) - set(want))
+    if missing or extra:
+        raise ValueError(f"model file {path} does not fit the policy of {cfg.algo} on "
+                         f"{cfg.env_id} (missing {missing[:3]}, unexpected {extra[:3]})")
+    model.policy.load_state_dict(pol, strict=False)
+
+
+__all__ = ["build_model", "model_intrinsics", "load_model", "model_counters", "MODEL_COUNTERS",
+           "export_model", "EXPORT_POLICY_PREFIXES"]

@@ -45,6 +45,13 @@ class SB3Engine:
         return load_policy(cfg, ckpt, state, facts=facts, intrinsic=intrinsic, device=device,
                            trust_pickles=trust_pickles)
 
+    def export_policy(self, cfg, ckpt: Path, state: Dict[str, Any], out_dir: Path) -> Dict[str, Any]:
+        """``model.zip`` with the policy's weights alone (DDPG/TD3/SAC: the actor; PPO: the
+        whole policy), no optimiser states (:func:`misc.sb3.build.export_model`)."""
+        from misc.sb3.build import export_model
+
+        return export_model(ckpt, state, cfg, out_dir)
+
 
 ENGINE = SB3Engine()
 

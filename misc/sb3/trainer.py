@@ -206,6 +206,9 @@ def _copy_policy(model, plan: RunPlan, venv) -> None:
         plan = make_plan(plan, resolved=True)
     cfg = plan.config
     src = load_run(cfg.policy_from, device=str(model.device))
+    from misc.run.export import refuse_policy_source
+
+    refuse_policy_source(cfg.policy_from, src.state)
     if src.config.algo != cfg.algo:
         raise ValueError(f"policy_from {cfg.policy_from} is a {src.config.algo} run; "
                          f"this run is {cfg.algo}")
