@@ -21,7 +21,7 @@ save_replay_buffer: true
 replay_buffer_max_mb: 2048.0
 norm_obs: true
 clip_obs: 5.0
-run_dir: runs/navigation/nav-misc-s0
+run_dir: docs/results/navigation_runs/2026-12-22/nav-misc-s0
 device: auto
 engine: sb3
 torch_threads: 1
