@@ -27,30 +27,10 @@ from typing import Dict, Iterable, List, Optional, Sequence, Tuple
 import numpy as np
 
 from misc.core.fsio import atomic_open
+from misc.paper.stats import t_quantile_975
 
 EVAL_FILE = "eval.csv"
 CONFIG_FILE = "config.yaml"
-
-# Two-sided 95% Student-t quantiles t_{0.975, df} for df = 1..30 (standard tables);
-# used when scipy is not installed.
-_T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228,
-         2.201, 2.179, 2.160, 2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086,
-         2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048, 2.045, 2.042)
-
-
-def t_quantile_975(df: int) -> float:
-    """The 0.975 quantile of Student's t with ``df`` degrees of freedom (df >= 1)."""
-    if df < 1:
-        raise ValueError(f"degrees of freedom must be >= 1, got {df}")
-    try:
-        from scipy.stats import t as student_t
-        return float(student_t.ppf(0.975, df))
-    except ImportError:  # pragma: no cover - scipy is a dev dependency only
-        if df <= len(_T975):
-            return _T975[df - 1]
-        # Cornish-Fisher expansion around the normal quantile; error < 1e-3 for df > 30.
-        z = 1.959964
-        return z + (z ** 3 + z) / (4 * df) + (5 * z ** 5 + 16 * z ** 3 + 3 * z) / (96 * df ** 2)
 
 
 @dataclass
