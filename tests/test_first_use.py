@@ -164,7 +164,7 @@ def test_reproduce_writes_under_the_runs_folder_not_the_working_directory(
     monkeypatch.setattr(an, "controllable_states", _fake_states)
     monkeypatch.chdir(tmp_path)
     out = rp.reproduce("controllable-states", quick=True, print_fn=lambda *a: None)
-    assert out.resolve() == (tmp_path / "runs" / "reproduce" / "report"
+    assert out.resolve() == (tmp_path / "runs" / "reproduce"
                              / "controllable-states-quick.md")
     assert not (tmp_path / "docs").exists()
     out = rp.reproduce("controllable-states", quick=True, runs=str(tmp_path / "mine"),

@@ -189,7 +189,7 @@ def _fake_run(run_dir: Path, successes, total=200):
                                                "files": {}}))
 
 
-def test_reproduce_report_holds_iqm_mean_std_and_the_paper(tmp_path, monkeypatch):
+def test_reproduce_report_holds_the_seeds_summary_and_the_paper(tmp_path, monkeypatch):
     import misc.configuration.modes
 
     monkeypatch.setattr(misc.configuration.modes, "mode_names", lambda: ("task", "misc", "misc-r"))
@@ -205,6 +205,17 @@ def test_reproduce_report_holds_iqm_mean_std_and_the_paper(tmp_path, monkeypatch
     text = out.read_text()
     row = next(line for line in text.splitlines() if line.startswith("| Task-r + MISC"))
     assert "| 3 |" in row and "94.9%" in row and "94.0% +- 3.6%" in row  # final mean +- std
+    # 3 seeds: each seed, a t-interval and the range, no bootstrap "95% CI" (stats.summarise)
+    assert "seeds 90.0%, 95.0%, 97.0%" in row and "t-interval, n=3" in row and "range" in row
+    assert "IQM" not in row and "95% CI" not in row
+    # 5 seeds: the IQM with its stratified-bootstrap interval
+    for s, miscr in ((3, 0.92), (4, 0.99)):
+        _fake_run(runs / f"miscr-s{s}", [0.5, miscr])
+    out = rp.write_report(exp, runs, None, tmp_path / "res" / "push-table.md", False,
+                          missing, "misc reproduce push-table --seeds 5", reps=200)
+    row = next(line for line in out.read_text().splitlines()
+               if line.startswith("| Task-r + MISC"))
+    assert "| 5 |" in row and "IQM, 95% stratified-bootstrap CI, n=5" in row
     assert "not available in this install" in text and "`discern`" in text
     assert (tmp_path / "res" / "push-table.png").is_file()
     assert (tmp_path / "res" / "push-table_profile.png").is_file()

@@ -401,12 +401,19 @@ def build_parser() -> argparse.ArgumentParser:
     # ------------------------------------------------------------------ reproduce
     r = sub.add_parser(
         "reproduce", help="one table or figure of the paper: run what is missing, write it",
-        description="Run the runs of one of the paper's tables or figures that are not "
-                    "finished yet (as a sweep on Ray, see 'misc sweep'), then write the "
-                    "table beside the paper's numbers (interquartile mean with 95% "
-                    "stratified-bootstrap intervals, and mean +- std) and a figure into "
-                    "the runs folder's report/ (runs/reproduce/report/NAME.md without "
-                    "--runs), or --results. Rows whose method is not in this install are "
+        description="Fill one of the paper's tables over one or several sittings, then "
+                    "write it beside the paper's numbers. The trials of NAME live in "
+                    "RESULTS/NAME/ (RESULTS/NAME-quick/ with --quick; --results, default "
+                    "runs/reproduce): finished trials are skipped, interrupted ones resume "
+                    "from their checkpoints, missing ones start, --jobs at a time, each "
+                    "claimed with a lock so that two shells on one folder never take the "
+                    "same trial, and each recorded (command, config, git commit or package "
+                    "version, physics version, start, end, status: "
+                    "RESULTS/NAME/_campaign/TRIAL/trial.json). Then RESULTS/NAME.md and its "
+                    "figures are rebuilt from every finished trial there: one seed shows "
+                    "its value, 2-4 seeds each value, the mean, a 95%% t-interval and the "
+                    "range, 5 or more the interquartile mean with a 95%% stratified-"
+                    "bootstrap interval. Rows whose method is not in this install are "
                     "listed as such.",
         formatter_class=_Formatter)
     r.add_argument("name", help="push-table, pickandplace-table, variants, transfer, navigation; "
@@ -423,14 +430,42 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--quick", action="store_true",
                    help="a small budget that finishes in minutes (a first look; not the "
                         "paper's figures)")
-    r.add_argument("--seeds", type=_number("int", 1, 1000), default=None, metavar="N",
-                   help="seeds per row (default 5, the paper's; 2 with --quick)")
+    r.add_argument("--results", default=None, metavar="DIR",
+                   help="the campaign folder: NAME's trials in DIR/NAME/, its report "
+                        "DIR/NAME.md (default runs/reproduce)")
+    r.add_argument("--seeds", default=None, metavar="SEEDS",
+                   help="the seeds to run: a count N (seeds 0 .. N-1) or a comma-separated "
+                        "list (0,1; 3, for seed 3 alone); default 5, the paper's (2 with "
+                        "--quick). The report holds every finished seed in the folder")
+    r.add_argument("--rows", default=None, metavar="KEYS",
+                   help="run only these rows (comma-separated keys, e.g. task,miscr), and "
+                        "the trials they need (miscr needs misc)")
+    r.add_argument("--max-trials", type=_number("int", 1, 100000), default=None, metavar="N",
+                   help="start at most N trials in this sitting (then write the report)")
+    r.add_argument("--jobs", type=_number("int", 1, 4096), default=None, metavar="N",
+                   help="trials at once in this process (default: one per core, --cpus or "
+                        "all cores over --threads); two shells with --jobs 1 each take the "
+                        "next unclaimed trial")
+    r.add_argument("--report-only", action="store_true",
+                   help="rebuild the report from the finished trials, run nothing")
     r.add_argument("--runs", default=None, metavar="DIR",
-                   help="folder of the runs (default runs/reproduce/NAME[-quick])")
-    r.add_argument("--results", "--out", dest="results", default=None, metavar="DIR",
-                   help="where the table and figures go (default: report/ in the --runs "
-                        "folder; without --runs runs/reproduce/report)")
-    _add_sweep_args(r)
+                   help="the trials folder itself, as before --results (its report in "
+                        "DIR/report/ unless --results or --out say where)")
+    r.add_argument("--out", default=None, metavar="DIR",
+                   help="where the report and figures go (default: the --results folder)")
+    r.add_argument("--threads", type=_number("int", 1, 256), default=1, metavar="N",
+                   help="torch threads (and cores) per trial")
+    r.add_argument("--cpus", type=_number("int", 1, 4096), default=None, metavar="N",
+                   help="cores this sitting uses (default: all): --jobs defaults to "
+                        "CPUS / --threads; with --address, the CPUs of the Ray instance")
+    r.add_argument("--address", default=None,
+                   help="run the trials on this Ray cluster (pip install \".[sweep]\"; this "
+                        "process holds their claims) instead of as local processes")
+    r.add_argument("--interval", type=_number("float", 0.1, 86400), default=60.0,
+                   metavar="S", help="seconds between progress lines")
+    r.add_argument("--dry-run", action="store_true",
+                   help="list the trials: done, to resume (from which step), to start, "
+                        "running in another process; run nothing")
     r.set_defaults(parser=r, func=cmd_reproduce)
     # ------------------------------------------------------------------ discover
     d = sub.add_parser(
@@ -794,14 +829,38 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def _reproduce_command(args: argparse.Namespace) -> str:
+    """The command line of this ``misc reproduce`` call, from its parsed flags (those not
+    at their defaults), for the report and the trials' records."""
+    import shlex
+
+    parser = args.parser
+    parts = ["misc", "reproduce", args.name]
+    for action in parser._actions:
+        if not action.option_strings or action.dest in ("help", "name"):
+            continue
+        value = getattr(args, action.dest, None)
+        if value == action.default:
+            continue
+        flag = action.option_strings[0]
+        parts += [flag] if isinstance(action, argparse._StoreTrueAction) else [flag, str(value)]
+    return " ".join(shlex.quote(p) for p in parts)
+
+
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from misc.paper.reproduce import reproduce
 
-    command = "misc reproduce " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else ""
-    reproduce(args.name, quick=args.quick, seeds=args.seeds, runs=args.runs,
-              results=args.results, dry_run=args.dry_run, cpus=args.cpus,
-              address=args.address, threads=args.threads, interval=args.interval,
-              command=command, from_run=args.from_run, baseline_run=args.baseline_run)
+    command = _reproduce_command(args)
+    seeds = None if args.seeds is None else _seeds_arg(args.seeds)
+    if args.seeds is not None and "," not in str(args.seeds):
+        seeds = len(seeds)   # a count: the table's seeds 0 .. N-1
+    rows = None if args.rows is None else _list_arg(args.rows)
+    reproduce(args.name, quick=args.quick, seeds=seeds, runs=args.runs,
+              results=args.results, out=args.out, rows=rows, max_trials=args.max_trials,
+              jobs=args.jobs, report_only=args.report_only, dry_run=args.dry_run,
+              cpus=args.cpus, address=args.address, threads=args.threads,
+              interval=args.interval, command=command, from_run=args.from_run,
+              baseline_run=args.baseline_run)
     return 0
 
 

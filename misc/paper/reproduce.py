@@ -2,16 +2,21 @@
 
 Each experiment is a list of rows (a method, its reward mode, the paper's figure), run
 for ``--seeds`` seeds at the paper's budget (``--quick``: a small budget that finishes
-in minutes, for a first look and for the tests). ``misc reproduce NAME`` lists the runs,
-skips the ones that are already finished, runs the rest as a sweep (:mod:`misc.paper.sweep`,
-on Ray), then writes the table (and a figure) beside the paper's numbers, into
-``report/`` of the runs folder (``RUNS/report/NAME.md``; without ``--runs``
-``runs/reproduce/report/NAME.md``), or into ``--results DIR`` (``--out``).
+in minutes, for a first look and for the tests). A table is a campaign that may take
+several sittings (:mod:`misc.paper.campaign`): ``misc reproduce NAME --results DIR``
+keeps its trials in ``DIR/NAME/`` (``DIR/NAME-quick/``), skips the finished ones, resumes
+the interrupted ones from their checkpoints, starts the missing ones (``--rows``,
+``--seeds``, ``--max-trials``: only some; ``--jobs``: how many at once; two processes on
+one folder never take the same trial), records who ran each trial on which code, then
+rebuilds the report ``DIR/NAME.md`` (and figures) from every finished trial in
+``DIR/NAME/``. Without ``--results`` the folder is ``runs/reproduce``.
 
-Statistics per row, over seeds: the interquartile mean with a 95% stratified-bootstrap
-interval (``rliable``), and mean +- std as the paper reports them, of the best and of the
-final evaluation of each run (the paper reports the best mean success over training).
-A row whose method does not exist in this install is listed as such, not run.
+Statistics per row, over seeds (:func:`misc.paper.stats.summarise`): one seed, its
+value; 2-4 seeds, each seed's value, the mean, its 95% Student-t interval and the range;
+5 seeds or more, the interquartile mean with a 95% stratified-bootstrap interval
+(``rliable``) and mean +- std; of the best and of the final evaluation of each run (the
+paper reports the best mean success over training). A row whose method does not exist in
+this install is listed as such, not run.
 """
 from __future__ import annotations
 
@@ -154,11 +159,37 @@ def get(name: str) -> Experiment:
     return EXPERIMENTS[name]
 
 
+#: the campaign folder without ``--results``: the trials of NAME in ``runs/reproduce/NAME``,
+#: its report ``runs/reproduce/NAME.md`` (never the source tree or the working directory)
+DEFAULT_RESULTS = Path("runs") / "reproduce"
+
+
+def campaign_paths(name: str, quick: bool = False, runs: Optional[str] = None,
+                   results: Optional[str] = None, out: Optional[str] = None
+                   ) -> Tuple[Path, Path]:
+    """``(trials folder, report folder)`` of table or analysis ``name``.
+
+    ``results``: the campaign folder (default :data:`DEFAULT_RESULTS`): trials in
+    ``RESULTS/NAME[-quick]/``, the report ``RESULTS/NAME[-quick].md``, so one folder holds
+    every table of a campaign. ``runs`` (the older flag): the trials folder itself, the
+    report in ``RUNS/report/`` unless ``results`` says where. ``out``: the report's folder
+    only."""
+    tag = f"{name}-quick" if quick else name
+    root = Path(results) if results else DEFAULT_RESULTS
+    trials_dir = Path(runs) if runs else root / tag
+    if out:
+        report_dir = Path(out)
+    elif results or not runs:
+        report_dir = root
+    else:
+        report_dir = Path(runs) / "report"
+    return trials_dir, report_dir
+
+
 def default_results(runs: Optional[str]) -> Path:
     """Where the reports go without ``--results``: ``report/`` in the runs folder the user
-    gave (``--runs``), else ``runs/reproduce/report`` (beside the default runs folders
-    ``runs/reproduce/NAME``), never into the source tree or the working directory itself."""
-    return (Path(runs) if runs else Path("runs") / "reproduce") / "report"
+    gave (``--runs``), else :data:`DEFAULT_RESULTS`."""
+    return campaign_paths("", runs=runs)[1]
 
 
 def available(row: Row) -> bool:
@@ -198,21 +229,27 @@ def trials(exp: Experiment, runs: Path, seeds: Sequence[int], quick: bool = Fals
     return out, missing
 
 
-def _scores(exp: Experiment, runs: Path, row: Row, seeds) -> Dict[str, List[float]]:
-    from misc.paper.sweep import DONE, run_status, summarise_run
+def _scores(exp: Experiment, runs: Path, row: Row,
+            seeds: Optional[Sequence[int]] = None) -> Dict[str, List[Any]]:
+    """Best and final scores and last steps of the finished trials of ``row`` in ``runs``:
+    every seed found there (``seeds``: only those), in seed order."""
+    from misc.paper.campaign import finished_trials
+    from misc.paper.sweep import summarise_run
 
-    best, final, steps = [], [], []
-    for s in seeds:
+    found = sorted(seed for key, seed in finished_trials(runs).values() if key == row.key)
+    if seeds is not None:
+        found = [s for s in found if s in set(int(x) for x in seeds)]
+    best, final, steps, used = [], [], [], []
+    for s in found:
         rd = Path(runs) / f"{row.key}-s{s}"
-        if run_status(rd)[0] != DONE:
-            continue
         sm = _metric_summary(rd, exp.metric) if exp.metric != "success_rate" else summarise_run(rd)
         if "best_success" not in sm:
             continue
         best.append(sm["best_success"])
         final.append(sm["final_success"])
         steps.append(sm.get("last_step", 0))
-    return {"best": best, "final": final, "steps": steps}
+        used.append(s)
+    return {"best": best, "final": final, "steps": steps, "seeds": used}
 
 
 def _metric_summary(run_dir: Path, metric: str) -> Dict[str, Any]:
@@ -236,63 +273,74 @@ def _metric_summary(run_dir: Path, metric: str) -> Dict[str, Any]:
             "last_step": int(float(rows[-1]["step"]))}
 
 
-def write_report(exp: Experiment, runs: Path, seeds: Sequence[int], out_md: Path,
+def write_report(exp: Experiment, runs: Path, seeds: Optional[Sequence[int]], out_md: Path,
                  quick: bool, missing: Sequence[Row], command: str, reps: int = 2000) -> Path:
-    """The table (markdown) and a figure of the finished runs of ``exp``."""
-    from misc.paper.stats import aggregate, fmt_aggregate, fmt_pct
+    """The table (markdown) and figures of the finished trials of ``exp`` in ``runs``
+    (every seed found there; ``seeds``: only those), with the list of the trials' records
+    (:func:`misc.paper.campaign.provenance_markdown`). Each cell is
+    :func:`misc.paper.stats.summarise` of the row's per-seed values."""
+    from misc.paper.campaign import provenance_markdown
+    from misc.paper.stats import MIN_BOOTSTRAP_SEEDS, summarise, summary_legend
+    from misc.paper.sweep import PARTIAL, run_status
 
     out_md = Path(out_md)
     out_md.parent.mkdir(parents=True, exist_ok=True)
     pct = exp.metric == "success_rate"
-    scored = {}
+    bounds = (0.0, 1.0) if pct else None
+    data = {r.key: _scores(exp, runs, r, seeds) for r in exp.rows}
+    counts = sorted({len(d["best"]) for d in data.values() if d["best"]})
+    seeds_text = ("no finished trials yet" if not counts else
+                  f"{counts[0]} seed(s) per row" if len(counts) == 1 else
+                  f"{counts[0]}-{counts[-1]} seeds per row")
     lines = [f"# {exp.name}{' (quick budget)' if quick else ''}", "", exp.summary + ".", "",
              f"Command: `{command}`", "",
-             f"Runs in `{runs}`; {len(list(seeds))} seed(s) per row. "
-             "IQM: interquartile mean over seeds with a 95% stratified-bootstrap interval "
-             "(rliable); mean +- std (ddof 1) beside it. Best: the best evaluation of a run; "
-             "final: its last.", ""]
+             f"Trials in `{runs}`: every finished one, {seeds_text}. Best: the best "
+             "evaluation of a run; final: its last. " + summary_legend(pct), ""]
     if quick:
         lines += ["**Quick budget**: a few thousand steps per run, far from the paper's; "
                   "these figures only show that the pipeline works.", ""]
     metric_name = "success" if pct else exp.metric
-    lines += [f"| method | runs | steps | best {metric_name}: IQM [95% CI] | mean +- std | "
-              f"final {metric_name}: IQM [95% CI] | mean +- std | paper |",
-              "|---|---:|---:|---:|---:|---:|---:|---:|"]
-    data = {r.key: _scores(exp, runs, r, seeds) for r in exp.rows}
-    agg_best = aggregate({k: v["best"] for k, v in data.items() if v["best"]}, reps=reps) \
-        if pct else {}
-    agg_final = aggregate({k: v["final"] for k, v in data.items() if v["final"]}, reps=reps) \
-        if pct else {}
+    lines += [f"| method | runs | steps | best {metric_name} | final {metric_name} | paper |",
+              "|---|---:|---:|---:|---:|---:|"]
+    scored = {}
+    used_names: List[str] = []
     for r in exp.rows:
         d = data[r.key]
         paper = "-" if r.paper is None else f"{r.paper:g}%"
         if r in missing:
             lines.append(f"| {r.label} | - | - | not available in this install "
-                         f"(reward `{r.reward}`) | | | | {paper} |")
+                         f"(reward `{r.reward}`) | | {paper} |")
             continue
         if not d["best"]:
-            lines.append(f"| {r.label} | 0 | - | - | - | - | - | {paper} |")
+            lines.append(f"| {r.label} | 0 | - | - | - | {paper} |")
             continue
+        used_names += [f"{r.key}-s{s}" for s in d["seeds"]]
         steps = f"{max(d['steps']) / 1e6:.2f} M" if max(d["steps"]) >= 1e5 else str(max(d["steps"]))
-        if pct:
-            bi, bm = fmt_aggregate(agg_best.get(r.key))
-            fi, fm = fmt_aggregate(agg_final.get(r.key))
-            if r.scored:
-                scored[r.key] = d["final"]
-        else:
-            import numpy as np
-
-            def ms(v):
-                v = np.asarray(v, float)
-                return f"{v.mean():.3g}" + (f" +- {v.std(ddof=1):.3g}" if len(v) > 1 else "")
-            bi, bm, fi, fm = "-", ms(d["best"]), "-", ms(d["final"])
-        lines.append(f"| {r.label} | {len(d['best'])} | {steps} | {bi} | {bm} | {fi} | {fm} "
+        cells = [summarise(d[k], bounds=bounds, reps=reps).text(pct=pct)
+                 for k in ("best", "final")]
+        if pct and r.scored:
+            scored[r.key] = d["final"]
+        lines.append(f"| {r.label} | {len(d['best'])} | {steps} | {cells[0]} | {cells[1]} "
                      f"| {paper} |")
     if exp.paper_note:
         lines += ["", exp.paper_note]
+    unfinished = []
+    if Path(runs).is_dir():
+        keys = {r.key for r in exp.rows}
+        for p in sorted(Path(runs).iterdir()):
+            from misc.paper.campaign import parse_trial_name
+
+            parsed = parse_trial_name(p.name)
+            if parsed and parsed[0] in keys and p.is_dir():
+                st, step, total = run_status(p)
+                if st == PARTIAL:
+                    unfinished.append(f"{p.name} ({step}/{total or '?'})")
+    if unfinished:
+        lines += ["", f"Unfinished trials, not in the table: {', '.join(unfinished)}."]
     fig = out_md.with_suffix(".png")
-    groups = [(r.label, [str(Path(runs) / f"{r.key}-s{s}") for s in seeds])
+    groups = [(r.label, [str(Path(runs) / f"{r.key}-s{s}") for s in data[r.key]["seeds"]])
               for r in exp.rows if data[r.key]["best"]]
+    few = any(0 < len(data[r.key]["best"]) < MIN_BOOTSTRAP_SEEDS for r in exp.rows)
     if groups:
         from misc.paper.plot import plot_runs
 
@@ -302,77 +350,145 @@ def write_report(exp: Experiment, runs: Path, seeds: Sequence[int], out_md: Path
                 if (Path(d) / "eval.csv").is_file():
                     pats.append(d)
                     labels.append(label)
-        plot_runs(pats, fig, metrics=[exp.metric], labels=labels, title=exp.name)
+        plot_runs(pats, fig, metrics=[exp.metric], labels=labels, title=exp.name,
+                  seeds=few)
         lines += ["", f"![{exp.name}]({fig.name})"]
     if pct and scored:
         from misc.paper.stats import performance_profiles, plot_profiles
         import numpy as np
 
         taus = np.linspace(0, 1, 21)
-        prof = performance_profiles(scored, taus, reps=reps)
+        band = min(len(v) for v in scored.values()) >= MIN_BOOTSTRAP_SEEDS
+        if band:
+            prof = performance_profiles(scored, taus, reps=reps)
+        else:   # the fractions alone: no bootstrap over so few runs
+            prof = {k: ((np.asarray(v, float)[:, None] > taus[None]).mean(axis=0), None)
+                    for k, v in scored.items()}
         labels = {r.key: r.label for r in exp.rows}
         pfig = out_md.with_name(out_md.stem + "_profile.png")
         plot_profiles({labels[k]: v for k, v in prof.items()}, taus, pfig,
-                      xlabel="final success rate threshold")
+                      xlabel="final success rate threshold", bands=band)
         lines += ["", "Performance profile of the final success (fraction of runs above "
-                      "each threshold, 95% bootstrap band):", "",
+                      "each threshold" + (", 95% stratified-bootstrap band" if band else
+                                          f"; no band: a method has fewer than "
+                                          f"{MIN_BOOTSTRAP_SEEDS} seeds") + "):", "",
                   f"![profile]({pfig.name})"]
-    _ = fmt_pct
+    prov = provenance_markdown(runs, used_names)
+    if prov:
+        lines += [""] + prov
     atomic_write_text(out_md, "\n".join(lines) + "\n")
     return out_md
 
 
-def reproduce(name: str, *, quick: bool = False, seeds: Optional[int] = None,
+def _seed_list(seeds: Any, quick: bool) -> List[int]:
+    """``--seeds``: None (5, the paper's; 2 with --quick), a count N (seeds 0 .. N-1) or a
+    list of seeds."""
+    if seeds is None:
+        return list(range(2 if quick else 5))
+    if isinstance(seeds, (list, tuple)):
+        out = sorted({int(s) for s in seeds})
+        if not out or out[0] < 0:
+            raise ValueError(f"--seeds must be seeds >= 0, got {list(seeds)}")
+        return out
+    n = int(seeds)
+    if n < 1:
+        raise ValueError(f"--seeds must be >= 1, got {n}")
+    return list(range(n))
+
+
+def reproduce(name: str, *, quick: bool = False, seeds: Any = None,
               runs: Optional[str] = None, results: Optional[str] = None,
-              dry_run: bool = False, cpus: Optional[int] = None,
+              out: Optional[str] = None, rows: Optional[Sequence[str]] = None,
+              max_trials: Optional[int] = None, jobs: Optional[int] = None,
+              report_only: bool = False, dry_run: bool = False, cpus: Optional[int] = None,
               address: Optional[str] = None, threads: int = 1, interval: float = 60.0,
               command: str = "", from_run: Optional[str] = None,
               baseline_run: Optional[str] = None, print_fn=print) -> Optional[Path]:
-    """Run experiment ``name`` (skipping finished runs) and write its report; returns the
-    report's path (None for a dry run). ``name`` may also be one of :data:`ANALYSES`
-    (``from_run`` / ``baseline_run``: the runs an analysis reads)."""
-    from misc.paper.sweep import run_sweep
+    """One sitting of the campaign of experiment ``name`` (:mod:`misc.paper.campaign`):
+    skip its finished trials, resume the interrupted ones, start the missing ones (those
+    of ``rows`` and ``seeds``, with the trials they need; at most ``max_trials``; ``jobs``
+    at a time, default one per core, :func:`campaign_paths` says where), then rebuild its
+    report from every finished trial; returns the report's path (None for a dry run).
+    ``report_only``: rebuild the report, run nothing. ``address``: run on that Ray
+    cluster instead (:func:`misc.paper.campaign.run_on_ray`). ``name`` may also be one of
+    :data:`ANALYSES` (``from_run`` / ``baseline_run``: the runs an analysis reads)."""
+    import os
+
+    from misc.paper import campaign
 
     if name in ANALYSES:
         return analysis(name, quick=quick, from_run=from_run, runs=runs, results=results,
-                        dry_run=dry_run, cpus=cpus, address=address, threads=threads,
-                        interval=interval, command=command, baseline_run=baseline_run,
-                        print_fn=print_fn)
+                        out=out, dry_run=dry_run, cpus=cpus, address=address,
+                        threads=threads, interval=interval, command=command,
+                        baseline_run=baseline_run, print_fn=print_fn)
     if baseline_run is not None:
         raise ValueError(f"--baseline-run is for the analyses wheel-balance and two-ball, "
                          f"not {name!r}")
     exp = get(name)
-    n = int(seeds if seeds is not None else (2 if quick else 5))
-    if n < 1:
-        raise ValueError(f"--seeds must be >= 1, got {n}")
+    seed_list = _seed_list(seeds, quick)
     tag = f"{name}-quick" if quick else name
-    runs_p = Path(runs) if runs else Path("runs") / "reproduce" / tag
-    results_p = Path(results) if results else default_results(runs)
-    seed_list = list(range(n))
-    ts, missing = trials(exp, runs_p, seed_list, quick=quick)
+    trials_dir, report_dir = campaign_paths(name, quick, runs, results, out)
+    ts, missing = trials(exp, trials_dir, seed_list, quick=quick)
     for r in missing:
         print_fn(f"reproduce {name}: row {r.label!r} left out: reward {r.reward!r} is not "
                  "available in this install")
-    if ts:
-        res = run_sweep(ts, runs_p, cpus=cpus, address=address, threads=threads,
-                        interval=interval, dry_run=dry_run, print_fn=print_fn)
+    if rows is not None:
+        rows = [r for r in rows]
+        keys = {r.key for r in exp.rows}
+        bad = [r for r in rows if r not in keys]
+        if bad:
+            raise ValueError(f"--rows {','.join(bad)}: {name} has the rows "
+                             f"{', '.join(r.key for r in exp.rows)}")
+        gone = [r.key for r in missing if r.key in rows]
+        if gone:
+            raise ValueError(f"--rows {','.join(gone)}: not available in this install")
+    chosen, added = campaign.select(ts, rows) if ts else ([], [])
+    if added:
+        print_fn(f"reproduce {name}: also the trials these need: {', '.join(added)}")
+    if chosen and not report_only:
+        campaign.describe(chosen, trials_dir, max_trials=max_trials, print_fn=print_fn)
+        if dry_run:
+            return None
+        if address:
+            res = campaign.run_on_ray(chosen, trials_dir, experiment=name, quick=quick,
+                                      address=address, cpus=cpus, max_trials=max_trials,
+                                      threads=threads, interval=interval, command=command,
+                                      print_fn=print_fn)
+        else:
+            n_jobs = int(jobs or max(1, int(cpus or os.cpu_count() or 1) // int(threads)))
+            res = campaign.run_sitting(chosen, trials_dir, experiment=name, quick=quick,
+                                       jobs=n_jobs, max_trials=max_trials, threads=threads,
+                                       interval=interval, command=command,
+                                       print_fn=print_fn)
         if res.failed:
-            print_fn(f"reproduce {name}: {len(res.failed)} run(s) failed or were skipped: "
+            print_fn(f"reproduce {name}: {len(res.failed)} trial(s) failed or were skipped: "
                      f"{', '.join(res.failed)}; the report holds the finished ones")
-    if dry_run:
+        if res.elsewhere:
+            print_fn(f"reproduce {name}: {len(res.elsewhere)} trial(s) are running in other "
+                     f"processes ({', '.join(res.elsewhere)}); the report holds them once "
+                     "they finish (run again, or with --report-only)")
+        if res.left:
+            print_fn(f"reproduce {name}: {len(res.left)} trial(s) left for a later sitting: "
+                     f"{', '.join(res.left)}")
+    elif dry_run:
+        if chosen:
+            campaign.describe(chosen, trials_dir, print_fn=print_fn)
         return None
-    out = write_report(exp, runs_p, seed_list, results_p / f"{tag}.md", quick, missing,
-                       command or f"misc reproduce {name}{' --quick' if quick else ''} "
-                                   f"--seeds {n}")
-    print_fn(f"reproduce {name}: {out}")
-    return out
+    out_md = write_report(exp, trials_dir, None, report_dir / f"{tag}.md", quick, missing,
+                          command or f"misc reproduce {name}{' --quick' if quick else ''} "
+                                     f"--seeds {len(seed_list)}")
+    print_fn(f"reproduce {name}: {out_md}")
+    return out_md
 
 
 def _source_run(quick: bool, from_run: Optional[str], runs: Optional[str], dry_run: bool,
-                **sweep_kw) -> Optional[Path]:
+                results: Optional[str] = None, threads: int = 1, interval: float = 60.0,
+                command: str = "", print_fn=print, **_ray) -> Optional[Path]:
     """The trained MISC run an analysis reads: ``from_run``, else seed 0 of the
-    pickandplace-table's MISC pre-training (run first if it is not finished)."""
-    from misc.paper.sweep import DONE, run_sweep, run_status
+    pickandplace-table's MISC pre-training in the campaign folder (run first, as a
+    campaign trial, if it is not finished)."""
+    from misc.paper import campaign
+    from misc.paper.sweep import DONE, run_status
 
     if from_run is not None:
         p = Path(from_run)
@@ -380,23 +496,28 @@ def _source_run(quick: bool, from_run: Optional[str], runs: Optional[str], dry_r
             raise FileNotFoundError(f"--from-run {p}: no such run directory")
         return p
     exp = get("pickandplace-table")
-    tag = f"{exp.name}-quick" if quick else exp.name
-    runs_p = Path(runs) if runs else Path("runs") / "reproduce" / tag
+    runs_p, _ = campaign_paths(exp.name, quick, runs, results)
     ts, _ = trials(exp, runs_p, [0], quick=quick)
     src = [t for t in ts if t.name == "misc-s0"]
     if run_status(src[0].run_dir(runs_p))[0] != DONE or dry_run:
-        run_sweep(src, runs_p, dry_run=dry_run, **sweep_kw)
+        campaign.describe(src, runs_p, print_fn=print_fn)
+        if not dry_run:
+            campaign.run_sitting(src, runs_p, experiment=exp.name, quick=quick, jobs=1,
+                                 threads=threads, interval=interval, command=command,
+                                 print_fn=print_fn)
     return None if dry_run else src[0].run_dir(runs_p)
 
 
 def analysis(name: str, *, quick: bool = False, from_run: Optional[str] = None,
-             runs: Optional[str] = None, results: Optional[str] = None, dry_run: bool = False,
+             runs: Optional[str] = None, results: Optional[str] = None,
+             out: Optional[str] = None, dry_run: bool = False,
              cpus: Optional[int] = None, address: Optional[str] = None, threads: int = 1,
              interval: float = 60.0, command: str = "", baseline_run: Optional[str] = None,
              print_fn=print) -> Optional[Path]:
-    """One of the paper's analyses (:data:`ANALYSES`), written to ``results/NAME.md``
-    (``--quick``: a small budget, ``NAME-quick.md``; ``results`` by default
-    :func:`default_results` of ``runs``).
+    """One of the paper's analyses (:data:`ANALYSES`), written to ``RESULTS/NAME.md``
+    (``--quick``: a small budget, ``NAME-quick.md``; where: :func:`campaign_paths`; the
+    MISC run that mi-before-after and mi-trajectory read by default is seed 0 of the
+    campaign's pickandplace-table).
 
     ``baseline_run``: the run an analysis compares with (wheel-balance: a task-reward
     run on PlayGround-v0; two-ball: MISC on the red ball only, on PlayGroundTwoBalls-v0)."""
@@ -405,7 +526,7 @@ def analysis(name: str, *, quick: bool = False, from_run: Optional[str] = None,
     if name not in ANALYSES:
         raise ValueError(f"unknown analysis {name!r}; choose one of {', '.join(ANALYSES)}")
     tag = f"{name}-quick" if quick else name
-    results_p = Path(results) if results else default_results(runs)
+    _, results_p = campaign_paths(name, quick, runs, results, out)
     out_md = results_p / f"{tag}.md"
     command = command or f"misc reproduce {name}{' --quick' if quick else ''}"
     lines = [f"# {name}{' (quick budget)' if quick else ''}", "", ANALYSES[name] + ".", "",
@@ -439,8 +560,8 @@ def analysis(name: str, *, quick: bool = False, from_run: Optional[str] = None,
             lines += ["", "No trained run given (--from-run, --baseline-run): the random "
                       "policy only."]
     else:
-        run = _source_run(quick, from_run, runs, dry_run, cpus=cpus, address=address,
-                          threads=threads, interval=interval, print_fn=print_fn)
+        run = _source_run(quick, from_run, runs, dry_run, results=results, threads=threads,
+                          interval=interval, command=command, print_fn=print_fn)
         if dry_run:
             return None
         lines += [f"Trained run: `{run}`.", ""]
@@ -465,4 +586,4 @@ def analysis(name: str, *, quick: bool = False, from_run: Optional[str] = None,
 
 
 __all__ = ["ANALYSES", "analysis", "EXPERIMENTS", "Experiment", "Row", "reproduce", "trials", "write_report", "names",
-           "get", "default_results"]
+           "get", "default_results", "campaign_paths", "DEFAULT_RESULTS"]
