@@ -5,9 +5,11 @@ as mean +- std over seeds, beside the paper's figures.
         "runs/repro/push-miscr-s*" --label "DDPG, task reward" --label "MISC pre-training" \
         --label "Task-r + MISC" --paper 11.65 --paper "" --paper 94.9
 
-Each pattern is one method; its seeds are the run directories it matches. Beside mean +-
-std, the interquartile mean over seeds with a 95% stratified-bootstrap interval
-(:mod:`misc.paper.stats`, rliable). "Best" is the
+Each pattern is one method; its seeds are the run directories it matches. Each cell is
+:func:`misc.paper.stats.summarise` of the per-seed values: one seed, its value; 2-4 seeds,
+the mean +- std, each seed's value, the 95% Student-t interval of the mean and the range;
+5 or more, the interquartile mean with its 95% stratified-bootstrap interval (rliable) and
+mean +- std. "Best" is the
 best evaluation of a run (the paper reports the best mean success over training), "final"
 its last evaluation; both are averaged over the run's evaluation episodes (the
 deterministic policy, success at the last step). A run that has not reached the longest
@@ -26,7 +28,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
-def summarise(pattern: str):
+def summarise_runs(pattern: str):
     from misc.paper.plot import read_eval_csv
 
     runs = []
@@ -45,41 +47,33 @@ def summarise(pattern: str):
     return runs
 
 
-def fmt(values) -> str:
-    v = 100 * np.asarray(values, dtype=np.float64)
-    if len(v) == 1:
-        return f"{v[0]:.1f}%"
-    return f"{v.mean():.1f}% +- {v.std(ddof=1):.1f}%"
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("patterns", nargs="+")
     ap.add_argument("--label", action="append", default=None)
     ap.add_argument("--paper", action="append", default=None, help="the paper's figure (%%) per method")
     ap.add_argument("--reps", type=int, default=2000,
-                    help="bootstrap samples of the IQM intervals (misc.paper.stats, rliable)")
+                    help="bootstrap samples of the IQM intervals of 5 or more seeds "
+                         "(misc.paper.stats, rliable)")
     args = ap.parse_args(argv)
     labels = args.label or args.patterns
     papers = args.paper or [""] * len(args.patterns)
     if len(labels) != len(args.patterns) or len(papers) != len(args.patterns):
         ap.error("give one --label and one --paper per pattern (or none)")
-    from misc.paper.stats import aggregate, fmt_aggregate
+    from misc.paper.stats import summarise
 
-    print("| method | seeds | steps reached | best success (mean +- std) | best: IQM [95% CI] | "
-          "final success (mean +- std) | final: IQM [95% CI] | paper |")
-    print("|---|---:|---|---:|---:|---:|---:|---:|")
+    print("| method | seeds | steps reached | best success | final success | paper |")
+    print("|---|---:|---|---:|---:|---:|")
     for pattern, label, paper in zip(args.patterns, labels, papers):
-        runs = summarise(pattern)
+        runs = summarise_runs(pattern)
         if not runs:
-            print(f"| {label} | 0 | - | - | - | - | - | {paper + '%' if paper else '-'} |")
+            print(f"| {label} | 0 | - | - | - | {paper + '%' if paper else '-'} |")
             continue
         reached = ", ".join(f"{r['last_step'] / 1e6:.2f} M" for r in runs)
-        agg = aggregate({"best": [r["best"] for r in runs],
-                         "final": [r["final"] for r in runs]}, reps=args.reps)
-        print(f"| {label} | {len(runs)} | {reached} | {fmt([r['best'] for r in runs])} | "
-              f"{fmt_aggregate(agg['best'])[0]} | {fmt([r['final'] for r in runs])} | "
-              f"{fmt_aggregate(agg['final'])[0]} | {paper + '%' if paper else '-'} |")
+        cells = [summarise([r[k] for r in runs], bounds=(0.0, 1.0), reps=args.reps
+                           ).text(pct=True) for k in ("best", "final")]
+        print(f"| {label} | {len(runs)} | {reached} | {cells[0]} | {cells[1]} | "
+              f"{paper + '%' if paper else '-'} |")
     return 0
 
 
