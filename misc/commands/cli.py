@@ -411,8 +411,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "version, physics version, start, end, status: "
                     "RESULTS/NAME/_campaign/TRIAL/trial.json). Then RESULTS/NAME.md and its "
                     "figures are rebuilt from every finished trial there: one seed shows "
-                    "its value, 2-4 seeds each value, the mean, a 95%% t-interval and the "
-                    "range, 5 or more the interquartile mean with a 95%% stratified-"
+                    "its value, 2-4 seeds each value, the mean +- std, a 95% t-interval "
+                    "and the range, 5 or more the interquartile mean with a 95% stratified-"
                     "bootstrap interval. Rows whose method is not in this install are "
                     "listed as such.",
         formatter_class=_Formatter)
