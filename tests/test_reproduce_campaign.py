@@ -110,7 +110,8 @@ def test_two_sittings_skip_finished_resume_interrupted_start_missing(tiny, monke
                  "--max-trials", "2", "--interval", "1000"]) == 0
     out = capsys.readouterr().out
     assert _starts(log) == [("misc-s0", 0), ("misc-s1", 0)]
-    assert "left for a later sitting: miscr-s0, miscr-s1" in out
+    assert "left for a later sitting: misc-s1, miscr-s0, miscr-s1" in out
+    assert "skipped" not in out and "failed" not in out
     rec = campaign.read_record(trials_dir, "misc-s1")
     assert rec["status"] == "interrupted" and rec["sittings"][0]["rc"] == 143
     assert rec["sittings"][0]["to_step"] == 100

@@ -165,7 +165,8 @@ def recorded_physics(run_dir: Path) -> Optional[int]:
 
 # ------------------------------------------------------------------ claims
 def holder(trials_dir: Path, name: str) -> Optional[str]:
-    """Who holds the claim of trial ``name`` ("process 123"), None when nobody does."""
+    """Who holds the claim of trial ``name`` ("process 123"), None when nobody does (found
+    by taking the lock and letting it go at once)."""
     from misc.run.rundir import RunDirLocked, RunLock
 
     d = claim_dir(trials_dir, name)
@@ -182,15 +183,19 @@ def holder(trials_dir: Path, name: str) -> Optional[str]:
 
 def try_claim(trials_dir: Path, name: str):
     """The claim of trial ``name`` (a held :class:`RunLock`), or None when another process
-    holds it."""
+    holds it (tried three times 20 ms apart: :func:`holder` takes the lock for a moment to
+    see whether it is free)."""
     from misc.run.rundir import RunDirLocked, RunLock
 
     d = claim_dir(trials_dir, name)
     d.mkdir(parents=True, exist_ok=True)
-    try:
-        return RunLock(d).acquire()
-    except RunDirLocked:
-        return None
+    for attempt in range(3):   # another process's look (holder()) holds it for microseconds
+        try:
+            return RunLock(d).acquire()
+        except RunDirLocked:
+            if attempt < 2:
+                time.sleep(0.02)
+    return None
 
 
 # ------------------------------------------------------------------ the plan of a sitting
@@ -263,8 +268,9 @@ def describe(trials: Sequence[Trial], trials_dir: Path, max_trials: Optional[int
 # ------------------------------------------------------------------ running a sitting
 @dataclass
 class SittingResult:
-    """What a sitting did: trial name -> done / interrupted / failed / skipped, and the
-    trials it left to other processes or for later."""
+    """What a sitting did: trial name -> done / interrupted / failed / skipped; the
+    unfinished trials other processes hold (``elsewhere``) and those left for a later
+    sitting (``left``: interrupted, not reached, or waiting for an interrupted source)."""
 
     ran: Dict[str, str]
     elsewhere: List[str]
@@ -333,10 +339,12 @@ def run_sitting(trials: Sequence[Trial], trials_dir: Path, *, experiment: str,
             for a in t.after:
                 if status_of(a) == DONE:
                     continue
-                if ran.get(a) in (FAILED, SKIPPED, INTERRUPTED):
+                if ran.get(a) in (FAILED, SKIPPED):
                     ran[t.name] = SKIPPED
                     print_fn(f"campaign: {t.name} skipped: needs {a}, which "
-                             f"{'was skipped' if ran[a] == SKIPPED else ran[a]}")
+                             f"{'was skipped' if ran[a] == SKIPPED else 'failed'}")
+                elif ran.get(a) == INTERRUPTED:
+                    pass                     # left for the sitting that resumes its source
                 elif a in running or holder(trials_dir, a):
                     waiting = True           # its source runs here or in another process
                 blocked = True               # (a source not started yet comes first)
@@ -448,7 +456,8 @@ def run_sitting(trials: Sequence[Trial], trials_dir: Path, *, experiment: str,
     finally:
         if old_term is not None:
             signal.signal(signal.SIGTERM, old_term)
-    left = [t.name for t in order if t.name not in ran and status_of(t.name) != DONE]
+    left = [t.name for t in order if ran.get(t.name) in (None, INTERRUPTED)
+            and status_of(t.name) != DONE]
     elsewhere = [n for n in left if holder(trials_dir, n)]
     return SittingResult(ran, elsewhere, [n for n in left if n not in elsewhere])
 
@@ -521,6 +530,7 @@ def run_on_ray(trials: Sequence[Trial], trials_dir: Path, *, experiment: str,
             for name in claims:
                 v = res.trials.get(name, {}).get("status")
                 ran[name] = {DONE: DONE, "failed": FAILED, "skipped": SKIPPED}.get(v, FAILED)
+                recs[name]["sittings"][-1]["rc"] = res.trials.get(name, {}).get("rc")
     except KeyboardInterrupt:
         for name in claims:
             ran.setdefault(name, INTERRUPTED)
@@ -691,3 +701,11 @@ __all__ = ["select", "run_sitting", "run_on_ray", "describe", "states", "provena
            "provenance_markdown", "finished_trials", "read_record", "write_record",
            "claim_dir", "try_claim", "holder", "parse_trial_name", "SittingResult",
            "TRAIN_ARGV", "CAMPAIGN_DIR", "RECORD_FILE"]
+
+
+def cores() -> int:
+    """The cores this process may run on (its CPU affinity, else all of the machine's)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)

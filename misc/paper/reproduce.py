@@ -412,8 +412,6 @@ def reproduce(name: str, *, quick: bool = False, seeds: Any = None,
     ``report_only``: rebuild the report, run nothing. ``address``: run on that Ray
     cluster instead (:func:`misc.paper.campaign.run_on_ray`). ``name`` may also be one of
     :data:`ANALYSES` (``from_run`` / ``baseline_run``: the runs an analysis reads)."""
-    import os
-
     from misc.paper import campaign
 
     if name in ANALYSES:
@@ -455,7 +453,7 @@ def reproduce(name: str, *, quick: bool = False, seeds: Any = None,
                                       threads=threads, interval=interval, command=command,
                                       print_fn=print_fn)
         else:
-            n_jobs = int(jobs or max(1, int(cpus or os.cpu_count() or 1) // int(threads)))
+            n_jobs = int(jobs or max(1, int(cpus or campaign.cores()) // int(threads)))
             res = campaign.run_sitting(chosen, trials_dir, experiment=name, quick=quick,
                                        jobs=n_jobs, max_trials=max_trials, threads=threads,
                                        interval=interval, command=command,
