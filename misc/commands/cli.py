@@ -55,6 +55,7 @@ _TRAIN_FIELDS = {
     "her": "her", "w_task": "w_task", "w_intrinsic": "w_intrinsic", "estimator_from": "estimator_from",
     "policy_from": "policy_from", "n_envs": "n_envs", "device": "device",
     "eval_every": "eval_every", "eval_episodes": "eval_episodes",
+    "eval_fresh_episodes": "eval_fresh_episodes",
     "checkpoint_every": "checkpoint_every", "zero_goals": "zero_goals",
     "engine": "engine", "torch_threads": "torch_threads",
 }
@@ -218,6 +219,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="evaluate every this many environment steps (0: only at the end)")
     t.add_argument("--eval-episodes", type=_field("eval_episodes"), default=None, metavar="N",
                    help=f"episodes per evaluation (1 .. {EVAL_EPISODES_MAX})")
+    t.add_argument("--eval-fresh-episodes", type=_field("eval_fresh_episodes"), default=None,
+                   metavar="N",
+                   help="also N new episodes at every evaluation, never the same twice (the "
+                        "paper's protocol; 0: none; default 320 with --preset paper for "
+                        "DDPG/TD3/SAC, else 0)")
     t.add_argument("--checkpoint-every", type=_field("checkpoint_every"), default=None,
                    metavar="STEPS",
                    help="checkpoint every this many environment steps (0: only at the end)")
@@ -275,6 +281,12 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--trust-pickles", action="store_true",
                    help="read the pickled files of checkpoints written by older versions; "
                         "only for runs from a source you trust: unpickling can run code")
+    e.add_argument("--protocols", action="store_true",
+                   help="evaluate nothing: the final and best success the run recorded "
+                        "under both protocols (held-out: the same episodes at every "
+                        "evaluation; paper: fresh episodes every time), from its eval.csv")
+    e.add_argument("--json", action="store_true",
+                   help="with --protocols: print one JSON object instead")
     e.set_defaults(parser=e, func=cmd_eval)
 
     # ------------------------------------------------------------------ video
@@ -494,6 +506,34 @@ def build_parser() -> argparse.ArgumentParser:
                         "else a log line every 30 s, for the random episodes and then the "
                         "estimators, and each slice's MI as it is measured)")
     d.set_defaults(parser=d, func=cmd_discover)
+
+    # ------------------------------------------------------------------ zero-action
+    z = sub.add_parser(
+        "zero-action", help="what doing nothing scores under both evaluation protocols",
+        description="The success of the zero action held for whole episodes of ENV: its "
+                    "population rate p over --episodes episodes (seeds no evaluation or "
+                    "training uses); its rate on the held-out episodes of each run seed "
+                    "(what a do-nothing run scores, final and best, under the held-out "
+                    "protocol); and the expected best of --evaluations evaluations of "
+                    "--fresh-episodes fresh episodes (the paper's protocol), exact from "
+                    "Binomial(fresh episodes, p).",
+        formatter_class=_Formatter)
+    z.add_argument("env", metavar="ENV", help="env id, e.g. bullet_envs/FetchPush-v1")
+    z.add_argument("--episodes", type=_number("int", 1, 10_000_000), default=1000, metavar="M",
+                   help="episodes of the population sample")
+    z.add_argument("--seeds", default="3", metavar="SEEDS",
+                   help="run seeds whose held-out episodes to replay: a count N (0 .. N-1) "
+                        "or a comma-separated list")
+    z.add_argument("--heldout-episodes", type=_number("int", 0, EVAL_EPISODES_MAX),
+                   default=100, metavar="N", help="held-out episodes per run seed (0: none)")
+    z.add_argument("--fresh-episodes", type=_number("int", 1, EVAL_EPISODES_MAX),
+                   default=320, metavar="N",
+                   help="fresh episodes per evaluation (the original's 16 workers x 10 "
+                        "test rollouts x 2 envs)")
+    z.add_argument("--evaluations", type=_number("int", 1, 100_000), default=50, metavar="K",
+                   help="evaluations per run (the original's 50 epochs)")
+    z.add_argument("--json", action="store_true", help="print one JSON object instead")
+    z.set_defaults(parser=z, func=cmd_zero_action)
     return parser
 
 
@@ -682,6 +722,10 @@ def _pretrained_arg(args: argparse.Namespace):
 def cmd_eval(args: argparse.Namespace) -> int:
     agent = _pretrained_arg(args)
     _check_run_dir_arg(args.run_dir)
+    if args.protocols:
+        return _print_protocols(args.run_dir, args.json)
+    if args.json:
+        raise ValueError("--json goes with --protocols")
     from misc.run.runs import load_run
     from misc.run.evaluate import evaluate
 
@@ -724,6 +768,72 @@ def _print_goal_blind(loaded, episodes: int, seed: int) -> None:
     print("  the policy of this run never sees the goal (zero_goals, the default of reward "
           "misc), so its success stays near zero; what it learned shows in the figures "
           "above, beside a random policy's")
+
+
+def _pct(x) -> str:
+    return "-" if x is None else f"{100 * x:.1f}%"
+
+
+def _print_protocols(run_dir: str, as_json: bool) -> int:
+    """``misc eval RUN --protocols``: final and best under both protocols, from eval.csv."""
+    import json
+
+    from misc.run.protocols import protocol_summary
+
+    s = protocol_summary(run_dir)
+    if as_json:
+        print(json.dumps(s, indent=1))
+        return 0
+    h, f = s["heldout"], s["fresh"]
+    print(f"{run_dir}: {s['evaluations']} evaluations ({s.get('env_id') or 'env ?'}, seed "
+          f"{s.get('seed')})")
+    n = f"{h['episodes']} " if h.get("episodes") else ""
+    if h["evaluations"]:
+        print(f"  held-out ({n}fixed episodes, the same at every evaluation): final "
+              f"{_pct(h['final'])}, best {_pct(h['best'])} (step {h['best_step']:,})")
+    if f["evaluations"]:
+        print(f"  paper ({f['episodes']} fresh episodes per evaluation, new every time): "
+              f"final {_pct(f['final'])}, best {_pct(f['best'])} (step {f['best_step']:,}) "
+              f"over {f['evaluations']} evaluations")
+    else:
+        print("  paper (fresh episodes per evaluation): not recorded (its eval.csv has no "
+              "fresh_success values: a run from before the fresh protocol, or "
+              "eval_fresh_episodes 0)")
+    env = s.get("env_id") or "ENV"
+    print(f"  a do-nothing policy's level under each: misc zero-action {env}")
+    return 0
+
+
+def cmd_zero_action(args: argparse.Namespace) -> int:
+    import json
+
+    from misc.configuration.config import check_env_id
+    from misc.run.protocols import zero_action_levels
+
+    check_env_id(args.env)
+    seeds = _seeds_arg(args.seeds)
+    z = zero_action_levels(args.env, episodes=args.episodes, run_seeds=seeds,
+                           heldout_episodes=args.heldout_episodes,
+                           fresh_episodes=args.fresh_episodes, evaluations=args.evaluations)
+    if args.json:
+        print(json.dumps(z, indent=1))
+        return 0
+    pop, held, paper = z["population"], z["heldout"], z["paper"]
+    lo, hi = pop["ci95"]
+    print(f"{args.env}: the zero action for whole episodes")
+    print(f"  population: {_pct(pop['rate'])} ({pop['successes']} of {pop['episodes']} "
+          f"episodes, 95% interval {_pct(lo)} - {_pct(hi)})")
+    if held["by_seed"]:
+        each = ", ".join(f"seed {k}: {_pct(v)}" for k, v in held["by_seed"].items())
+        print(f"  held-out protocol ({held['episodes']} fixed episodes per run seed; final = "
+              f"best): {each}; mean {_pct(held['mean'])}")
+    blo, bhi = paper["expected_best_at_ci"]
+    print(f"  paper protocol (best of {paper['evaluations']} evaluations of "
+          f"{paper['episodes']} fresh episodes): expected best {_pct(paper['expected_best'])} "
+          f"(5-95%: {_pct(paper['best_5'])} - {_pct(paper['best_95'])}; "
+          f"{_pct(blo)} - {_pct(bhi)} over p's interval), expected final "
+          f"{_pct(paper['expected_final'])}")
+    return 0
 
 
 # ---------------------------------------------------------------------------- video

@@ -219,6 +219,7 @@ FIELD_RULES: Dict[str, FieldRule] = {
     "policy_from": FieldRule("path", optional=True),
     "eval_every": _int(0, optional=True),           # 0: no periodic evaluation
     "eval_episodes": _int(1, EVAL_EPISODES_MAX, optional=True),
+    "eval_fresh_episodes": _int(0, EVAL_EPISODES_MAX, optional=True),  # 0: held-out only
     "checkpoint_every": _int(0, optional=True),     # 0: no periodic checkpoint
     "keep_checkpoints": _int(0),
     "save_replay_buffer": FieldRule("bool"),
@@ -445,6 +446,9 @@ class TrainConfig:
     policy_from: Optional[str] = None       # run dir of a MISC run (misc-f)
     eval_every: Optional[int] = None        # env steps between evaluations
     eval_episodes: Optional[int] = None
+    #: new episodes per evaluation besides the held-out ones (the paper's protocol,
+    #: misc.run.protocols; 0: none; preset paper: 320 for DDPG/TD3/SAC)
+    eval_fresh_episodes: Optional[int] = None
     checkpoint_every: Optional[int] = None  # env steps between checkpoints
     keep_checkpoints: int = 2               # how many step checkpoints to keep (0: all)
     save_replay_buffer: bool = True         # off-policy: checkpoint the replay buffer too,

@@ -106,13 +106,16 @@ PRESETS: Dict[str, Dict[str, Any]] = {
         "doc": "the paper's set-up: DDPG/SAC manipulation, the original schedule (32 envs = "
                "16 workers x 2, one episode each then 40 gradient steps and one target "
                "update; 50 epochs of 80,000 steps = 4 M steps, evaluated every epoch on 100 "
-               "episodes), or PPO navigation (3 envs, 500 iterations of 1024 steps)",
+               "held-out episodes and on 320 fresh ones, the original's count), or PPO "
+               "navigation (3 envs, 500 iterations of 1024 steps)",
         "fields": {"n_envs": 32, "eval_every": 80_000, "eval_episodes": 100,
                    "checkpoint_every": 400_000, "total_steps": 4_000_000},
+        # the Fetch tables (DDPG/TD3/SAC) also log the original's protocol: 320 fresh
+        # episodes per evaluation (misc.run.protocols.PAPER_FRESH_EPISODES)
         "by_algo": {
-            "ddpg": {"algo_kwargs": "paper"},
-            "td3": {"algo_kwargs": "paper"},
-            "sac": {"algo_kwargs": "paper"},
+            "ddpg": {"algo_kwargs": "paper", "eval_fresh_episodes": 320},
+            "td3": {"algo_kwargs": "paper", "eval_fresh_episodes": 320},
+            "sac": {"algo_kwargs": "paper", "eval_fresh_episodes": 320},
             "ppo": {"algo_kwargs": "paper", "n_envs": 3, "total_steps": 500 * 1024 * 3,
                     "eval_every": 10 * 1024 * 3, "eval_episodes": 10,
                     "checkpoint_every": 50 * 1024 * 3},
@@ -135,7 +138,8 @@ PRESETS: Dict[str, Dict[str, Any]] = {
 
 #: the budget and output fields of a run (how long, how often it evaluates and saves);
 #: the ``schedule`` preset leaves them to :data:`BASE_DEFAULTS`
-BUDGET_FIELDS = ("total_steps", "eval_every", "eval_episodes", "checkpoint_every")
+BUDGET_FIELDS = ("total_steps", "eval_every", "eval_episodes", "eval_fresh_episodes",
+                 "checkpoint_every")
 
 
 def _without_budget(layer: Dict[str, Any]) -> Dict[str, Any]:
@@ -160,6 +164,7 @@ BASE_DEFAULTS: Dict[str, Any] = {
     "n_envs": 1,
     "eval_every": 10_000,
     "eval_episodes": 10,
+    "eval_fresh_episodes": 0,
     "checkpoint_every": 50_000,
 }
 

@@ -18,7 +18,8 @@ Evaluation (every ``eval_every`` env steps, checked after every step as SB3's ca
 does, and at the end): ``misc.run.evaluate.evaluate`` of the deterministic policy on
 ``make_env(cfg)``, episodes seeded ``1_000_000 + 1000 * seed + i``; a row of eval.csv
 with SB3's PPO columns (step, episodes, success_rate, mean_task_reward, the intrinsic
-reward's mi_* statistics over the 32 most recent training episodes, wall_time).
+reward's mi_* statistics over the 32 most recent training episodes, wall_time) and the
+fresh episodes' success (``eval_fresh_episodes``, :mod:`misc.run.protocols`).
 
 TensorBoard (``tb/lean``): SB3's tags ``rollout/ep_rew_mean``, ``rollout/ep_len_mean``,
 ``rollout/success_rate``, ``time/fps`` after each rollout, ``train/*`` (policy_gradient_loss,
@@ -345,6 +346,7 @@ class LeanPPORun:
     def evaluate(self) -> Dict[str, Any]:
         from misc.run.evaluate import evaluate
         from misc.run.metrics import mi_stats
+        from misc.run.protocols import fresh_columns_on_env
 
         t0 = time.perf_counter()
         eng = self.engine
@@ -352,6 +354,8 @@ class LeanPPORun:
                        seed=EVAL_SEED_BASE + 1000 * self.cfg.seed)
         row = {"step": int(self.step), "episodes": int(eng.n_episodes),
                "success_rate": res["success_rate"], "mean_task_reward": res["mean_task_reward"],
+               # the paper's protocol beside it: new episodes at every evaluation
+               **fresh_columns_on_env(self.cfg, int(self.step), eng.predict, self.eval_env()),
                **mi_stats(self.intrinsic, eng.recent_batch()),
                "wall_time": round(self.wall_time(), 3)}
         self.last_eval = int(self.step)
@@ -364,7 +368,8 @@ class LeanPPORun:
             self.eval_csv.append(row)
         w = self.tb()
         if w is not None:
-            for k in ("success_rate", "mean_task_reward", "mi_estimate", "mi_reward_mean"):
+            for k in ("success_rate", "mean_task_reward", "mi_estimate", "mi_reward_mean",
+                      "fresh_success"):
                 if isinstance(row[k], float) and math.isfinite(row[k]):
                     w.add_scalar(f"eval/{k}", row[k], row["step"])
         if self.bar is not None:

@@ -19,7 +19,8 @@ cycles are one epoch (80,000 steps) and 50 epochs the paper's 4 M steps.
 
 Evaluation (every ``eval_every`` env steps and at the end): ``eval_episodes`` episodes of
 the deterministic policy, run in parallel envs, seeded ``1_000_000 + 1000 * seed + i``;
-success is ``info["is_success"]`` at the last step. A row of ``eval.csv`` also holds the
+success is ``info["is_success"]`` at the last step. Then ``eval_fresh_episodes`` new
+episodes (the paper's protocol, :mod:`misc.run.protocols`). A row of ``eval.csv`` also holds the
 MI estimate and MI reward of the latest training episodes, the object's path length per
 episode (envs whose layout names ``object_pos``), and the same two figures for uniformly
 random episodes (recorded once per run, scored with the current estimator) as a baseline.
@@ -51,6 +52,7 @@ from misc.lean.ddpg import DDPG, explore
 from misc.lean.normalizer import Normalizer
 from misc.lean.settings import ENGINE_NAME, LeanDDPGSettings
 from misc.configuration.plan import RunPlan, make_plan
+from misc.run.protocols import fresh_columns
 from misc.run.skills import method_wrapper, skill_size, widen_lean_agent
 
 AGENT_FILE = "agent.pt"
@@ -554,6 +556,8 @@ class LeanRun:
         traj, acts, goals = self.buffer.recent(min(self.envs.n, 64), goals=True)
         row: Dict[str, Any] = {"step": self.step, "episodes": self.episodes,
                                "success_rate": float(succ.mean()), "mean_task_reward": float(ret.mean())}
+        # the paper's protocol beside it: new episodes at every evaluation (misc.run.protocols)
+        row.update(fresh_columns(self.cfg, self.step, lambda s: self.run_policy(s)[0]))
         row.update(reward_stats(self.intrinsic, traj, acts, goals))
         row["object_motion"] = object_path_length(traj, self.spec.layout)
         if self.random_episodes is None:

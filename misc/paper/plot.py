@@ -209,7 +209,7 @@ def group_bands(runs: Sequence[RunCurves], metric: str, band: str = "t95") -> Di
 
 
 #: metrics that are fractions: their drawn band is clipped to [0, 1]
-BOUNDED_METRICS = ("success_rate",)
+BOUNDED_METRICS = ("success_rate", "fresh_success")
 
 METRIC_TITLES = {
     "success_rate": "success rate",
@@ -217,6 +217,7 @@ METRIC_TITLES = {
     "mi_estimate": "MI estimate (nats)",
     "mi_reward_mean": "mean MI reward",
     "object_motion": "object path per episode (m)",
+    "fresh_success": "success rate, fresh episodes",
 }
 
 #: a metric ``m`` with a column ``random_m`` (lean runs: the same figure for uniformly
@@ -277,7 +278,7 @@ def plot_runs(patterns: Sequence[str], out, metrics: Sequence[str] = ("success_r
                         if label in bands else "gray", ls="--", lw=1.2,
                         label=f"{label}: random policy")
             ax.set_ylabel(METRIC_TITLES.get(metric, metric))
-            if metric == "success_rate":
+            if metric in BOUNDED_METRICS:
                 ax.set_ylim(-0.02, 1.02)
             ax.grid(alpha=0.3)
             if not bands:

@@ -218,8 +218,14 @@ def trials(exp: Experiment, runs: Path, seeds: Sequence[int], quick: bool = Fals
             cfg.update(dict(exp.base))
             cfg.update(dict(r.config))
             if quick:
+                # the fresh episodes shrink with the held-out ones (the paper preset: 320)
+                from misc.core.presets import PRESETS
+
+                fresh = PRESETS["paper"]["by_algo"].get(exp.algo, {}).get("eval_fresh_episodes", 0)
                 cfg.update(total_steps=exp.quick_steps, eval_every=exp.quick_eval_every,
-                           eval_episodes=exp.quick_eval_episodes, checkpoint_every=0)
+                           eval_episodes=exp.quick_eval_episodes,
+                           eval_fresh_episodes=min(fresh, exp.quick_eval_episodes),
+                           checkpoint_every=0)
             after: Tuple[str, ...] = ()
             if r.needs is not None:
                 src = f"{r.needs}-s{s}"

@@ -3,17 +3,20 @@ for a run whose policy never sees the goal, the MI reward and the object's path 
 random policy's (:func:`goal_blind_figures`)."""
 from __future__ import annotations
 
-from typing import Any, Callable, Dict
+from typing import Any, Callable, Dict, Optional, Sequence
 
 import numpy as np
 
 
-def evaluate(policy: Callable[[Any], np.ndarray], env, episodes: int, seed: int = 0) -> Dict[str, Any]:
+def evaluate(policy: Callable[[Any], np.ndarray], env, episodes: int, seed: int = 0,
+             seeds: Optional[Sequence[int]] = None) -> Dict[str, Any]:
     """Run ``episodes`` episodes of ``env`` (a single gymnasium env, not a VecEnv).
 
     Episode ``i`` starts from ``env.reset(seed=seed + i)``, so two calls with the same
-    ``seed`` see the same initial states. ``policy`` maps one raw observation (what the
-    env returns) to one action; use a deterministic policy for the paper's protocol.
+    ``seed`` see the same initial states; with ``seeds`` (``episodes`` of them), from
+    ``env.reset(seed=seeds[i])`` (the fresh episodes of :mod:`misc.run.protocols`).
+    ``policy`` maps one raw observation (what the env returns) to one action; use a
+    deterministic policy for the paper's protocol.
 
     Returns ``dict(success_rate, mean_task_reward, episodes, successes, returns, lengths)``:
     success of an episode = ``info["is_success"]`` at its *last* step (0 when the env
@@ -29,11 +32,18 @@ def evaluate(policy: Callable[[Any], np.ndarray], env, episodes: int, seed: int 
                          f"seed + i), got {seed!r}")
     if hasattr(env, "num_envs"):
         raise TypeError("evaluate() takes a single gymnasium env, not a VecEnv")
+    if seeds is None:
+        seeds = [int(seed) + i for i in range(episodes)]
+    else:
+        seeds = [int(x) for x in seeds]
+        if len(seeds) != episodes or any(x < 0 for x in seeds):
+            raise ValueError(f"seeds must be {episodes} non-negative integers, got "
+                             f"{len(seeds)}")
     successes = np.zeros(episodes, dtype=np.float64)
     returns = np.zeros(episodes, dtype=np.float64)
     lengths = np.zeros(episodes, dtype=np.int64)
     for i in range(episodes):
-        obs, info = env.reset(seed=int(seed) + i)
+        obs, info = env.reset(seed=seeds[i])
         done, total, steps = False, 0.0, 0
         while not done:
             obs, reward, terminated, truncated, info = env.step(policy(obs))

@@ -20,7 +20,11 @@ EVAL_COLUMNS = ("step", "episodes", "success_rate", "mean_task_reward", "mi_esti
                 "mi_reward_mean", "mi_reward_std", "mi_reward_max", "wall_time",
                 # lean engine only (empty for sb3 runs): object path length per training
                 # episode, and the same and the MI reward of uniformly random episodes
-                "object_motion", "random_object_motion", "random_mi_reward_mean")
+                "object_motion", "random_object_motion", "random_mi_reward_mean",
+                # the paper's protocol (misc.run.protocols): success over fresh episodes,
+                # new ones at every evaluation (empty where eval_fresh_episodes is 0; older
+                # eval.csv files end before these columns)
+                "fresh_success", "fresh_episodes")
 #: fields that may differ between a run's stored config and the config resuming it
 
 

@@ -77,9 +77,13 @@ def eval_fields(row: dict, goal_blind: bool = False) -> dict:
     goal-blind run (``goal_blind``: zero_goals) instead the MI reward per step
     (``mi_reward_mean``) and the object's path per episode (``object_motion``), each
     with a random policy's (``random_*``) where the row has it. Missing or NaN figures
-    are left out (sb3 runs record no random baseline, PlayGround no object)."""
+    are left out (sb3 runs record no random baseline, PlayGround no object). A row with
+    the fresh protocol's success (``fresh_success``) shows it as ``fresh``."""
     if not goal_blind:
-        return {"success": row.get("success_rate")}
+        fields = {"success": row.get("success_rate")}
+        if _finite(row.get("fresh_success")):
+            fields["fresh"] = row["fresh_success"]
+        return fields
     fields = {}
     for column, name, fmt in (("mi_reward_mean", "MI_reward", "{:.3f}"),
                               ("object_motion", "object_path", "{:.3f} m")):

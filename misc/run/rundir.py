@@ -297,9 +297,9 @@ def open_run_dir(run_dir, restart: bool = False) -> RunDirHandle:
 
 # ------------------------------------------------------------------------------ resume
 #: fields that may differ between a run's stored config and the config resuming it
-RESUMABLE_CHANGES = ("total_steps", "eval_every", "eval_episodes", "checkpoint_every",
-                     "keep_checkpoints", "save_replay_buffer", "replay_buffer_max_mb", "device",
-                     "run_dir", "vec_env", "torch_threads")
+RESUMABLE_CHANGES = ("total_steps", "eval_every", "eval_episodes", "eval_fresh_episodes",
+                     "checkpoint_every", "keep_checkpoints", "save_replay_buffer",
+                     "replay_buffer_max_mb", "device", "run_dir", "vec_env", "torch_threads")
 
 
 #: how many differing settings the refusal of a resume names (then "and N more")

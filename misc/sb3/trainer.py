@@ -50,6 +50,7 @@ from misc.run.envs import make_env, make_vec_env, normalize
 from misc.run.evaluate import evaluate
 from misc.run.intrinsic import build_estimators
 from misc.run.metrics import EpisodeRecorder, EvalCSV, eval_rows_kept, mi_stats
+from misc.run.protocols import fresh_columns_on_env
 from misc.configuration.plan import RunPlan, estimator_plan, make_plan, resolve_device
 from misc.run.rundir import start_run
 from misc.sb3.build import build_model, load_model, model_counters
@@ -141,11 +142,14 @@ class _Run:
                        seed=EVAL_SEED_BASE + 1000 * self.cfg.seed)
         row = {"step": int(step), "episodes": self.recorder.count,
                "success_rate": res["success_rate"], "mean_task_reward": res["mean_task_reward"],
+               # the paper's protocol beside it: new episodes at every evaluation
+               **fresh_columns_on_env(self.cfg, int(step), self.policy, self.eval_env),
                **self._intrinsic_stats(),
                "wall_time": round(self.wall_time(), 3)}
         self.eval_csv.append(row)
         logger = self.model.logger
-        for k in ("success_rate", "mean_task_reward", "mi_estimate", "mi_reward_mean"):
+        for k in ("success_rate", "mean_task_reward", "mi_estimate", "mi_reward_mean",
+                  "fresh_success"):
             if not (isinstance(row[k], float) and math.isnan(row[k])):
                 logger.record(f"eval/{k}", row[k])
         logger.dump(int(step))  # at the evaluation's step (SB3 dumps at its own intervals)
