@@ -24,6 +24,13 @@ def test_manifest_entries_are_complete_and_their_run_directories_exist():
         a = pretrained.get(name)
         assert a.command and a.trained_on and a.what and a.env_id.startswith("bullet_envs/")
         assert (a.path / "config.yaml").is_file()
+        # the id to make its env with builds the physics its config.yaml records
+        from misc.configuration.physics import current_physics_version, same_env
+        from misc.run.checkpoint import load_config
+
+        cfg = load_config(a.path)
+        assert same_env(a.env_id, cfg.env_id)
+        assert a.physics_version == cfg.physics_version == current_physics_version(a.env_id)
         assert len(list((a.path / "checkpoints").glob("step_*/state.json"))) == 1
         rec = a.recorded
         assert rec["episodes"] >= 1 and math.isfinite(rec["value"]) and rec["metric"]

@@ -736,12 +736,15 @@ def cmd_eval(args: argparse.Namespace) -> int:
         # only an env with a goal in its observation has one to hide (PlayGround has none)
         space = getattr(env.unwrapped, "observation_space", None)
         has_goal = hasattr(space, "spaces") and "desired_goal" in space.spaces
+        physics_line = _physics_line(loaded.config, env)
     finally:
         env.close()
     rate = float(result["success_rate"])
     print(f"{args.run_dir}: success rate {rate:.3f} over {result.get('episodes', args.episodes)} "
           f"episodes (seed {args.seed}), mean task reward "
           f"{float(result['mean_task_reward']):.3f}")
+    if physics_line:
+        print(physics_line)
     if agent is not None:
         rec = agent.recorded
         print(f"  recorded for pretrained:{agent.name}: {rec['metric']} {rec['value']:g} over "
@@ -749,6 +752,20 @@ def cmd_eval(args: argparse.Namespace) -> int:
     if getattr(loaded.config, "zero_goals", False) and has_goal:
         _print_goal_blind(loaded, args.episodes, args.seed)
     return 0
+
+
+def _physics_line(cfg, env) -> Optional[str]:
+    """The physics the run was trained on beside the one ``env`` (its evaluation env)
+    builds, when they differ or the run records none (made before the physics versions);
+    None when they are the same, or the env has no physics versions."""
+    from misc.configuration.physics import env_physics_version, physics_text
+
+    now = env_physics_version(env, cfg.env_id)
+    trained = getattr(cfg, "physics_version", None)
+    if now is None or trained == now:
+        return None
+    return (f"  physics: trained on {physics_text(trained)}, evaluated on physics version "
+            f"{now} ({cfg.env_id} builds it today); the figures are of this physics")
 
 
 def _print_goal_blind(loaded, episodes: int, seed: int) -> None:

@@ -203,6 +203,7 @@ def _float(lo=None, hi=None, lo_open=False, optional=False) -> FieldRule:
 #: one rule per TrainConfig field (tests check that none is missing)
 FIELD_RULES: Dict[str, FieldRule] = {
     "env_id": FieldRule("str"),
+    "physics_version": _int(0, optional=True),   # a record (resolve fills it), not a setting
     "algo": FieldRule("choice", choices=ALGOS),
     "reward": FieldRule("choice", choices=_reward_modes),
     "her": FieldRule("bool"),
@@ -427,9 +428,17 @@ class TrainConfig:
     extras such as ``net_arch``, ``action_l2``, ``random_eps``, ``mi_batch_episodes``).
     ``per`` holds the prioritised-replay settings of reward ``per`` (``alpha``, ``beta0``,
     ``eps``; :class:`misc.estimators.per.PERSettings`), all of them after :meth:`resolve`.
+    ``physics_version`` is what the run was trained on, not a setting: :meth:`resolve`
+    fills it with the physics ``env_id`` builds, and a run refuses a value that differs
+    (:mod:`misc.configuration.physics`).
     """
 
     env_id: str = "bullet_envs/FetchPush-v0"
+    #: the physics version the run was trained on (misc.configuration.physics): a record,
+    #: not a setting: resolve() fills it from env_id, make_plan checks it against the made
+    #: env, a value that differs is refused; no flag sets it. None in a stored config: a
+    #: run from before the versions (physics unknown), or an env without versions
+    physics_version: Optional[int] = None
     algo: str = "ddpg"                      # ddpg | td3 | sac | ppo
     reward: str = "misc"                    # task | misc | misc-r | misc-p | misc-f | misc-t
     her: bool = False                       # HER relabelling (off-policy, Dict obs)
@@ -570,6 +579,11 @@ class TrainConfig:
         self._check_choices()
         cfg = copy.deepcopy(self)
         from misc.configuration.engines import default_engine, get_engine
+
+        if cfg.physics_version is None:  # recorded: the physics env_id builds today
+            from misc.configuration.physics import current_physics_version
+
+            cfg.physics_version = current_physics_version(cfg.env_id)
 
         if cfg.engine is None:
             cfg.engine = default_engine(cfg)

@@ -4,8 +4,11 @@ an immutable :class:`RunPlan`, which the trainer hands to the run's engine
 
 ``make_plan`` resolves the config (:meth:`~misc.configuration.config.TrainConfig.resolve`, once), checks
 its device, makes its env once to read the facts every engine needs (:class:`EnvFacts`:
-layout, observation key, action and goal sizes, horizon, the best task reward), checks the
-config against them (:meth:`~misc.configuration.config.TrainConfig.validate_env`), looks up the reward
+layout, observation key, action and goal sizes, horizon, the best task reward, physics
+version), records the physics version the run is trained on (``physics_version``: a
+record, a given value other than the env's is refused,
+:func:`misc.configuration.physics.check_recorded`), checks the config against them
+(:meth:`~misc.configuration.config.TrainConfig.validate_env`), looks up the reward
 mode and the method's spec and settings once, describes the estimators to build or load
 (:class:`EstimatorPlan`: what, from where, what for), and runs the engine's own rules
 (``engine.check(plan)``). An engine builds the estimators of a plan with
@@ -40,6 +43,7 @@ class EnvFacts:
     goal_dim: int                # the size of desired_goal (0: the env has none)
     horizon: Optional[int]       # the registered max_episode_steps (None: not fixed)
     task_high: Optional[float]   # the best per-step task reward when known (Fetch: 0), else None
+    physics_version: Optional[int] = None  # env.unwrapped.physics_version (None: not versioned)
 
     @property
     def has_goal(self) -> bool:
@@ -74,12 +78,15 @@ def probe_env_id(env_id: str, wrap: Optional[Callable[[Any], Any]] = None,
         from bullet_envs.fetch.base import FetchEnv
 
         horizon = getattr(env.spec, "max_episode_steps", None)
+        from misc.configuration.physics import env_physics_version
+
         return EnvFacts(
             env_id=env_id, observation_space=space, action_space=act,
             layout=obs_layout_of(env), obs_key=getattr(env.unwrapped, "obs_key", None),
             action_dim=int(math.prod(act.shape)) if act.shape else None, goal_dim=goal_dim,
             horizon=int(horizon) if horizon else None,
-            task_high=0.0 if isinstance(env.unwrapped, FetchEnv) else None)
+            task_high=0.0 if isinstance(env.unwrapped, FetchEnv) else None,
+            physics_version=env_physics_version(env, env_id))
     finally:
         env.close()
 
@@ -232,6 +239,9 @@ def make_plan(cfg, *, resolved: bool = False) -> RunPlan:
     mode = get_mode(cfg.reward)
     wrap = method_env_wrapper(cfg, mode)  # the method's own env wrapper (DIAYN: skills)
     facts = probe_env_id(cfg.env_id, wrap, checked=True)
+    from misc.configuration.physics import check_recorded
+
+    check_recorded(cfg, facts.physics_version)  # the physics the run records (not a setting)
     cfg.validate_env(facts)
     method_spec, settings = method_of(cfg, mode)
     plan = RunPlan(config=cfg, engine=cfg.engine, mode=mode, env=facts,

@@ -764,14 +764,19 @@ def _stat(values) -> Tuple[float, float]:
 
 def _load_for(run_dir, env_id: str, what: str, checkpoint: str = "latest"):
     """:func:`misc.run.runs.load_run` of ``run_dir``; ValueError when it was trained on
-    another env than ``env_id`` (its policy would not fit the observations)."""
+    another env than ``env_id`` (its policy would not fit the observations). The ids are
+    compared by the physics they build (:func:`misc.configuration.physics.same_env`): a run
+    of ``PlayGround-v0`` is a run of ``PlayGround-v1``; another physics version of the task
+    is named in the error."""
+    from misc.configuration.physics import mismatch
     from misc.run.runs import load_run
 
     loaded = load_run(run_dir, which=checkpoint)
     got = getattr(loaded.config, "env_id", None)
-    if got != env_id:
+    why = mismatch(got, env_id) if isinstance(got, str) else f"{got!r} is no env id"
+    if why is not None:
         raise ValueError(f"{what} run {run_dir} was trained on {got!r}; this analysis needs "
-                         f"a run on {env_id!r}")
+                         f"a run on {env_id!r} ({why})")
     return loaded
 
 

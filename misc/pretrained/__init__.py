@@ -5,9 +5,10 @@ Each agent is a run directory exactly as ``misc train`` writes it (``config.yaml
 checkpoint: the policy, its observation normaliser and the run's estimator), so it is
 loaded like any run: weights with ``torch.load(weights_only=True)``, JSON, and an SB3 zip
 whose parameter files alone are read (no pickle, no code from the files). ``manifest.json``
-says, per agent, what it is, the command that trained it, the code and physics it was
-trained on, and the figure recorded for it (the metric, over which episodes), so that
-``misc eval pretrained:NAME`` can print its figure beside the recorded one.
+says, per agent, what it is (``env_id``: the id to make its env with), the command that
+trained it, the code and physics it was trained on (``physics_version``), and the figure
+recorded for it (the metric, over which episodes), so that ``misc eval pretrained:NAME``
+can print its figure beside the recorded one.
 
     from misc.pretrained import load
     run = load("playground-nav-misc")       # a misc.run.runs.LoadedRun
@@ -20,7 +21,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Dict, Tuple
+from typing import Any, Dict, Optional, Tuple
 
 PREFIX = "pretrained:"
 ROOT = Path(__file__).resolve().parent
@@ -36,6 +37,8 @@ class Pretrained:
     command: str
     trained_on: str
     recorded: Dict[str, Any]
+    #: the physics version it was trained on (docs/envs.md; its config.yaml says the same)
+    physics_version: Optional[int] = None
 
 
 def _manifest() -> Dict[str, Dict[str, Any]]:
@@ -56,7 +59,7 @@ def get(name: str) -> Pretrained:
     e = entries[name]
     return Pretrained(name=name, path=ROOT / name, env_id=e["env_id"], what=e["what"],
                       command=e["command"], trained_on=e["trained_on"],
-                      recorded=dict(e["recorded"]))
+                      recorded=dict(e["recorded"]), physics_version=e.get("physics_version"))
 
 
 def is_pretrained(arg) -> bool:

@@ -144,6 +144,32 @@ def load_source_estimator(run_dir, layout, action_dim, device, what: str) -> Int
     return est.freeze()
 
 
+def _check_source_physics(source, cfg: TrainConfig) -> None:
+    """Warn when the frozen estimator of ``source`` comes from the same task under misc-t
+    (that is misc-r), or from a run on other physics than this one's (both physics
+    versions named). Env ids are compared by the physics they build
+    (:mod:`misc.configuration.physics`): a ``-v0`` source of a ``-v1`` run is the same task
+    and, unless it recorded otherwise, the same physics."""
+    from misc.configuration.physics import physics_text, same_task
+
+    try:
+        src = ck.load_config(source)
+    except (FileNotFoundError, ValueError):  # the estimator's loading reports it
+        return
+    other = ""
+    if cfg.physics_version is not None and src.physics_version != cfg.physics_version \
+            and same_task(src.env_id, cfg.env_id):
+        other = (f"the source run {source} was trained on "
+                 f"{physics_text(src.physics_version)}, this run on "
+                 f"{physics_text(cfg.physics_version)}")
+    if cfg.reward == "misc-t" and same_task(src.env_id, cfg.env_id):
+        warnings.warn(f"misc-t with an estimator from the same task ({cfg.env_id}; source "
+                      f"{src.env_id}) is misc-r" + (f"; {other}" if other else ""))
+    elif other:
+        warnings.warn(f"the frozen estimator comes from other physics of {cfg.env_id}: "
+                      f"{other}")
+
+
 def make_intrinsic(cfg: TrainConfig, layout, action_dim) -> Optional[IntrinsicReward]:
     """The intrinsic reward of the run's reward mode (:mod:`misc.configuration.modes`), or None: built
     fresh (MISC from ``cfg.objective`` and ``cfg.intrinsic``; another method from its RewardSpec
@@ -168,11 +194,7 @@ def make_intrinsic(cfg: TrainConfig, layout, action_dim) -> Optional[IntrinsicRe
         return spec(mode.method).make(ctx, cfg.intrinsic)
     if mode.intrinsic == FROM_RUN:
         source = getattr(cfg, mode.source)
-        if cfg.reward == "misc-t":
-            src = ck.load_config(source)
-            if src.env_id == cfg.env_id:
-                warnings.warn(f"misc-t with an estimator from the same task ({cfg.env_id}) "
-                              "is misc-r")
+        _check_source_physics(source, cfg)
         if mode.copy_policy:
             try:
                 return load_run_estimator(source, cfg, layout, action_dim)

@@ -320,13 +320,53 @@ def _setting_diffs(a: Dict[str, Any], b: Dict[str, Any], prefix: str = "") -> Li
     return out
 
 
-def _check_resumable(stored: TrainConfig, cfg: TrainConfig, run_dir: Path) -> None:
+def _check_physics(stored: TrainConfig, cfg: TrainConfig, run_dir: Path) -> Tuple[Optional[int], List[str]]:
+    """``(physics version the resumed run records, notes)``: ValueError when the run was
+    trained on another physics version than ``cfg``'s env builds (one line naming both);
+    a run that records none (made before the versions) resumes with a note, and stays
+    unknown (None) in its config.yaml: its first part ran on a physics nobody knows."""
+    from misc.configuration.physics import current_physics_version, physics_text, task_name
+
+    current = cfg.physics_version
+    if current is None:
+        current = current_physics_version(cfg.env_id)
+    if current is None:  # an env without physics versions
+        return None, []
+    recorded = stored.physics_version
+    if recorded is None:
+        return None, [f"note: {run_dir} records no physics_version (it was made before the "
+                      f"env ids were versioned), so the physics it was trained on is "
+                      f"unknown; resuming it on physics version {current} of {cfg.env_id} "
+                      "(its config.yaml keeps physics_version unknown)"]
+    if recorded != current:
+        raise ValueError(f"run directory {run_dir} was trained on {physics_text(recorded)} "
+                         f"of {task_name(stored.env_id)} (physics_version {recorded} in its "
+                         f"{ck.CONFIG_FILE}), and {cfg.env_id} builds physics version "
+                         f"{current}: a resume would go on on other physics; evaluate it as "
+                         "it is (misc eval), or start a new run (--restart, or another "
+                         "--run-dir)")
+    return recorded, []
+
+
+def _check_resumable(stored: TrainConfig, cfg: TrainConfig, run_dir: Path) -> Optional[int]:
+    """ValueError when ``cfg`` is not the run ``stored`` (its config.yaml) holds: other
+    physics (:func:`_check_physics`), or other settings than :data:`RESUMABLE_CHANGES`
+    (the env ids compared by the physics they build: a ``-v0`` run resumes as ``-v1``).
+    Returns the physics version the resumed run records; notes go to stderr."""
+    from misc.configuration.physics import same_env
+
+    physics, notes = _check_physics(stored, cfg, run_dir)
     try:  # what the stored config resolves to today (older versions recorded less)
         stored = stored.resolve()
     except ValueError:
         pass
     a, b = stored.to_dict(), cfg.to_dict()
-    keys = [k for k in a if k not in RESUMABLE_CHANGES]
+    if a.get("env_id") != b.get("env_id") and same_env(a.get("env_id"), b.get("env_id")):
+        notes.append(f"note: resuming {run_dir}, a run of {a['env_id']}, as {b['env_id']} "
+                     "(the same physics)")
+        b["env_id"] = a["env_id"]
+    # physics_version: compared above (a resume of a run made before it records it)
+    keys = [k for k in a if k not in RESUMABLE_CHANGES and k != "physics_version"]
     diffs = _setting_diffs({k: a[k] for k in keys}, {k: b.get(k) for k in keys})
     diffs.sort(key=lambda d: "." in d[0])  # the fields themselves before nested settings
     if diffs:
@@ -339,12 +379,17 @@ def _check_resumable(stored: TrainConfig, cfg: TrainConfig, run_dir: Path) -> No
         raise ValueError(f"run directory {run_dir} holds a different run (stored -> given: "
                          f"{detail}); add --restart to start it over, give a new --run-dir, "
                          f"or repeat its settings ({Path(run_dir) / ck.CONFIG_FILE})")
+    for line in notes:
+        print(line, file=sys.stderr)
+    return physics
 
 
 def resume_point(cfg: TrainConfig, resume: bool, engine: str) -> Tuple[Optional[Path], Dict[str, Any]]:
     """``(latest checkpoint, its state)`` of ``cfg.run_dir``, or ``(None, {})`` for a fresh
     run. RunDirError when there is one and ``resume`` is False; ValueError when the
-    directory holds another run (:func:`_check_resumable`) or another engine's checkpoint."""
+    directory holds another run (:func:`_check_resumable`: other settings or other physics)
+    or another engine's checkpoint. On a resume ``cfg.physics_version`` becomes what the
+    run records (None for a run made before the physics versions)."""
     run_dir = Path(cfg.run_dir)
     ckpt = ck.latest_checkpoint(run_dir) if run_dir.is_dir() else None
     if ckpt is None:
@@ -352,7 +397,8 @@ def resume_point(cfg: TrainConfig, resume: bool, engine: str) -> Tuple[Optional[
     if not resume:
         raise RunDirError(f"run directory {run_dir} already holds checkpoint "
                           f"{ckpt.name}; resume it or choose another run_dir")
-    _check_resumable(ck.load_config(run_dir), cfg, run_dir)
+    # the physics the run records: a run from before the versions stays unknown
+    cfg.physics_version = _check_resumable(ck.load_config(run_dir), cfg, run_dir)
     state = ck.read_state(ckpt)
     from misc.configuration.engines import checkpoint_engine
 

@@ -1,4 +1,5 @@
 env_id: bullet_envs/PlayGround-v0
+physics_version: 1
 algo: ppo
 reward: empowerment
 her: false

@@ -1,4 +1,5 @@
 env_id: bullet_envs/FetchPush-v0
+physics_version: 0
 algo: ddpg
 reward: misc
 her: false

@@ -1,4 +1,5 @@
 env_id: bullet_envs/FetchSlide-v0
+physics_version: 1
 algo: ddpg
 reward: task
 her: false
