@@ -161,5 +161,5 @@ def test_two_ball_of_a_tiny_run(tmp_path):
     assert (rows[0].red, rows[0].blue) == (rows[1].red, rows[1].blue)    # same policy
     md = A.two_ball_markdown(rows)
     assert md.count("\n") == 4 and "| random | 2 |" in md
-    with pytest.raises(ValueError, match="PlayGround-v0"):
+    with pytest.raises(ValueError, match="PlayGround-v1"):
         A.wheel_balance(run, episodes=1)

@@ -444,7 +444,7 @@ def test_n_envs_is_bounded_by_available_memory(monkeypatch):
     from misc.configuration.config import TrainConfig
 
     monkeypatch.setattr(config_mod, "available_memory", lambda: 4 * 2 ** 30, raising=False)
-    cfg = TrainConfig(env_id="bullet_envs/FetchPush-v0", algo="ddpg", reward="task",
+    cfg = TrainConfig(env_id="bullet_envs/FetchPush-v1", algo="ddpg", reward="task",
                       n_envs=1024, total_steps=1000)
     with pytest.raises(ValueError, match="n_envs 1024.*memory.*at most"):
         cfg.validate()
@@ -588,8 +588,8 @@ def test_fetch_frame_size_is_bounded():
         FetchPushEnv(render_mode="rgb_array", width=10 ** 6)
 
 
-@pytest.mark.parametrize("env_id, n", [("bullet_envs/FetchPush-v0", 4),
-                                       ("bullet_envs/PlayGround-v0", 2)])
+@pytest.mark.parametrize("env_id, n", [("bullet_envs/FetchPush-v1", 4),
+                                       ("bullet_envs/PlayGround-v1", 2)])
 def test_envs_refuse_reset_options_and_complex_actions_alike(env_id, n):
     import gymnasium as gym
 

@@ -15,7 +15,7 @@ from bullet_envs.layout import ObsLayout
 from misc.commands.cli import build_parser, main
 
 SUBCOMMANDS = ("train", "eval", "video", "plot")
-FETCH = "bullet_envs/FetchPush-v0"
+FETCH = "bullet_envs/FetchPush-v1"
 
 
 def _usable(env_id):
@@ -402,9 +402,9 @@ def test_e2e_corrupt_checkpoint_exits_2(tiny_run, tmp_path, capsys):
 
 def test_e2e_estimator_that_does_not_fit_exits_2(tiny_run, tmp_path, capsys):
     """A Fetch estimator (grip_pos:object_pos, 3-d + 3-d) used on PlayGround."""
-    if not _usable("bullet_envs/PlayGround-v0"):
+    if not _usable("bullet_envs/PlayGround-v1"):
         pytest.skip("PlayGround env not usable yet")
-    rc = main(["train", "--env", "bullet_envs/PlayGround-v0", "--algo", "sac", "--reward",
+    rc = main(["train", "--env", "bullet_envs/PlayGround-v1", "--algo", "sac", "--reward",
                "misc-r", "--estimator-from", str(tiny_run), "--steps", "200",
                "--run-dir", str(tmp_path / "t"), "--no-progress", "--no-report"])
     assert rc == 2

@@ -7,23 +7,23 @@ from misc.configuration.config import PRESETS, TrainConfig
 
 def test_defaults_per_variant():
     cfg = TrainConfig().resolve()
-    assert (cfg.env_id, cfg.algo, cfg.reward) == ("bullet_envs/FetchPush-v0", "ddpg", "misc")
+    assert (cfg.env_id, cfg.algo, cfg.reward) == ("bullet_envs/FetchPush-v1", "ddpg", "misc")
     assert cfg.objective == "grip_pos:object_pos"
     assert cfg.w_task == 0.0 and cfg.w_intrinsic == 1.0 and cfg.zero_goals is True
     task = TrainConfig(reward="task").resolve()
     assert task.w_task == 1.0 and task.w_intrinsic == 0.0 and task.zero_goals is False
     r = TrainConfig(reward="misc-r", estimator_from="x").resolve()
     assert r.w_task == 1.0 and r.w_intrinsic == 1.0 and r.zero_goals is False
-    slide = TrainConfig(env_id="bullet_envs/FetchSlide-v0", reward="misc-r", w_intrinsic=0.5,
+    slide = TrainConfig(env_id="bullet_envs/FetchSlide-v1", reward="misc-r", w_intrinsic=0.5,
                         estimator_from="x").resolve()
     assert slide.w_intrinsic == 0.5
     p = TrainConfig(reward="misc-p", estimator_from="x").resolve()
     assert p.w_task == 1.0 and p.w_intrinsic == 0.0
-    nav = TrainConfig(env_id="bullet_envs/PlayGround-v0", algo="ppo").resolve()
+    nav = TrainConfig(env_id="bullet_envs/PlayGround-v1", algo="ppo").resolve()
     assert nav.objective == "robot_pos:ball_pos"
-    two = TrainConfig(env_id="bullet_envs/PlayGroundTwoBalls-v0", algo="ppo").resolve()
+    two = TrainConfig(env_id="bullet_envs/PlayGroundTwoBalls-v1", algo="ppo").resolve()
     assert two.objective == "robot_pos:ball_pos+blue_ball_pos"
-    assert TrainConfig(seed=3).resolve().run_dir.endswith("FetchPush-v0-ddpg-misc-s3")
+    assert TrainConfig(seed=3).resolve().run_dir.endswith("FetchPush-v1-ddpg-misc-s3")
 
 
 def test_presets_fill_only_what_the_user_left_open():
@@ -50,7 +50,7 @@ def test_paper_presets_match_the_spec():
     assert ddpg["random_eps"] == 0.3 and ddpg["action_l2"] == 1.0
     sac = TrainConfig(preset="paper", algo="sac").resolve().algo_kwargs
     assert "random_eps" not in sac and sac["gamma"] == 0.98
-    ppo = TrainConfig(preset="paper", algo="ppo", env_id="bullet_envs/PlayGround-v0").resolve()
+    ppo = TrainConfig(preset="paper", algo="ppo", env_id="bullet_envs/PlayGround-v1").resolve()
     kw = ppo.algo_kwargs
     assert ppo.n_envs == 3 and ppo.total_steps == 500 * 1024 * 3
     assert (kw["learning_rate"], kw["ent_coef"], kw["gamma"], kw["gae_lambda"]) == \

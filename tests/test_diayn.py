@@ -34,7 +34,7 @@ NO_SKILL = ObsLayout((("grip_pos", 3), ("object_pos", 3)))
 CENTRES = np.array([[0, 0, 0], [0.1, 0, 0], [0, 0.1, 0], [0, 0, 0.1], [0.1, 0.1, 0]],
                    np.float32) + np.array([1.3, 0.75, 0.42], np.float32)
 SMALL = dict(hidden=(64, 64), lr=3e-3, batch_size=256)
-FETCH, PLAYGROUND = "bullet_envs/FetchPush-v0", "bullet_envs/PlayGround-v0"
+FETCH, PLAYGROUND = "bullet_envs/FetchPush-v1", "bullet_envs/PlayGround-v1"
 
 
 def layout(k):
@@ -260,7 +260,7 @@ def test_spec_settings_and_default_state():
     assert default_state(BuildContext(layout=fetch, env_id="X",
                                       objective="grip_pos:object_pos")) == "object_pos"
     with pytest.raises(ValueError, match="no default state.*intrinsic.state.*grip_pos, object_pos"):
-        default_state(BuildContext(layout=fetch, env_id="bullet_envs/FetchReach-v0"))
+        default_state(BuildContext(layout=fetch, env_id="bullet_envs/FetchReach-v1"))
     d = SPEC.make(BuildContext(layout=fetch, action_dim=4, env_id=FETCH, seed=7),
                   {"hidden": [8]})
     assert d.state == "object_pos" and d.seed == 7 and d.n_skills == 5

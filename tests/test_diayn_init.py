@@ -2,7 +2,7 @@
 skill, folded into the first layers' biases (misc.run.skills), then the task reward. Known
 answers: the narrowed policy on ``obs`` acts as the source policy on ``[obs, onehot(K)]``
 (lean and SB3, normalisers included); the skill choice; a tiny end-to-end run on
-FetchPush-v0 from the command line."""
+FetchPush-v1 from the command line."""
 from __future__ import annotations
 
 import json
@@ -23,7 +23,7 @@ from misc.run.skills import (DIAYN_INIT_FILE, diayn_init_settings, narrow_column
 sys.path.insert(0, str(Path(__file__).parent))
 from tiny_goal_env import TINY_LEAN, tiny_config  # noqa: E402
 
-FETCH = "bullet_envs/FetchPush-v0"
+FETCH = "bullet_envs/FetchPush-v1"
 DIAYN = {"n_skills": 3, "state": "object_pos", "hidden": [16]}
 
 
@@ -189,7 +189,7 @@ def test_best_skill_is_the_one_with_the_highest_task_reward(tmp_path, monkeypatc
 
 
 def test_cli_diayn_f_on_fetchpush_trains_resumes_and_evaluates(tmp_path, capsys):
-    """A tiny DIAYN run on FetchPush-v0 (lean engine), then DIAYN-init from it."""
+    """A tiny DIAYN run on FetchPush-v1 (lean engine), then DIAYN-init from it."""
     from misc.commands.cli import main
     from misc.run.runs import load_run
 

@@ -319,8 +319,8 @@ def test_spec_context_and_config_errors():
         SPEC.make(ctx, {"k": 3})
     # configs: an env without a goal, hidden goals, PPO, bad settings
     with pytest.raises(ValueError, match="'discern' needs a goal-conditioned env.*"
-                                         "PlayGround-v0 has no goal"):
-        TrainConfig(env_id="bullet_envs/PlayGround-v0", reward="discern").validate()
+                                         "PlayGround-v1 has no goal"):
+        TrainConfig(env_id="bullet_envs/PlayGround-v1", reward="discern").validate()
     with pytest.raises(ValueError, match="zero_goals hides it"):
         TrainConfig(env_id="TinyGoal-v0", reward="r+discern", zero_goals=True).validate()
     with pytest.raises(ValueError, match="needs an off-policy algo"):
@@ -343,7 +343,7 @@ def test_modes_and_recorded_settings():
     assert get_mode("discern").method == get_mode("r+discern").method == "discern"
     cfg = TrainConfig(env_id="TinyGoal-v0", reward="discern", intrinsic={"n_decoys": 5}).validate()
     assert cfg.intrinsic["n_decoys"] == 5 and cfg.intrinsic["state"] == "object_pos" and cfg.intrinsic["beta"] == 10.0
-    cfg = TrainConfig(env_id="bullet_envs/FetchPush-v0", reward="misc+discern",
+    cfg = TrainConfig(env_id="bullet_envs/FetchPush-v1", reward="misc+discern",
                       intrinsic={"discern": {"n_decoys": 5}}).validate()
     assert cfg.objective == "grip_pos:object_pos"          # the env family's default
     assert cfg.intrinsic["discern"]["n_decoys"] == 5 and cfg.intrinsic["discern"]["beta"] == 10.0
@@ -525,7 +525,7 @@ def test_fetchpush_cli_train_resume_eval(tmp_path, reward, capsys):
 
     (tmp_path / "c.yaml").write_text(FETCH_YAML)
     run = tmp_path / "run"
-    args = ["train", "--env", "bullet_envs/FetchPush-v0", "--reward", reward, "--config",
+    args = ["train", "--env", "bullet_envs/FetchPush-v1", "--reward", reward, "--config",
             str(tmp_path / "c.yaml"), "--run-dir", str(run), "--no-progress", "--no-report"]
     assert main(args + ["--steps", "400"]) in (0, None)
     assert main(args + ["--steps", "600"]) in (0, None)          # resumed

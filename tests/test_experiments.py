@@ -21,7 +21,7 @@ def test_object_motion_measures_the_pushed_object():
     om = load("object_motion")
     from bullet_envs.fetch.scripted import push_policy
 
-    env = gym.make("bullet_envs/FetchPush-v0")
+    env = gym.make("bullet_envs/FetchPush-v1")
     u = env.unwrapped
     still = om.rollout_stats(env, lambda o: np.zeros(4, np.float32), 2, 0, u.obs_layout, u.obs_key)
     pushed = om.rollout_stats(env, push_policy, 2, 0, u.obs_layout, u.obs_key)
@@ -34,7 +34,7 @@ def test_object_motion_measures_the_pushed_object():
 
 def test_scripted_success_rate():
     ss = load("scripted_success")
-    assert ss.success_rate("bullet_envs/FetchReach-v0", 3) == 1.0
+    assert ss.success_rate("bullet_envs/FetchReach-v1", 3) == 1.0
 
 
 def test_export_run_and_reproduction_table(tmp_path, capsys):
@@ -62,7 +62,7 @@ def test_pnp_goal_height_splits_goals_and_sees_the_lift():
     gh = load("pnp_goal_height")
     from bullet_envs.fetch.scripted import pick_and_place_policy
 
-    env = gym.make("bullet_envs/FetchPickAndPlace-v0")
+    env = gym.make("bullet_envs/FetchPickAndPlace-v1")
     still = gh.rollout(env, lambda o: np.zeros(4, np.float32), 6, 0)
     carried = gh.rollout(env, pick_and_place_policy, 6, 0)
     env.close()

@@ -454,7 +454,7 @@ def _make_push():
 
     import bullet_envs  # noqa: F401  (registers the ids in the worker)
 
-    return gym.make("bullet_envs/FetchPush-v0")
+    return gym.make("bullet_envs/FetchPush-v1")
 
 
 def test_subproc_fetch_envs_get_the_auto_target_clip():

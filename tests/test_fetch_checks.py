@@ -45,11 +45,11 @@ def _rollout(env, seed, actions):
 def test_same_seed_gives_bit_identical_rollouts(task):
     rng = np.random.default_rng(7)
     actions = rng.uniform(-1, 1, size=(120, 4))
-    env = gym.make(f"bullet_envs/Fetch{task}-v0", max_episode_steps=200)
+    env = gym.make(f"bullet_envs/Fetch{task}-v1", max_episode_steps=200)
     first, r1 = _rollout(env, 11, actions)
     _rollout(env, 12, actions[::-1])          # something else in between
     again, r2 = _rollout(env, 11, actions)
-    fresh_env = gym.make(f"bullet_envs/Fetch{task}-v0", max_episode_steps=200)
+    fresh_env = gym.make(f"bullet_envs/Fetch{task}-v1", max_episode_steps=200)
     fresh, r3 = _rollout(fresh_env, 11, actions)
     assert np.array_equal(first, again) and np.array_equal(first, fresh)
     assert r1 == r2 == r3
@@ -101,7 +101,7 @@ def test_sb3_subproc_vec_env():
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
     # "module:id" makes the spawned workers import bullet_envs (and so register the ids).
-    venv = make_vec_env("bullet_envs:bullet_envs/FetchPush-v0", n_envs=2, seed=0,
+    venv = make_vec_env("bullet_envs:bullet_envs/FetchPush-v1", n_envs=2, seed=0,
                         vec_env_cls=SubprocVecEnv, vec_env_kwargs={"start_method": "spawn"})
     obs = venv.reset()
     assert obs["observation"].shape == (2, 25)
@@ -114,11 +114,11 @@ def test_sb3_subproc_vec_env():
 
 def test_gymnasium_async_vector_env():
     envs = gym.vector.AsyncVectorEnv(
-        [lambda: gym.make("bullet_envs:bullet_envs/FetchPickAndPlace-v0")] * 2,
+        [lambda: gym.make("bullet_envs:bullet_envs/FetchPickAndPlace-v1")] * 2,
         context="spawn")
     obs, _ = envs.reset(seed=[1, 2])
     assert obs["observation"].shape == (2, 25)
-    single = gym.make("bullet_envs/FetchPickAndPlace-v0")
+    single = gym.make("bullet_envs/FetchPickAndPlace-v1")
     o1, _ = single.reset(seed=1)
     np.testing.assert_array_equal(obs["observation"][0], o1["observation"])
     for _ in range(5):
@@ -134,7 +134,7 @@ def _red_pixels(img):
 
 
 def test_render_default_camera_and_size():
-    env = gym.make("bullet_envs/FetchPickAndPlace-v0", render_mode="rgb_array",
+    env = gym.make("bullet_envs/FetchPickAndPlace-v1", render_mode="rgb_array",
                    renderer="tiny")
     env.reset(seed=0)
     img = env.render()
@@ -155,7 +155,7 @@ def test_render_default_camera_and_size():
 
 
 def test_record_rollout_writes_mp4(tmp_path):
-    env = gym.make("bullet_envs/FetchPickAndPlace-v0", render_mode="rgb_array",
+    env = gym.make("bullet_envs/FetchPickAndPlace-v1", render_mode="rgb_array",
                    width=96, height=96, renderer="tiny")
     path = record_rollout(env, pick_and_place_policy, str(tmp_path / "pnp.mp4"), seed=0)
     frames = read_mp4(path)

@@ -11,7 +11,7 @@ from bullet_envs.fetch.scripted import POLICIES
 
 
 def success_rate(task, episodes, first_seed=0):
-    env = gym.make(f"bullet_envs/Fetch{task}-v0")
+    env = gym.make(f"bullet_envs/Fetch{task}-v1")
     policy = POLICIES[task]
     wins = []
     for seed in range(first_seed, first_seed + episodes):
@@ -44,7 +44,7 @@ def test_scripted_controllers_succeed_100_episodes(task, minimum):
 
 
 def test_random_policy_rarely_succeeds():
-    env = gym.make("bullet_envs/FetchPickAndPlace-v0")
+    env = gym.make("bullet_envs/FetchPickAndPlace-v1")
     env.action_space.seed(0)
     wins = []
     for seed in range(10):
@@ -91,7 +91,7 @@ def test_grasped_cube_does_not_slip_while_carried():
 def random_rollout_checks(task, steps, seed=0):
     """Random actions for ``steps`` steps (resets every 50): observations finite, object
     and fingertips never inside the table, object never below the floor."""
-    env = gym.make(f"bullet_envs/Fetch{task}-v0")
+    env = gym.make(f"bullet_envs/Fetch{task}-v1")
     u = env.unwrapped
     top = u.table_top
     tc, th = np.array(u.task.table_center[:2]), np.array(u.task.table_half[:2])

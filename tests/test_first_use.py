@@ -9,7 +9,7 @@ import pytest
 import tiny_goal_env  # noqa: F401  (registers TinyGoal-v0)
 from misc.commands.cli import build_parser, main
 
-TINY = {"env_id": "bullet_envs/FetchReach-v0", "algo": "ddpg", "reward": "task",
+TINY = {"env_id": "bullet_envs/FetchReach-v1", "algo": "ddpg", "reward": "task",
         "total_steps": 200, "n_envs": 2, "eval_every": 100, "eval_episodes": 2}
 
 
@@ -21,7 +21,7 @@ def _one_error_line(err):
 
 # ------------------------------------------------------------------ 1. sweep --seeds
 def test_sweep_without_seeds_runs_seed_0(tmp_path, capsys):
-    assert main(["sweep", "--env", "bullet_envs/FetchReach-v0", "--runs", str(tmp_path),
+    assert main(["sweep", "--env", "bullet_envs/FetchReach-v1", "--runs", str(tmp_path),
                  "--dry-run"]) == 0
     out = capsys.readouterr().out
     assert "1 trials" in out and "reach-task-s0" in out
@@ -89,14 +89,14 @@ def test_set_typo_in_nested_settings_fails_the_dry_run(tmp_path, capsys):
         trial_config(Trial("a", dict(TINY, **{"algo_kwargs.batchsize": 256})), tmp_path)
     for setting, names in (("algo_kwargs.batchsize=256", ("batchsize", "batch_size")),
                            ("n_env=3", ("n_env", "n_envs"))):
-        assert main(["sweep", "--env", "bullet_envs/FetchReach-v0", "--set", setting,
+        assert main(["sweep", "--env", "bullet_envs/FetchReach-v1", "--set", setting,
                      "--runs", str(tmp_path), "--dry-run"]) == 2
         line = _one_error_line(capsys.readouterr().err)
         assert all(n in line for n in names), line
 
 
 # ------------------------------------------------------------------ 5. plot title
-def _run(path, seed, env_id="bullet_envs/FetchPush-v0"):
+def _run(path, seed, env_id="bullet_envs/FetchPush-v1"):
     import csv
 
     import yaml
@@ -283,7 +283,7 @@ def test_resume_with_other_settings_is_one_short_line(tmp_path):
     from misc.configuration.config import TrainConfig
     from misc.run.rundir import _check_resumable
 
-    base = dict(env_id="bullet_envs/FetchPush-v0", reward="misc", run_dir=str(tmp_path))
+    base = dict(env_id="bullet_envs/FetchPush-v1", reward="misc", run_dir=str(tmp_path))
     stored = TrainConfig.from_dict(dict(base, preset="demo")).resolve()
     given = TrainConfig.from_dict(dict(base, preset="paper", seed=3)).resolve()
     with pytest.raises(ValueError) as e:
@@ -320,7 +320,7 @@ def test_training_progress_of_a_playground_misc_run_makes_no_goal_claim(tmp_path
     from misc.configuration.config import TrainConfig
     from misc.run.train import train
 
-    cfg = TrainConfig(env_id="bullet_envs/PlayGround-v0", algo="ppo", reward="misc",
+    cfg = TrainConfig(env_id="bullet_envs/PlayGround-v1", algo="ppo", reward="misc",
                       total_steps=200, n_envs=1, eval_every=200, eval_episodes=1,
                       checkpoint_every=200, run_dir=str(tmp_path / "run"),
                       algo_kwargs={"n_steps": 100, "batch_size": 50, "n_epochs": 1})
@@ -334,7 +334,7 @@ def test_training_progress_of_a_playground_misc_run_makes_no_goal_claim(tmp_path
 # A flag dropped the demo's schedule: ``misc train --env ...`` ran 1 env with the bare
 # settings (20 env steps/s against 500 for the demo). ``misc train`` now defaults to the
 # preset ``schedule``: the paper's envs and algorithm settings, the base budget.
-PUSH = "bullet_envs/FetchPush-v0"
+PUSH = "bullet_envs/FetchPush-v1"
 
 
 def _train_cfg(tmp_path, *argv):
@@ -378,7 +378,7 @@ def test_train_flags_on_sb3_get_the_paper_algo_settings(tmp_path):
 def test_train_ppo_gets_the_paper_ppo_schedule(tmp_path):
     from misc.core.presets import BASE_DEFAULTS
 
-    cfg = _train_cfg(tmp_path, "--env", "bullet_envs/PlayGround-v0", "--algo", "ppo")
+    cfg = _train_cfg(tmp_path, "--env", "bullet_envs/PlayGround-v1", "--algo", "ppo")
     assert (cfg.preset, cfg.n_envs) == ("schedule", 3)
     assert cfg.algo_kwargs["n_steps"] == 1024 and cfg.algo_kwargs["n_epochs"] == 20
     assert cfg.algo_kwargs == _paper_kwargs("ppo", cfg.engine)

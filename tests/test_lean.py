@@ -313,7 +313,7 @@ def test_auto_target_clip_only_where_the_reward_range_is_known(tmp_path):
     assert task.target_clip is None
     misc = lean_run(tmp_path / "m")                                   # MI reward only: [0, 1]
     assert misc.target_clip == pytest.approx((0.0, 50.0))
-    paper = TrainConfig(env_id="bullet_envs/FetchPush-v0", reward="task", preset="paper",
+    paper = TrainConfig(env_id="bullet_envs/FetchPush-v1", reward="task", preset="paper",
                         run_dir=str(tmp_path / "p")).validate()
     assert LeanRun(paper, progress=False).target_clip == pytest.approx((-50.0, 0.0))
 
@@ -338,7 +338,7 @@ def test_a_lean_run_loads_in_a_fresh_process(tmp_path):
 
     from misc.run.train import train
 
-    cfg = tiny_config(tmp_path / "run", engine="lean", env_id="bullet_envs/FetchReach-v0",
+    cfg = tiny_config(tmp_path / "run", engine="lean", env_id="bullet_envs/FetchReach-v1",
                       reward="task", objective=None, total_steps=100, n_envs=2, eval_every=0,
                       checkpoint_every=0, intrinsic={})
     out = train(cfg, progress=False)

@@ -1,4 +1,4 @@
-"""misc.lean.ppo_trainer on PlayGround-v0 (tiny settings): the run directory (config,
+"""misc.lean.ppo_trainer on PlayGround-v1 (tiny settings): the run directory (config,
 eval.csv with the SB3 engine's columns, checkpoints loaded weights-only, TensorBoard tags
 with SB3's names), a bit-identical resume, the SIGTERM checkpoint and its resume, the
 misc / icm / empowerment rewards, misc-f, the refusals, and the engine registered as
@@ -21,7 +21,7 @@ from misc.lean.ppo_trainer import (LeanPPOPolicy, LeanPPORun, LeanUnsupported, c
                                    load_policy, train)
 from misc.run.metrics import EVAL_COLUMNS
 
-ENV = "bullet_envs/PlayGround-v0"
+ENV = "bullet_envs/PlayGround-v1"
 #: n_steps = the 200-step episode: every rollout ends with all envs just reset
 KW = {"n_steps": 200, "batch_size": 100, "n_epochs": 2, "net_arch": [32, 32], "ent_coef": 0.01}
 
@@ -218,7 +218,7 @@ def test_refusals():
     with pytest.raises(LeanUnsupported, match="PPO"):
         check_supported(cfg_for("/tmp/x", algo="ddpg", algo_kwargs={}).resolve())
     with pytest.raises(LeanUnsupported, match="flat Box observation"):
-        check_supported(cfg_for("/tmp/x", env_id="bullet_envs/FetchPush-v0", reward="task").resolve())
+        check_supported(cfg_for("/tmp/x", env_id="bullet_envs/FetchPush-v1", reward="task").resolve())
     with pytest.raises(LeanUnsupported, match="clip_range_vf"):
         check_supported(cfg_for("/tmp/x", algo_kwargs={**KW, "clip_range_vf": 0.2}).resolve())
     with pytest.raises(LeanUnsupported, match="CPU"):

@@ -34,9 +34,9 @@ def _old_names(path: Path) -> dict:
 
 
 def test_old_names_resolve_to_the_same_config():
-    new = {"env_id": "bullet_envs/FetchPush-v0", "reward": "misc-r", "estimator_from": "x",
+    new = {"env_id": "bullet_envs/FetchPush-v1", "reward": "misc-r", "estimator_from": "x",
            "w_intrinsic": 0.5, "intrinsic": {"chunk_size": 64}}
-    old = {"env_id": "bullet_envs/FetchPush-v0", "reward": "misc-r", "estimator_from": "x",
+    old = {"env_id": "bullet_envs/FetchPush-v1", "reward": "misc-r", "estimator_from": "x",
            "w_mi": 0.5, "mi": {"chunk_size": 64}}
     a, b = TrainConfig.from_dict(new).resolve(), TrainConfig.from_dict(old).resolve()
     assert a == b and a.w_intrinsic == 0.5 and a.intrinsic == {"chunk_size": 64}

@@ -424,9 +424,9 @@ def test_reward_on_real_fetch_env():
     gym = pytest.importorskip("gymnasium")
     try:
         import bullet_envs  # noqa: F401
-        env = gym.make("bullet_envs/FetchPush-v0")
+        env = gym.make("bullet_envs/FetchPush-v1")
     except Exception as e:
-        pytest.skip(f"FetchPush-v0 cannot be made yet: {type(e).__name__}: {e}")
+        pytest.skip(f"FetchPush-v1 cannot be made yet: {type(e).__name__}: {e}")
     try:
         u = env.unwrapped
         est = MISCReward(Objective.parse("grip_pos:object_pos", u.obs_layout))
@@ -453,9 +453,9 @@ def test_action_mi_from_random_fetch_rollouts():
     gym = pytest.importorskip("gymnasium")
     try:
         import bullet_envs  # noqa: F401
-        env = gym.make("bullet_envs/FetchPickAndPlace-v0")
+        env = gym.make("bullet_envs/FetchPickAndPlace-v1")
     except Exception as e:
-        pytest.skip(f"FetchPickAndPlace-v0 cannot be made yet: {type(e).__name__}: {e}")
+        pytest.skip(f"FetchPickAndPlace-v1 cannot be made yet: {type(e).__name__}: {e}")
 
     def rollouts(n, seed):
         env.action_space.seed(seed)

@@ -310,13 +310,13 @@ def test_spec_builds_from_the_run_objective_or_the_family_default():
     # the run's config fills in (and records) the env family's default objective
     from misc.configuration.config import TrainConfig
 
-    cfg = TrainConfig(env_id="bullet_envs/FetchPush-v0", reward="misc-v").resolve()
+    cfg = TrainConfig(env_id="bullet_envs/FetchPush-v1", reward="misc-v").resolve()
     assert cfg.objective == "grip_pos:object_pos"
     est = SPEC.make(BuildContext(layout=FETCH, action_dim=4, seed=4, objective=cfg.objective,
-                                 env_id="bullet_envs/FetchPush-v0"))
+                                 env_id="bullet_envs/FetchPush-v1"))
     assert est.objective.spec == "grip_pos:object_pos" and est.seed == 4
     with pytest.raises(ValueError, match="needs an objective"):
-        SPEC.make(BuildContext(layout=FETCH, action_dim=4, env_id="bullet_envs/FetchPush-v0"))
+        SPEC.make(BuildContext(layout=FETCH, action_dim=4, env_id="bullet_envs/FetchPush-v1"))
     est = SPEC.make(BuildContext(layout=FETCH, action_dim=4, objective="grip_pos:object_rot"),
                     {"hidden": [8], "clip": [0.0, 2.0]})
     assert est.objective.spec == "grip_pos:object_rot" and est.clip == (0.0, 2.0)

@@ -130,9 +130,9 @@ def test_action_needs_action_dim():
 
 
 @pytest.mark.parametrize("env_id, spec, layout", [
-    ("bullet_envs/FetchPush-v0", "grip_pos:object_pos", FETCH),
-    ("bullet_envs/PlayGround-v0", "robot_pos:ball_pos", PLAYGROUND),
-    ("bullet_envs/PlayGroundTwoBalls-v0", "robot_pos:ball_pos+blue_ball_pos", TWO_BALLS),
+    ("bullet_envs/FetchPush-v1", "grip_pos:object_pos", FETCH),
+    ("bullet_envs/PlayGround-v1", "robot_pos:ball_pos", PLAYGROUND),
+    ("bullet_envs/PlayGroundTwoBalls-v1", "robot_pos:ball_pos+blue_ball_pos", TWO_BALLS),
 ])
 def test_objective_on_real_env_layout(env_id, spec, layout):
     """Optional integration: the spec resolves against a real env's published layout, and

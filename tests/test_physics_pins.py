@@ -177,8 +177,8 @@ def test_env_physics_version_attribute():
 
 @pytest.mark.parametrize("env_id", bullet_envs.PLAYGROUND_IDS)
 def test_playground_v1_ids_pass_the_env_checkers(env_id):
-    """tests/test_playground.py checks its own (-v0) ids, tests/test_fetch_checks.py every
-    FETCH_IDS id: this checks the current PlayGround ids."""
+    """The checkers on PLAYGROUND_IDS as registered (tests/test_fetch_checks.py runs them
+    on every FETCH_IDS id, tests/test_playground.py on its own set-ups of these ids)."""
     from gymnasium.utils.env_checker import check_env as gym_check
     from stable_baselines3.common.env_checker import check_env as sb3_check
 

@@ -15,8 +15,8 @@ from bullet_envs.sim import asset_path
 from bullet_envs.playground import BALL, DISTRACTIONS, ROBOT, TASK, PlayGroundEnv
 from bullet_envs.playground.scripted import ScriptedReacher, success_rate
 
-IDS = ("bullet_envs/PlayGround-v0", "bullet_envs/PlayGroundTwoBalls-v0",
-       "bullet_envs/PlayGroundImage-v0")
+IDS = ("bullet_envs/PlayGround-v1", "bullet_envs/PlayGroundTwoBalls-v1",
+       "bullet_envs/PlayGroundImage-v1")
 ALL_DISTRACTIONS = tuple(DISTRACTIONS)
 
 

@@ -14,7 +14,7 @@ COLUMNS = ["step", "episodes", "success_rate", "mean_task_reward", "mi_estimate"
            "mi_reward_mean", "mi_reward_std", "mi_reward_max", "wall_time"]
 
 
-def make_run(path, reward, algo, seed, steps, success, mi=None, env_id="bullet_envs/FetchPush-v0"):
+def make_run(path, reward, algo, seed, steps, success, mi=None, env_id="bullet_envs/FetchPush-v1"):
     path.mkdir(parents=True)
     (path / "config.yaml").write_text(yaml.safe_dump(
         {"env_id": env_id, "algo": algo, "reward": reward, "seed": seed, "her": False}))

@@ -388,10 +388,10 @@ def test_clip_observation():
 def test_fetch_push_integration(her):
     try:
         import bullet_envs  # noqa: F401
-        env = gym.make("bullet_envs/FetchPush-v0")
+        env = gym.make("bullet_envs/FetchPush-v1")
         env.reset(seed=0)
     except Exception as exc:  # the env is being built by another helper
-        pytest.skip(f"bullet_envs/FetchPush-v0 cannot be made yet: {exc!r}")
+        pytest.skip(f"bullet_envs/FetchPush-v1 cannot be made yet: {exc!r}")
     v = VecNormalize(DummyVecEnv([lambda: ZeroGoalWrapper(ClipObservation(env))]), norm_reward=False, clip_obs=5.0)
     kw = {**PAPER_DDPG, "buffer_size": 2000, "batch_size": 32, "gradient_steps": 2, "mi_batch_episodes": 4,
           "net_arch": [32, 32], "device": "cpu"}

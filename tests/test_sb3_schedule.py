@@ -166,7 +166,7 @@ class TwoGoals(ConstantReward):
 def test_target_clip_auto():
     import bullet_envs  # noqa: F401
 
-    fetch = lambda: venv("bullet_envs/FetchReach-v0")  # noqa: E731  (task reward -1/0)
+    fetch = lambda: venv("bullet_envs/FetchReach-v1")  # noqa: E731  (task reward -1/0)
     m = make_offpolicy_model("ddpg", fetch(), gamma=0.98, target_clip="auto", **SMALL)
     assert m.target_clip == pytest.approx((-50.0, 0.0))   # task reward only
     m = make_offpolicy_model("ddpg", venv(), intrinsic=ConstantReward(1.0), w_task=0.0, gamma=0.98,
@@ -353,10 +353,10 @@ def test_terminal_observation_stored_raw_on_fetch_pick_and_place():
 
     try:
         import bullet_envs  # noqa: F401
-        gym.make("bullet_envs/FetchPickAndPlace-v0").close()
+        gym.make("bullet_envs/FetchPickAndPlace-v1").close()
     except Exception as exc:
-        pytest.fail(f"bullet_envs/FetchPickAndPlace-v0 cannot be made: {exc!r}")
-    cfg = TrainConfig(env_id="bullet_envs/FetchPickAndPlace-v0", algo="ddpg", reward="task",
+        pytest.fail(f"bullet_envs/FetchPickAndPlace-v1 cannot be made: {exc!r}")
+    cfg = TrainConfig(env_id="bullet_envs/FetchPickAndPlace-v1", algo="ddpg", reward="task",
                       n_envs=1).resolve()
     v = normalize(make_vec_env(cfg), cfg)
     model = make_offpolicy_model("ddpg", v, her=True, seed=0, **{**SMALL, "buffer_size": 500})

@@ -40,7 +40,7 @@ def test_overridden_contact_is_what_the_env_uses(slide_strikes):
     import pybullet
     old = slide_strikes.set_slide_task(dataclasses.replace(tasks.SLIDE, finger_contact=(1234.0, 5.0)))
     try:
-        env = gym.make("bullet_envs/FetchSlide-v0")
+        env = gym.make("bullet_envs/FetchSlide-v1")
         u = env.unwrapped
         info = pybullet.getDynamicsInfo(u.robot.body, 0, physicsClientId=u._cid)
         env.close()

@@ -15,13 +15,13 @@ from misc.paper import stats
 from misc.paper.sweep import (DONE, NEW, Trial, _nest, _ordered, grid, parse_set, run_status,
                         run_sweep, trial_config)
 
-TINY = {"env_id": "bullet_envs/FetchReach-v0", "algo": "ddpg", "reward": "task",
+TINY = {"env_id": "bullet_envs/FetchReach-v1", "algo": "ddpg", "reward": "task",
         "total_steps": 200, "n_envs": 2, "eval_every": 100, "eval_episodes": 2}
 
 
 # ------------------------------------------------------------------ grids
 def test_grid_names_every_combination_and_only_varying_axes():
-    trials = grid({"preset": "paper"}, {"env_id": ["bullet_envs/FetchPush-v0"],
+    trials = grid({"preset": "paper"}, {"env_id": ["bullet_envs/FetchPush-v1"],
                                         "reward": ["task", "misc"], "seed": [0, 1],
                                         "algo_kwargs.batch_size": [256, 4096],
                                         "n_envs": [32]})
@@ -114,7 +114,7 @@ def test_sweep_on_local_ray_runs_resumes_and_reports_failures(tmp_path):
 
 def test_sweep_command_line_dry_run_and_bad_input(tmp_path):
     out = subprocess.run([sys.executable, "-m", "misc.commands.cli", "sweep", "--env",
-                          "bullet_envs/FetchReach-v0", "--reward", "task,misc", "--seeds", "2",
+                          "bullet_envs/FetchReach-v1", "--reward", "task,misc", "--seeds", "2",
                           "--steps", "100", "--runs", str(tmp_path), "--dry-run"],
                          capture_output=True, text=True)
     assert out.returncode == 0, out.stderr

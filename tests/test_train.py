@@ -243,9 +243,9 @@ def _can_make(env_id):
         return False
 
 
-@pytest.mark.skipif(not _can_make("bullet_envs/FetchPush-v0"), reason="FetchPush not available yet")
+@pytest.mark.skipif(not _can_make("bullet_envs/FetchPush-v1"), reason="FetchPush not available yet")
 def test_fetch_push_misc_smoke(tmp_path):
-    cfg = TrainConfig(env_id="bullet_envs/FetchPush-v0", preset="demo", total_steps=300,
+    cfg = TrainConfig(env_id="bullet_envs/FetchPush-v1", preset="demo", total_steps=300,
                       eval_every=300, eval_episodes=1, checkpoint_every=300,
                       run_dir=str(tmp_path / "push"),
                       algo_kwargs={"learning_starts": 200, "gradient_steps": 2,
@@ -261,9 +261,9 @@ def test_fetch_push_misc_smoke(tmp_path):
     assert loaded.predict(obs).shape == (4,)
 
 
-@pytest.mark.skipif(not _can_make("bullet_envs/PlayGround-v0"), reason="PlayGround not available yet")
+@pytest.mark.skipif(not _can_make("bullet_envs/PlayGround-v1"), reason="PlayGround not available yet")
 def test_playground_ppo_misc_smoke(tmp_path):
-    cfg = TrainConfig(env_id="bullet_envs/PlayGround-v0", algo="ppo", reward="misc",
+    cfg = TrainConfig(env_id="bullet_envs/PlayGround-v1", algo="ppo", reward="misc",
                       total_steps=400, n_envs=2, eval_every=400, eval_episodes=1,
                       checkpoint_every=400, run_dir=str(tmp_path / "pg"),
                       algo_kwargs={"n_steps": 200, "batch_size": 200, "n_epochs": 1,
@@ -291,7 +291,7 @@ def test_misc_ppo_learns_to_move_the_object(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not _can_make("bullet_envs/FetchPush-v0"), reason="FetchPush not available yet")
+@pytest.mark.skipif(not _can_make("bullet_envs/FetchPush-v1"), reason="FetchPush not available yet")
 def test_demo_preset_finishes(tmp_path):
     cfg = TrainConfig(preset="demo", run_dir=str(tmp_path / "demo"))
     out = train(cfg, progress=False)

@@ -180,7 +180,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "A run directory that already holds a checkpoint is resumed.",
         formatter_class=_Formatter)
     t.add_argument("--env", metavar="ID", default=None,
-                   help="env id, e.g. bullet_envs/FetchPush-v0 or bullet_envs/PlayGround-v0")
+                   help="env id, e.g. bullet_envs/FetchPush-v1 or bullet_envs/PlayGround-v1")
     t.add_argument("--algo", default=None, help="ddpg | td3 | sac | ppo")
     t.add_argument("--reward", default=None,
                    help="reward mode: " + " | ".join(_reward_modes()) + " (misc/configuration/modes.py; "
@@ -488,7 +488,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "appendix on discovering controllable states). Prints the table, "
                     "highest first, and a suggested objective CONTROLLABLE:GOAL.",
         formatter_class=_Formatter)
-    d.add_argument("env", nargs="?", default="bullet_envs/FetchPickAndPlace-v0", metavar="ENV",
+    d.add_argument("env", nargs="?", default="bullet_envs/FetchPickAndPlace-v1", metavar="ENV",
                    help="env id with named state slices (default: %(default)s)")
     d.add_argument("--episodes", type=_number("int", 4, 100_000), default=200, metavar="N",
                    help="random episodes (4 .. 100000; a quarter held out for the estimate)")

@@ -1,7 +1,7 @@
 """The short MISC demo that ``misc train`` runs when given no arguments.
 
 It trains MISC (intrinsic MI reward only, goals hidden from the policy) with DDPG on
-``bullet_envs/FetchPush-v0`` under the ``demo`` preset of :mod:`misc.configuration.config` (its budget
+``bullet_envs/FetchPush-v1`` under the ``demo`` preset of :mod:`misc.configuration.config` (its budget
 is set there) and then writes into the run directory
 
 * ``plot.png``: the mean MI reward per step and the object's path length per episode over
@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 from typing import Dict, Optional
 
-DEMO_ENV = "bullet_envs/FetchPush-v0"
+DEMO_ENV = "bullet_envs/FetchPush-v1"
 DEMO_RUN_DIR = Path("runs") / "demo-fetchpush-misc"
 #: what the demo's plot shows: the MI reward and the object's path per episode, each beside
 #: the same figure for uniformly random episodes (dashed)

@@ -21,7 +21,7 @@ per         task reward only, transitions replayed by TD-error priority (``per``
 
 Example::
 
-    cfg = TrainConfig(env_id="bullet_envs/FetchPush-v0", algo="ddpg", reward="misc",
+    cfg = TrainConfig(env_id="bullet_envs/FetchPush-v1", algo="ddpg", reward="misc",
                       preset="demo")
     cfg = cfg.resolve()          # fills total_steps, n_envs, algo_kwargs, objective ...
     cfg.to_yaml("run/config.yaml")
@@ -433,7 +433,7 @@ class TrainConfig:
     (:mod:`misc.configuration.physics`).
     """
 
-    env_id: str = "bullet_envs/FetchPush-v0"
+    env_id: str = "bullet_envs/FetchPush-v1"
     #: the physics version the run was trained on (misc.configuration.physics): a record,
     #: not a setting: resolve() fills it from env_id, make_plan checks it against the made
     #: env, a value that differs is refused; no flag sets it. None in a stored config: a

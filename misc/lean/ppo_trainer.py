@@ -10,8 +10,8 @@ episodes a rollout completes, default 1) and ``mi_batch_episodes`` (episodes per
 estimator step, default 64) are ``algo_kwargs`` extras, as for ``MISCPPO``. The reward
 methods are built by :func:`misc.run.intrinsic.make_intrinsic` (misc, icm, empowerment, ...;
 misc-r/-t frozen from ``estimator_from``; misc-f: the policy and normaliser of
-``policy_from``, a lean PPO or SB3 PPO run). Only flat Box observations (PlayGround-v0,
-PlayGroundTwoBalls-v0) and Box actions; anything else is :class:`LeanUnsupported`. The
+``policy_from``, a lean PPO or SB3 PPO run). Only flat Box observations (PlayGround-v1,
+PlayGroundTwoBalls-v1) and Box actions; anything else is :class:`LeanUnsupported`. The
 engine runs on the CPU (``device: cuda`` is refused; an estimator may use the GPU).
 
 Evaluation (every ``eval_every`` env steps, checked after every step as SB3's callback

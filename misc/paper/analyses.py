@@ -59,7 +59,7 @@ import numpy as np
 from misc.run.rollouts import (MAX_STEPS, Rollouts, collect_rollouts, flat_states, int_arg,
                                layout_of)
 
-DEFAULT_ENV = "bullet_envs/FetchPickAndPlace-v0"
+DEFAULT_ENV = "bullet_envs/FetchPickAndPlace-v1"
 #: the paper's Table "MI between action and state" (FetchPickAndPlace, random rollouts)
 PAPER_CONTROLLABLE = {"grip_pos": 0.202, "grip_velp": 0.048, "object_pos": 0.000,
                       "object_velp": 0.034, "object_rot": 0.018, "object_velr": 0.006}
@@ -673,8 +673,8 @@ __all__ = ["DEFAULT_ENV", "PAPER_CONTROLLABLE", "PAPER_BEFORE_AFTER", "PAPER_PAI
 
 # ------------------------------------------------------------ PlayGround: wheel balance
 #: the envs of :func:`wheel_balance` and :func:`two_ball`
-PLAYGROUND = "bullet_envs/PlayGround-v0"
-PLAYGROUND_TWO = "bullet_envs/PlayGroundTwoBalls-v0"
+PLAYGROUND = "bullet_envs/PlayGround-v1"
+PLAYGROUND_TWO = "bullet_envs/PlayGroundTwoBalls-v1"
 #: the objective of the paper's wheel-balance run (MI reward only, no task reward)
 WHEEL_OBJECTIVE = "right_wheel:left_wheel"
 #: the objectives of the paper's two-ball runs (both balls; the red one only)
@@ -766,7 +766,7 @@ def _load_for(run_dir, env_id: str, what: str, checkpoint: str = "latest"):
     """:func:`misc.run.runs.load_run` of ``run_dir``; ValueError when it was trained on
     another env than ``env_id`` (its policy would not fit the observations). The ids are
     compared by the physics they build (:func:`misc.configuration.physics.same_env`): a run
-    of ``PlayGround-v0`` is a run of ``PlayGround-v1``; another physics version of the task
+    of ``PlayGround-v1`` is a run of ``PlayGround-v1``; another physics version of the task
     is named in the error."""
     from misc.configuration.physics import mismatch
     from misc.run.runs import load_run
@@ -855,7 +855,7 @@ def wheel_balance(run_dir: Union[str, Path, None] = None, episodes: int = 20, se
                   policies: Sequence[str] = ("run", "random"),
                   task_run_dir: Union[str, Path, None] = None,
                   checkpoint: str = "latest") -> List[WheelRow]:
-    """The paper's wheel-balance analysis on ``bullet_envs/PlayGround-v0``: heading drift,
+    """The paper's wheel-balance analysis on ``bullet_envs/PlayGround-v1``: heading drift,
     path straightness and path length of the robot, per policy, over ``episodes``
     episodes (episode ``i`` reset with ``seed + i`` for every policy, so all start from
     the same states).
@@ -950,7 +950,7 @@ def two_ball_rows(policy: str, trajectories: Sequence[np.ndarray], layout,
     for name in ("robot_pos", "ball_pos", "blue_ball_pos"):
         if name not in layout:
             raise ValueError(f"the layout has no {name!r} (names: {', '.join(layout.names)})"
-                             + ("; use bullet_envs/PlayGroundTwoBalls-v0"
+                             + ("; use bullet_envs/PlayGroundTwoBalls-v1"
                                 if name == "blue_ball_pos" else ""))
     if not trajectories:
         raise ValueError("no episodes to measure")
@@ -968,14 +968,14 @@ def two_ball_rows(policy: str, trajectories: Sequence[np.ndarray], layout,
 def two_ball(run_dir_two: Union[str, Path, None], run_dir_one: Union[str, Path, None] = None,
              episodes: int = 20, seed: int = 0, radius: float = CONTACT_RADIUS,
              checkpoint: str = "latest") -> List[TwoBallRow]:
-    """The paper's two-ball analysis on ``bullet_envs/PlayGroundTwoBalls-v0``: contacts of
+    """The paper's two-ball analysis on ``bullet_envs/PlayGroundTwoBalls-v1``: contacts of
     the robot with the red and the blue ball per episode (steps within ``radius`` m in the
     plane; the observation holds the centres, so no simulator contact query is needed)
     for the deterministic policy of ``run_dir_two`` (the paper's: MISC with objective
     ``robot_pos:ball_pos+blue_ball_pos``), of ``run_dir_one`` (MISC on the red ball only,
     ``robot_pos:ball_pos``; optional) and of uniform random actions, each over
     ``episodes`` episodes reset with seeds ``seed + i``. A None run directory is skipped;
-    both runs must have been trained on PlayGroundTwoBalls-v0. Rows: two, one, random.
+    both runs must have been trained on PlayGroundTwoBalls-v1. Rows: two, one, random.
 
     Raises ValueError for bad settings and what :func:`misc.run.runs.load_run` raises."""
     episodes = int_arg(episodes, "episodes", 1)

@@ -27,9 +27,9 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 from misc.core.fsio import atomic_write_text
 from misc.paper.sweep import Trial
 
-FETCH_PUSH = "bullet_envs/FetchPush-v0"
-FETCH_PNP = "bullet_envs/FetchPickAndPlace-v0"
-PLAYGROUND = "bullet_envs/PlayGround-v0"
+FETCH_PUSH = "bullet_envs/FetchPush-v1"
+FETCH_PNP = "bullet_envs/FetchPickAndPlace-v1"
+PLAYGROUND = "bullet_envs/PlayGround-v1"
 
 
 @dataclass(frozen=True)
@@ -524,7 +524,7 @@ def analysis(name: str, *, quick: bool = False, from_run: Optional[str] = None,
     campaign's pickandplace-table).
 
     ``baseline_run``: the run an analysis compares with (wheel-balance: a task-reward
-    run on PlayGround-v0; two-ball: MISC on the red ball only, on PlayGroundTwoBalls-v0)."""
+    run on PlayGround-v1; two-ball: MISC on the red ball only, on PlayGroundTwoBalls-v1)."""
     from misc.paper import analyses as an
 
     if name not in ANALYSES:
