@@ -234,7 +234,7 @@ def make(task, sim):
     """A Fetch env with its 50-step TimeLimit: ``sim`` is "ours" or "v4"."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return gym.make(f"bullet_envs/Fetch{task}-v0" if sim == "ours" else f"Fetch{task}-v4")
+        return gym.make(f"bullet_envs/Fetch{task}-v1" if sim == "ours" else f"Fetch{task}-v4")
 
 
 def place_object(env, sim, xyz):

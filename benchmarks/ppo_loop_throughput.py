@@ -1,4 +1,4 @@
-"""PPO training-loop throughput on PlayGround-v0 at the paper's settings (3 envs, rollouts
+"""PPO training-loop throughput on PlayGround-v1 at the paper's settings (3 envs, rollouts
 of 1024 steps per env, 20 epochs on the whole rollout), in one process run:
 
 * the env's own step rate: the 3 raw envs stepped in turn with uniform random actions
@@ -36,7 +36,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-ENV = "bullet_envs/PlayGround-v0"
+ENV = "bullet_envs/PlayGround-v1"
 
 
 def _cfg(reward: str, run_dir: Path, steps: int):

@@ -67,7 +67,7 @@ def _command(argv) -> str:
 
 
 def set_slide_task(task) -> object:
-    """Make ``bullet_envs/FetchSlide-v0`` (built after this call) use the ``FetchTask``
+    """Make ``bullet_envs/FetchSlide-v1`` (built after this call) use the ``FetchTask``
     ``task``; returns the one it replaces."""
     import bullet_envs.fetch as bf
     from bullet_envs.fetch import tasks

@@ -16,7 +16,7 @@ env steps, batch 256), from the difference of two training budgets so that set-u
 cancels. Figures depend on what else runs on the machine: run it on a quiet one.
 
 The PPO rows (``--ppo-rewards``, default task, misc, icm and empowerment; ``--ppo-rewards ""``
-leaves them out) time PPO on PlayGround-v0 at the paper's settings (3 envs, rollouts of
+leaves them out) time PPO on PlayGround-v1 at the paper's settings (3 envs, rollouts of
 1,024 steps per env, 20 epochs) with both PPO loops (``--ppo-engines lean,sb3``: the lean
 PPO engine and the SB3 engine), each beside the env's own rate: 3 raw envs with random
 actions, measured right before and right after the loop. The loops themselves are the ones
@@ -39,7 +39,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-ENV = "bullet_envs/FetchPush-v0"
+ENV = "bullet_envs/FetchPush-v1"
 OUT = ROOT / "docs" / "results" / "train_throughput.md"
 
 
@@ -119,7 +119,7 @@ def time_sb3(reward: str, batch: int, threads: int, device: str, cycles: int, sr
 
 def ppo_rows(rewards: List[str], engines: List[str], steps: int, env_steps: int,
              tmp: Path) -> List[str]:
-    """Markdown rows of the PPO loops on PlayGround-v0, each beside the env's own rate."""
+    """Markdown rows of the PPO loops on PlayGround-v1, each beside the env's own rate."""
     if not rewards or not engines:
         return []
     import importlib.util
@@ -157,7 +157,7 @@ def main(argv=None) -> int:
     p.add_argument("--fetch-rewards", dest="rewards_fetch", default=None,
                    help="alias of --rewards; '' leaves the FetchPush rows out")
     p.add_argument("--ppo-rewards", default="task,misc,icm,empowerment",
-                   help="PPO rows on PlayGround-v0 ('' for none)")
+                   help="PPO rows on PlayGround-v1 ('' for none)")
     p.add_argument("--ppo-engines", default="lean,sb3", help="lean and/or sb3 for the PPO rows")
     p.add_argument("--ppo-steps", type=int, default=30_720,
                    help="env steps per PPO loop (whole rollouts of 3,072)")
@@ -240,7 +240,7 @@ def main(argv=None) -> int:
     if ppo:
         head_ppo = [
             "",
-            f"PPO on PlayGround-v0, the paper's settings (3 envs, rollouts of 1,024 steps per env, "
+            f"PPO on PlayGround-v1, the paper's settings (3 envs, rollouts of 1,024 steps per env, "
             f"20 epochs), {args.ppo_steps:,} env steps per loop; the env's own rate is 3 raw envs "
             "with random actions, the mean of a measurement right before and one right after the "
             "loop. Time split (lean loop only) = env step / other collection / intrinsic reward "

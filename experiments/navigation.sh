@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The paper's navigation comparison: PPO on bullet_envs/PlayGround-v0 with one intrinsic
+# The paper's navigation comparison: PPO on bullet_envs/PlayGround-v1 with one intrinsic
 # reward only (MISC, ICM or empowerment); the task reward (1 when the robot reaches the
 # ball) is only evaluated. Same budget for every run; seeds interleaved so that a partial
 # sweep still has every method.
@@ -24,7 +24,7 @@ for seed in $SEEDS; do
   for method in $METHODS; do
     extra=()
     if [[ $method == empowerment ]]; then extra+=(--config "$RUNS/empowerment.yaml"); fi
-    misc train --env bullet_envs/PlayGround-v0 --algo ppo --preset paper --reward "$method" \
+    misc train --env bullet_envs/PlayGround-v1 --algo ppo --preset paper --reward "$method" \
         --seed "$seed" --steps "$STEPS" --eval-every "$EVAL_EVERY" --eval-episodes 10 \
         --run-dir "$RUNS/nav-$method-s$seed" --no-progress --no-report "${extra[@]}"
   done

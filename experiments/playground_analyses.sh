@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
 # The paper's PlayGround analyses at its budget (500 PPO iterations of 3 x 1,024 steps =
 # 1,536,000 env steps per run), PPO with one intrinsic reward only:
-#   wheel  MISC on right_wheel:left_wheel (wheel balance), PlayGround-v0
-#   task   PPO on the task reward (the wheel-balance baseline), PlayGround-v0
-#   two    MISC on robot_pos:ball_pos+blue_ball_pos (one clipped term per ball), PlayGroundTwoBalls-v0
+#   wheel  MISC on right_wheel:left_wheel (wheel balance), PlayGround-v1
+#   task   PPO on the task reward (the wheel-balance baseline), PlayGround-v1
+#   two    MISC on robot_pos:ball_pos+blue_ball_pos (one clipped term per ball), PlayGroundTwoBalls-v1
 #   one    MISC on robot_pos:ball_pos in the same two-ball arena (the comparison for "two")
 #   SEEDS="0 1 2" bash experiments/playground_analyses.sh wheel task
 # Env: RUNS (default runs/analyses), STEPS (default 1536000), SEEDS (default "0"), EVAL_EVERY
@@ -21,13 +21,13 @@ for seed in $SEEDS; do
     common=(--algo ppo --preset paper --steps "$STEPS" --seed "$seed" --eval-every "$EVAL_EVERY"
             --eval-episodes 10 --no-progress --no-report)
     case $group in
-      wheel) misc train --env bullet_envs/PlayGround-v0 "${common[@]}" --reward misc \
+      wheel) misc train --env bullet_envs/PlayGround-v1 "${common[@]}" --reward misc \
                --objective right_wheel:left_wheel --run-dir "$RUNS/pg-wheel-s$seed" ;;
-      task)  misc train --env bullet_envs/PlayGround-v0 "${common[@]}" --reward task \
+      task)  misc train --env bullet_envs/PlayGround-v1 "${common[@]}" --reward task \
                --run-dir "$RUNS/pg-task-s$seed" ;;
-      two)   misc train --env bullet_envs/PlayGroundTwoBalls-v0 "${common[@]}" --reward misc \
+      two)   misc train --env bullet_envs/PlayGroundTwoBalls-v1 "${common[@]}" --reward misc \
                --objective robot_pos:ball_pos+blue_ball_pos --run-dir "$RUNS/pg2-two-s$seed" ;;
-      one)   misc train --env bullet_envs/PlayGroundTwoBalls-v0 "${common[@]}" --reward misc \
+      one)   misc train --env bullet_envs/PlayGroundTwoBalls-v1 "${common[@]}" --reward misc \
                --objective robot_pos:ball_pos --run-dir "$RUNS/pg2-one-s$seed" ;;
       *) echo "unknown group $group (wheel, task, two, one)" >&2; exit 2 ;;
     esac

@@ -8,7 +8,7 @@ ball-chaser, on the evaluation episodes of a training run and on more of them.
 as the navigation runs' evaluations, then 200 for a tighter figure).
 
     OMP_NUM_THREADS=1 python experiments/playground_baselines.py
-    OMP_NUM_THREADS=1 python experiments/playground_baselines.py --env bullet_envs/PlayGroundTwoBalls-v0
+    OMP_NUM_THREADS=1 python experiments/playground_baselines.py --env bullet_envs/PlayGroundTwoBalls-v1
 """
 from __future__ import annotations
 
@@ -46,7 +46,7 @@ def mean_task_reward(env, policy: str, seeds, rng) -> np.ndarray:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--env", default="bullet_envs/PlayGround-v0")
+    p.add_argument("--env", default="bullet_envs/PlayGround-v1")
     p.add_argument("--run-seed", type=int, default=0, help="the training run's seed S")
     p.add_argument("--episodes", type=int, nargs="+", default=[10, 200])
     args = p.parse_args(argv)

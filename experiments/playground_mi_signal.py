@@ -157,7 +157,7 @@ def fetch_section(path: Path, episodes: int):
     import bullet_envs  # noqa: F401
     from bullet_envs.fetch.scripted import push_policy
 
-    env = gym.make("bullet_envs/FetchPush-v0")
+    env = gym.make("bullet_envs/FetchPush-v1")
     lay = env.unwrapped.obs_layout
     est = MISCReward.load(path, lay, 4)
     est.freeze()

@@ -6,7 +6,7 @@
 set -euo pipefail
 STEPS=${STEPS:-150000}
 SEED=${SEED:-0}
-COMMON="--env bullet_envs/PlayGround-v0 --algo ppo --preset paper --steps $STEPS --eval-every 30720 --eval-episodes 10 --checkpoint-every 30720 --seed $SEED --no-progress --no-report"
+COMMON="--env bullet_envs/PlayGround-v1 --algo ppo --preset paper --steps $STEPS --eval-every 30720 --eval-episodes 10 --checkpoint-every 30720 --seed $SEED --no-progress --no-report"
 GROUPS_=${*:-misc task}
 for group in $GROUPS_; do
   case $group in

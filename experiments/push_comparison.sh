@@ -7,7 +7,7 @@ set -euo pipefail
 STEPS=${STEPS:-40000}
 MISC_RUN=${MISC_RUN:-push-misc-s0}
 SEEDS=${SEEDS:-"0 1 2"}
-COMMON="--env bullet_envs/FetchPush-v0 --algo ddpg --preset paper --steps $STEPS --eval-every 10000 --eval-episodes 20 --checkpoint-every 10000 --no-progress --no-report"
+COMMON="--env bullet_envs/FetchPush-v1 --algo ddpg --preset paper --steps $STEPS --eval-every 10000 --eval-episodes 20 --checkpoint-every 10000 --no-progress --no-report"
 GROUPS_=${*:-task her miscr}
 for group in $GROUPS_; do
   for seed in $SEEDS; do

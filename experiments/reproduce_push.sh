@@ -11,7 +11,7 @@
 set -euo pipefail
 method=$1; shift
 RUNS=${RUNS:-runs/repro}
-ENV=${ENV:-bullet_envs/FetchPush-v0}
+ENV=${ENV:-bullet_envs/FetchPush-v1}
 TAG=${TAG:-push}
 extra=()
 if [[ -n "${STEPS:-}" ]]; then extra+=(--steps "$STEPS"); fi

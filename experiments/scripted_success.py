@@ -18,9 +18,9 @@ import numpy as np
 import bullet_envs  # noqa: F401  (registers the ids)
 from bullet_envs.record import scripted_policy
 
-IDS = ("bullet_envs/FetchReach-v0", "bullet_envs/FetchPush-v0",
-       "bullet_envs/FetchPickAndPlace-v0", "bullet_envs/FetchSlide-v0",
-       "bullet_envs/PlayGround-v0", "bullet_envs/PlayGroundTwoBalls-v0")
+IDS = ("bullet_envs/FetchReach-v1", "bullet_envs/FetchPush-v1",
+       "bullet_envs/FetchPickAndPlace-v1", "bullet_envs/FetchSlide-v1",
+       "bullet_envs/PlayGround-v1", "bullet_envs/PlayGroundTwoBalls-v1")
 
 
 def success_rate(env_id: str, episodes: int) -> float:

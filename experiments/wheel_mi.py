@@ -3,7 +3,7 @@
 The wheel-balance objective ``right_wheel:left_wheel`` rewards the MI between the two
 wheels' states (sin q, cos q, qdot each). Two wheels turning at equal speeds (a straight
 line) and at a fixed ratio (a circle) both make one wheel's state a function of the
-other's. This script drives PlayGround-v0 with fixed wheel commands (straight, gentle and
+other's. This script drives PlayGround-v1 with fixed wheel commands (straight, gentle and
 tight circles, turning in place), random actions and, if given, a run's own policy, and
 scores each with the run's estimator: the MI reward per step, and how the path looks
 (straightness = net displacement / path length, net yaw).
