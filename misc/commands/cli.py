@@ -437,8 +437,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "wheel-balance / two-ball: default none, the random policy only)")
     r.add_argument("--baseline-run", default=None, metavar="RUN_DIR",
                    help="the run an analysis compares with (wheel-balance: a task-reward "
-                        "PPO run on PlayGround-v0; two-ball: MISC on the red ball only, "
-                        "robot_pos:ball_pos, on PlayGroundTwoBalls-v0)")
+                        "PPO run on PlayGround-v1; two-ball: MISC on the red ball only, "
+                        "robot_pos:ball_pos, on PlayGroundTwoBalls-v1)")
     r.add_argument("--quick", action="store_true",
                    help="a small budget that finishes in minutes (a first look; not the "
                         "paper's figures)")
