@@ -4,7 +4,7 @@ One PlayGround env step is 20 PyBullet sub-steps of 5 ms. Three modes (results a
 discussion: ``docs/results/env_throughput.md``, section "PlayGround physics"):
 
 ``profile``
-    The physics of ``PlayGround-v0`` itself: the engine parameters, the bodies, links,
+    The physics of ``PlayGround-v1`` itself: the engine parameters, the bodies, links,
     collision shapes and filter groups, the contact points per sub-step over random and
     scripted rollouts and the CPU cost of a sub-step by its number of contact points, the
     cost of one sub-step in worlds with parts taken away (empty world, the arena alone, no
@@ -204,7 +204,7 @@ def lever_spec(name: str) -> dict:
 
 
 class LeverEnv(PlayGroundEnv):
-    """A PlayGround-v0 state env with a lever applied to every world it builds."""
+    """A PlayGround-v1 state env with a lever applied to every world it builds."""
 
     def __init__(self, lever: str = "today", **kwargs):
         self._lever_spec = spec = lever_spec(lever)
