@@ -232,13 +232,32 @@ RECORDED = {"docs/results/push_runs": 0, "docs/results/pnp_runs": 0,
 UNKNOWN = {"docs/results/navigation_runs/nav-misc-s0"}
 
 
+def _export_physics(run_dir: Path):
+    """The physics version an export's record (state.json, misc export) gives, or None."""
+    import json
+
+    for state in sorted(run_dir.glob("checkpoints/*/state.json")):
+        record = json.loads(state.read_text()).get("export") or {}
+        physics = record.get("physics") or {}
+        if isinstance(physics, dict) and "physics_version" in physics:
+            return physics["physics_version"]
+    return None
+
+
 def test_the_recorded_runs_say_their_physics():
-    seen = 0
+    """Every kept run's config.yaml loads and records the physics of its folder, except the
+    one of unknown physics, and exports of runs trained before the field (misc export
+    records the physics in state.json then)."""
+    labelled = 0
     for root, version in RECORDED.items():
         for path in sorted((REPO / root).rglob(ck.CONFIG_FILE)):
             run = str(path.parent.relative_to(REPO))
-            want = None if run in UNKNOWN else version
             cfg = TrainConfig.from_yaml(path)   # still loads
-            assert cfg.physics_version == want, run
-            seen += 1
-    assert seen >= 40
+            if run in UNKNOWN:
+                assert cfg.physics_version is None, run
+            elif cfg.physics_version is None:   # a later export of a run from before it
+                assert _export_physics(path.parent) == version, run
+            else:
+                assert cfg.physics_version == version, run
+                labelled += 1
+    assert labelled >= 40
