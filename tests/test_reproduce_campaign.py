@@ -314,3 +314,37 @@ def test_a_real_trial_on_fetchreach(tmp_path, monkeypatch, capsys):
     report = (results / "tiny-real.md").read_text()
     assert "DDPG, task reward | 1 | 200 |" in report and "(one seed)" in report
     assert time.time() - t0 < 120
+
+
+def test_report_flags_mixed_physics_and_commits(tmp_path):
+    """Trials on two physics versions of one env, and on two commits whose bullet_envs/
+    differ, are flagged; the physics version a run's config.yaml records wins over the
+    record's."""
+    import shutil
+
+    trials_dir = tmp_path / "tiny"
+    head = _head()
+    root = subprocess.run(["git", "rev-list", "--max-parents=0", "HEAD"], cwd=ROOT,
+                          capture_output=True, text=True).stdout.split()[0]
+    for name, pv, commit in (("misc-s0", 0, head), ("misc-s1", 1, root)):
+        rd = trials_dir / name
+        (rd / "checkpoints" / ck.checkpoint_name(200)).mkdir(parents=True)
+        (rd / "checkpoints" / ck.checkpoint_name(200) / ck.STATE_FILE).write_text(
+            f'{{"format": "{ck.FORMAT}", "step": 200, "files": {{}}}}')
+        (rd / "config.yaml").write_text(f"env_id: {REACH}\ntotal_steps: 200\n"
+                                        f"physics_version: {pv}\n")
+        (rd / "eval.csv").write_text("step,success_rate,wall_time\n200,0.5,1.0\n")
+        campaign.write_record(trials_dir, {
+            "trial": name, "env_id": REACH, "physics_version": 1, "status": "done",
+            "start": "s", "end": "e",
+            "sittings": [{"code": {"commit": commit, "dirty": False, "source": "git"}}]})
+    rows, warnings = campaign.provenance(trials_dir, ["misc-s0", "misc-s1"])
+    assert [r["physics"] for r in rows] == [0, 1]
+    text = " ".join(warnings)
+    assert "**Mixed physics**" in text and "physics versions 0, 1" in text
+    if root != head and subprocess.run(["git", "diff", "--quiet", root, head, "--",
+                                        "bullet_envs"], cwd=ROOT).returncode == 1:
+        assert "**Commits with physics changes**" in text
+    shutil.rmtree(trials_dir / "_campaign" / "misc-s1")
+    _, warnings = campaign.provenance(trials_dir, ["misc-s0", "misc-s1"])
+    assert any("No campaign record for misc-s1" in w for w in warnings)
