@@ -38,13 +38,13 @@ import io
 import json
 import os
 import shutil
-import subprocess
 from collections import OrderedDict
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Union
 
 from misc.run import checkpoint as ck
+from misc.run.provenance import code_version
 from misc.core.fsio import temp_dir_in
 
 EXPORT_FORMAT = "misc-export-v1"
@@ -322,7 +322,7 @@ def _export(src: Path, out: Path, ckpt: Path, cfg, which, force: bool,
             "left_out": left,
             "policy": {k: v for k, v in policy.items() if k not in ("left_out",)},
             "trained_by": _trained_commit(raw_cfg, state, trained_commit),
-            "exported_by": _code_commit(),
+            "exported_by": code_version(),
             "physics": _physics(cfg.env_id, raw_cfg),
             "exported_at": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
         }
@@ -434,34 +434,6 @@ def slim_estimator(src: Path, dst: Path) -> int:
     with open(dst, "wb") as f:
         f.write(data)
     return max(0, src.stat().st_size - len(data))
-
-
-def _git(*args: str) -> Optional[str]:
-    root = Path(__file__).resolve().parents[2]
-    if not (root / ".git").exists():
-        return None
-    try:
-        res = subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True,
-                             timeout=20)
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return res.stdout.strip() if res.returncode == 0 else None
-
-
-def _code_commit() -> Dict[str, Any]:
-    """The commit of the code running this export, and whether the package's files differ
-    from it (None where the code is not a git checkout)."""
-    commit = _git("rev-parse", "HEAD")
-    status = _git("status", "--porcelain", "--untracked-files=no", "--", "misc", "bullet_envs") \
-        if commit else None
-    try:
-        from importlib.metadata import version
-
-        pkg = version("bullet-misc")
-    except Exception:
-        pkg = None
-    return {"commit": commit, "modified": bool(status) if status is not None else None,
-            "package_version": pkg}
 
 
 def _trained_commit(raw_cfg: Dict[str, Any], state: Dict[str, Any],
