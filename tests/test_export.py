@@ -128,8 +128,9 @@ def test_the_export_is_small_and_records_where_it_came_from(runs, name):
     assert rec["physics"] == {"env_id": RUNS[name]["env_id"],
                               "canonical_id": RUNS[name]["env_id"], "physics_version": 1,
                               "assumed": recorded is None, "source": rec["physics"]["source"]}
-    assert rec["trained_by"]["commit"] is None
-    assert "exported_by" in rec and set(state["files"]) >= {"model", "estimator"}
+    # the run's checkpoints record the code that wrote them (None outside a git checkout)
+    assert rec["trained_by"]["commit"] == state.get("code_commit")
+    assert "code_commit" in state and "exported_by" in rec and set(state["files"]) >= {"model", "estimator"}
     assert any("optimiser" in x or "Adam" in x for x in rec["left_out"])
     cfg_text = (out / "config.yaml").read_text()
     assert str(src) not in cfg_text and "run_dir: " in cfg_text
@@ -173,8 +174,10 @@ def test_the_command_and_its_refusals(runs, tmp_path, capsys):
                  "--trained-commit", "abc1234"]) == 0
     text = capsys.readouterr().out
     assert "model.zip" in text and "total" in text and "left out" in text
-    rec = json.loads(next(out.rglob("state.json")).read_text())["export"]
-    assert rec["trained_by"]["commit"] == "abc1234"
+    kept_state = json.loads(next(out.rglob("state.json")).read_text())
+    rec = kept_state["export"]
+    # --trained-commit only fills in for a run that recorded no commit itself
+    assert rec["trained_by"]["commit"] == (kept_state.get("code_commit") or "abc1234")
 
     def refused(*args, match):
         assert main(["export", *map(str, args)]) == 2
@@ -200,13 +203,20 @@ def test_the_command_and_its_refusals(runs, tmp_path, capsys):
     shutil.copytree(src, old)
     text = (old / "config.yaml").read_text().splitlines(keepends=True)
     (old / "config.yaml").write_text("".join(t for t in text if not t.startswith("physics_version")))
+    for st in old.rglob("state.json"):  # ... and no commit: --trained-commit fills it in
+        d = json.loads(st.read_text())
+        d.pop("code_commit", None)
+        d.pop("code", None)
+        st.write_text(json.dumps(d))
     physics = export_run(old, tmp_path / "old-kept").state["export"]["physics"]
     assert physics["physics_version"] == 1 and physics["assumed"] is True
+    given = export_run(old, tmp_path / "old-given", trained_commit="abc1234").state["export"]
+    assert given["trained_by"]["commit"] == "abc1234"
     # --force replaces an earlier export
     assert main(["export", str(src), str(out), "--force"]) == 0
     capsys.readouterr()
-    assert json.loads(next(out.rglob("state.json")).read_text())["export"]["trained_by"] \
-        ["commit"] is None
+    forced = json.loads(next(out.rglob("state.json")).read_text())
+    assert forced["export"]["trained_by"]["commit"] == forced.get("code_commit")
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temp folders
     assert "physics_version" not in (tmp_path / "old-kept" / "config.yaml").read_text()
 

@@ -182,6 +182,21 @@ def save_checkpoint(run_dir: Union[str, Path], step: int, model, *, intrinsic=No
     return final
 
 
+_RUN_CODE: Optional[Dict[str, Any]] = None
+
+
+def run_code() -> Dict[str, Any]:
+    """Which code this process runs (:func:`misc.run.provenance.code_version`), looked up at
+    the first checkpoint and kept for the process: the code a run was started on, even if
+    the checkout changes under it."""
+    global _RUN_CODE
+    if _RUN_CODE is None:
+        from misc.run.provenance import code_version
+
+        _RUN_CODE = code_version()
+    return dict(_RUN_CODE)
+
+
 def _write_checkpoint(tmp: Path, step: int, model, intrinsic, normalizer,
                       save_replay_buffer: bool, extra, replay_max_bytes, model_file: str,
                       replay_file: str) -> None:
@@ -207,6 +222,9 @@ def _write_checkpoint(tmp: Path, step: int, model, intrinsic, normalizer,
              "intrinsic_class": _intrinsic_name(intrinsic),
              "files": files, "saved_at": time.time(),
              "replay_buffer_skipped_bytes": skipped}
+    code = run_code()
+    state["code_commit"] = code.get("commit")  # the code that wrote it (None: not a checkout)
+    state["code"] = code
     state.update(extra or {})
     with open(tmp / STATE_FILE, "w") as f:
         json.dump(state, f, indent=1)
