@@ -12,39 +12,28 @@ the mean +- std, each seed's value, the 95% Student-t interval of the mean and t
 mean +- std. "Best" is the
 best evaluation of a run (the paper reports the best mean success over training), "final"
 its last evaluation; both are averaged over the run's evaluation episodes (the
-deterministic policy, success at the last step). A run that has not reached the longest
-run's last step is marked partial with the step it reached. Prints a markdown table.
+deterministic policy, success at the last step). "Steps reached" gives each run's last
+evaluated step, so a run that stopped early shows. Prints a markdown table.
+
+The tables of docs/results/ are re-made by ``misc tables`` from docs/results/tables.yaml
+(kind ``methods``: the same rows as this script); this script is for run directories that
+are not registered there.
 """
 from __future__ import annotations
 
 import argparse
-import glob
 import sys
 from pathlib import Path
-
-import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
 def summarise_runs(pattern: str):
-    from misc.paper.plot import read_eval_csv
+    """The runs matching ``pattern`` with a finite success rate (misc.paper.tables)."""
+    from misc.paper.tables import metric_runs
 
-    runs = []
-    for d in sorted(glob.glob(pattern)):
-        p = Path(d) / "eval.csv"
-        if not p.is_file():
-            continue
-        cols = read_eval_csv(p)
-        ok = np.isfinite(cols["success_rate"])
-        if not ok.any():
-            continue
-        steps, succ = cols["step"][ok], cols["success_rate"][ok]
-        runs.append({"dir": d, "steps": steps, "succ": succ, "best": float(succ.max()),
-                     "final": float(succ[-1]), "last_step": int(steps[-1]),
-                     "best_step": int(steps[int(np.argmax(succ))])})
-    return runs
+    return metric_runs(pattern, "success_rate")
 
 
 def main(argv=None) -> int:
@@ -60,20 +49,11 @@ def main(argv=None) -> int:
     papers = args.paper or [""] * len(args.patterns)
     if len(labels) != len(args.patterns) or len(papers) != len(args.patterns):
         ap.error("give one --label and one --paper per pattern (or none)")
-    from misc.paper.stats import summarise
+    from misc.paper.tables import METHODS_ALIGN, METHODS_HEADER, markdown_table, method_row
 
-    print("| method | seeds | steps reached | best success | final success | paper |")
-    print("|---|---:|---|---:|---:|---:|")
-    for pattern, label, paper in zip(args.patterns, labels, papers):
-        runs = summarise_runs(pattern)
-        if not runs:
-            print(f"| {label} | 0 | - | - | - | {paper + '%' if paper else '-'} |")
-            continue
-        reached = ", ".join(f"{r['last_step'] / 1e6:.2f} M" for r in runs)
-        cells = [summarise([r[k] for r in runs], bounds=(0.0, 1.0), reps=args.reps
-                           ).text(pct=True) for k in ("best", "final")]
-        print(f"| {label} | {len(runs)} | {reached} | {cells[0]} | {cells[1]} | "
-              f"{paper + '%' if paper else '-'} |")
+    rows = [method_row(label, summarise_runs(pattern), paper + "%" if paper else "", args.reps)
+            for pattern, label, paper in zip(args.patterns, labels, papers)]
+    print("\n".join(markdown_table(METHODS_HEADER, rows, METHODS_ALIGN)))
     return 0
 
 

@@ -1,4 +1,4 @@
-"""The ``misc`` command line: train, eval, video, export, plot, sweep and reproduce.
+"""The ``misc`` command line: train, eval, video, export, plot, sweep, reproduce and tables.
 
 ``misc train`` with no arguments runs the short MISC demo on FetchPush (preset
 ``demo``) and ends with a plot and a video in the run directory. Every subcommand has
@@ -534,6 +534,37 @@ def build_parser() -> argparse.ArgumentParser:
                    help="evaluations per run (the original's 50 epochs)")
     z.add_argument("--json", action="store_true", help="print one JSON object instead")
     z.set_defaults(parser=z, func=cmd_zero_action)
+
+    # ------------------------------------------------------------------ tables
+    tb = sub.add_parser(
+        "tables", help="re-make the docs' tables from exported runs; check or rewrite them",
+        description="Re-make every table registered in a table manifest (YAML; default "
+                    "docs/results/tables.yaml, from the repository root) from the run "
+                    "directories it names, and compare each with the table between its "
+                    "markers in its doc ('<!-- table: NAME -->' ... '<!-- /table -->'). "
+                    "--check (the default) prints a diff per table that differs and exits "
+                    "1; --write rewrites the docs between the markers. Tables of kind "
+                    "methods, per-run and per-step read eval.csv only; policy-eval tables "
+                    "evaluate the runs' policies every time (nothing is cached). The "
+                    "manifest's format and the kinds: misc.paper.tables.",
+        formatter_class=_Formatter)
+    mode = tb.add_mutually_exclusive_group()
+    mode.add_argument("--check", dest="action", action="store_const", const="check",
+                      help="compare the docs with what the exports give (default); exit 1 "
+                           "naming each table that differs")
+    mode.add_argument("--write", dest="action", action="store_const", const="write",
+                      help="rewrite the docs between the markers")
+    mode.add_argument("--print", dest="action", action="store_const", const="print",
+                      help="print the re-made tables, touch no doc")
+    mode.add_argument("--list", dest="action", action="store_const", const="list",
+                      help="list the registered tables: name, kind, doc")
+    tb.add_argument("--only", default=None, metavar="NAMES",
+                    help="comma-separated table names (default: all registered)")
+    tb.add_argument("--manifest", default=None, metavar="FILE",
+                    help="the table manifest (default: docs/results/tables.yaml)")
+    tb.add_argument("--no-policies", dest="policies", action="store_false",
+                    help="skip the tables that evaluate policies (each is named as skipped)")
+    tb.set_defaults(parser=tb, func=cmd_tables, action="check")
     return parser
 
 
@@ -998,6 +1029,39 @@ def cmd_discover(args: argparse.Namespace) -> int:
                                steps_per_estimate=args.steps, seed=args.seed,
                                target=args.target, progress=not args.no_progress)
     print(discover_report(rows, args.env, as_json=args.json))
+    return 0
+
+
+# ---------------------------------------------------------------------------- tables
+def cmd_tables(args: argparse.Namespace) -> int:
+    from misc.paper import tables
+
+    man = tables.load_manifest(args.manifest)
+    only = _list_arg(args.only)
+    if args.action == "list":
+        for t in man.select(only):
+            cost = "evaluates policies" if t.needs_policy else "eval.csv"
+            print(f"{t.name}  [{t.kind}, {cost}] in {t.doc}")
+        return 0
+    if args.action == "print":
+        for t in man.select(only):
+            if t.needs_policy and not args.policies:
+                print(f"skipped {t.name} (evaluates policies; --no-policies given)",
+                      file=sys.stderr)
+                continue
+            print(f"<!-- table: {t.name} -->")
+            print("\n".join(tables.render(t, man.command)))
+            print("<!-- /table -->")
+        return 0
+    write = args.action == "write"
+    out = tables.run(man, only, write=write, policies=args.policies)
+    print(tables.report(man, out, write))
+    if out.failed:
+        bad = [n for n, s in out.status.items() if s == "differs"]
+        what = f"{len(bad)} table(s) differ from their exports: {', '.join(bad)}" if bad else \
+            "the markers are wrong"
+        print(f"misc tables: {what}", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -1,0 +1,94 @@
+# The tables of docs/results/ that are re-made from exported runs.
+#
+#   misc tables            # (= --check) re-make each table and compare it with its doc: exit 1 and a diff per table that differs
+#   misc tables --write    # rewrite the docs between the markers <!-- table: NAME --> ... <!-- /table -->
+#   misc tables --list     # the registered tables
+#
+# Run from the repository root. Paths are relative to this file's folder (docs/results/).
+# The kinds and their keys: misc/paper/tables.py (module docstring). The methods, per-run
+# and per-step kinds read eval.csv only; a policy-eval table evaluates the runs' policies
+# (misc eval) every time it is checked.
+command: misc tables
+tables:
+
+  # ---- reproduction.md: current physics of 2026-12-18 (commit 0caa0dd, physics version 0)
+  push-2026-12-18:
+    doc: reproduction.md
+    kind: methods
+    rows:
+      - {label: "DDPG, task reward", runs: "push_runs/2026-12-18/push-task-s[0-9]", paper: "11.65%"}
+      - {label: "MISC pre-training", runs: "push_runs/2026-12-18/push-misc-s[0-9]"}
+      - {label: "Task-r + MISC", runs: "push_runs/2026-12-18/push-miscr-s[0-9]", paper: "94.9%"}
+
+  push-2026-12-18-miscr-seeds:
+    doc: reproduction.md
+    kind: per-run
+    corner: env steps
+    cell: "{success_rate:.0%}"
+    steps: [400000, 800000, 1200000, 1600000, 2000000, 2560000, 3040000, 3520000, 4000000]
+    labels: ["0.40 M", "0.80 M", "1.20 M", "1.60 M", "2.00 M", "2.56 M", "3.04 M", "3.52 M", "4.00 M"]
+    rows:
+      - {label: "seed 0", run: push_runs/2026-12-18/push-miscr-s0}
+      - {label: "seed 1", run: push_runs/2026-12-18/push-miscr-s1}
+      - {label: "seed 2", run: push_runs/2026-12-18/push-miscr-s2}
+
+  pnp-2026-12-18:
+    doc: reproduction.md
+    kind: methods
+    rows:
+      - {label: "DDPG, task reward", runs: "pnp_runs/2026-12-18/pnp-task-s[0-9]", paper: "4.21%"}
+      - {label: "MISC pre-training", runs: "pnp_runs/2026-12-18/pnp-misc-s[0-9]"}
+      - {label: "Task-r + MISC", runs: "pnp_runs/2026-12-18/pnp-miscr-s[0-9]", paper: "50%"}
+
+  # ---- reproduction.md: FetchSlide, physics of commit 2ae666d (physics version 1)
+  slide-2026-12-18:
+    doc: reproduction.md
+    kind: methods
+    rows:
+      - {label: "DDPG, task reward", runs: "slide_runs/2026-12-18/slide-task-s[0-9]", paper: "- (below MISC-t, a figure)"}
+      - {label: "MISC-t (PickAndPlace estimator, MI weight 0.5)", runs: "slide_runs/2026-12-18/slide-misct-s[0-9]", paper: "- (a figure)"}
+
+  # ---- reproduction.md: older physics, session of 2026-12-16
+  push-2026-12-16:
+    doc: reproduction.md
+    kind: methods
+    rows:
+      - {label: "DDPG, task reward", runs: "push_runs/push-task-s[0-9]", paper: "11.65%"}
+      - {label: "MISC pre-training (MI reward only)", runs: "push_runs/push-misc-s[0-9]"}
+      - {label: "Task-r + MISC (estimator of MISC seed 0)", runs: "push_runs/push-miscr-s[0-9]", paper: "94.9%"}
+
+  push-2026-12-16-miscr-seeds:
+    doc: reproduction.md
+    kind: per-run
+    corner: env steps
+    cell: "{success_rate:.0%}"
+    steps: [400000, 1200000, 2000000, 2560000, 3040000, 4000000]
+    labels: ["0.4 M", "1.2 M", "2.0 M", "2.56 M", "3.04 M", "4.0 M"]
+    rows:
+      - {label: "seed 0", run: push_runs/push-miscr-s0}
+      - {label: "seed 1", run: push_runs/push-miscr-s1}
+
+  push-batch-size:
+    doc: reproduction.md
+    kind: per-step
+    corner: env steps
+    align: rll
+    steps: [80000, 120000, 160000, 200000, 240000]
+    columns:
+      - {header: "batch 256: MI reward / cube path per episode (m)", run: push_runs/demo-fetchpush-misc-s0,
+         cell: "{mi_reward_mean:.3f} / {object_motion:.3f}"}
+      - {header: "batch 4,096: MI reward / cube path (m)", run: push_runs/push-misc-b4096-s0,
+         cell: "{mi_reward_mean:.3f} / {object_motion:.3f}"}
+
+  # ---- reproduction.md: session of 2026-12-17, PickAndPlace MISC pre-training to 2.35 M steps
+  pnp-misc-2026-12-17:
+    doc: reproduction.md
+    kind: per-step
+    corner: step
+    align: rrrrr
+    steps: [160000, 640000, 1120000, 1600000, 2320000]
+    columns:
+      - {header: "MI estimate (nats)", run: push_runs/pnp-misc-s0, cell: "{mi_estimate:.3f}"}
+      - {header: "MI reward per step", run: push_runs/pnp-misc-s0, cell: "{mi_reward_mean:.3f}"}
+      - {header: "cube path per training episode", run: push_runs/pnp-misc-s0, cell: "{object_motion:.3f} m"}
+      - {header: "random policy's cube path", run: push_runs/pnp-misc-s0, cell: "{random_object_motion:.3f} m"}
