@@ -202,7 +202,9 @@ def format_cell(template: str, values: Dict[str, float], where: str) -> str:
 
 
 def step_label(step: int) -> str:
-    """80000 -> ``80k``; 1120000 -> ``1.12 M``."""
+    """40 -> ``40``; 80000 -> ``80k``; 1120000 -> ``1.12 M``."""
+    if step < 1000:
+        return str(step)
     return f"{step / 1000:g}k" if step < 1_000_000 else f"{step / 1e6:.2f} M"
 
 
