@@ -309,6 +309,17 @@ def test_every_registered_table_of_docs_results_agrees_with_its_exports():
             _between(text, t.name)), t.name
 
 
+@pytest.mark.slow
+def test_every_registered_policy_table_of_docs_results_agrees():
+    """The policy-eval tables too (each evaluates its runs' final policies: minutes)."""
+    man = tables.load_manifest(RESULTS / "tables.yaml")
+    names = [n for n, t in man.tables.items() if t.needs_policy]
+    if not names:
+        pytest.skip("no policy-eval table is registered in docs/results/tables.yaml")
+    out = tables.run(man, names)
+    assert set(out.status.values()) == {"ok"}, "\n".join(out.diffs.values())
+
+
 def test_the_committed_check_can_fail(tmp_path, capsys):
     """The same check on a copy of reproduction.md with one number changed fails, naming
     the table (the exports are linked, not copied)."""

@@ -92,3 +92,20 @@ tables:
       - {header: "MI reward per step", run: push_runs/pnp-misc-s0, cell: "{mi_reward_mean:.3f}"}
       - {header: "cube path per training episode", run: push_runs/pnp-misc-s0, cell: "{object_motion:.3f} m"}
       - {header: "random policy's cube path", run: push_runs/pnp-misc-s0, cell: "{random_object_motion:.3f} m"}
+
+  # A table of policy evaluations is a policy-eval entry: each check loads every run's
+  # final checkpoint and evaluates it, as `misc eval RUN --episodes 100 --seed 1000000`
+  # does (about 30 s of one core per PlayGround run here); nothing is cached. Example, for
+  # navigation.md's final policies (not registered: that doc has no markers yet):
+  #
+  # navigation-final:
+  #   doc: navigation.md
+  #   kind: policy-eval
+  #   episodes: 100
+  #   seed: 1000000
+  #   corner: run
+  #   rows:
+  #     - {label: "MISC, seed 0", run: navigation_runs/2026-12-22/nav-misc-s0}
+  #     - {label: "MISC, seed 1", run: navigation_runs/2026-12-22/nav-misc-s1}
+  #   columns:
+  #     - {header: "final policy: mean task reward, 100 episodes (seeds 1,000,000 + i)", cell: "{mean_task_reward:.1f}"}
