@@ -564,7 +564,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="the table manifest (default: docs/results/tables.yaml)")
     tb.add_argument("--no-policies", dest="policies", action="store_false",
                     help="skip the tables that evaluate policies (each is named as skipped)")
-    tb.set_defaults(parser=tb, func=cmd_tables, action="check")
+    tb.set_defaults(parser=tb, func=cmd_tables, action=None)  # None: --check
     return parser
 
 
@@ -1038,6 +1038,7 @@ def cmd_tables(args: argparse.Namespace) -> int:
 
     man = tables.load_manifest(args.manifest)
     only = _list_arg(args.only)
+    args.action = args.action or "check"
     if args.action == "list":
         for t in man.select(only):
             cost = "evaluates policies" if t.needs_policy else "eval.csv"
