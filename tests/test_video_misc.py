@@ -57,10 +57,16 @@ class TinyGoalEnv(gym.Env):
 
 
 class StepIndexReward(IntrinsicReward):
-    """Reward = grip x-coordinate of next_obs shifted to be positive (varies per step)."""
+    """Reward = grip x-coordinate of next_obs shifted to be positive (varies per step).
+    Records the size of every batch it is asked for."""
+
+    def __init__(self):
+        self.calls = []
 
     def reward(self, obs, next_obs, actions=None):
-        assert obs.shape == next_obs.shape == (1, 4) and actions.shape == (1, 2)
+        assert obs.shape == next_obs.shape and obs.shape[1] == 4
+        assert actions.shape == (obs.shape[0], 2)
+        self.calls.append(obs.shape[0])
         return (next_obs[:, 0] + 1.0).astype(np.float32)
 
 
@@ -103,9 +109,12 @@ def test_strip_rejects_bad_input():
 
 def test_rollout_records_frames_and_intrinsic_rewards():
     env = TinyGoalEnv(render_mode="rgb_array", steps=6)
-    ep = rollout(env, lambda obs: np.array([1.0, 0.0], np.float32), seed=3,
-                 intrinsic=StepIndexReward())
+    reward = StepIndexReward()
+    ep = rollout(env, lambda obs: np.array([1.0, 0.0], np.float32), seed=3, intrinsic=reward)
     assert len(ep.frames) == 7 and len(ep.mi_rewards) == 6
+    # the whole episode in one call, as training scores it (a Monte-Carlo reward such as
+    # empowerment's would otherwise reuse the same draws at every step)
+    assert reward.calls == [6]
     assert ep.frames[0].shape == (48, 64, 3)
     # the point moves right by 0.2 per step until the border: rewards increase
     assert (np.diff(ep.mi_rewards) >= 0).all() and ep.mi_rewards[-1] > ep.mi_rewards[0]

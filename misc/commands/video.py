@@ -139,8 +139,13 @@ def rollout(env, policy: Callable, seed: Optional[int] = None, intrinsic=None,
     """Run one episode of ``policy(obs) -> action`` in ``env`` (made with
     ``render_mode="rgb_array"``), rendering every state.
 
-    ``intrinsic`` (an :class:`misc.rewards.IntrinsicReward` or None) is asked for the
-    reward of each transition on the flat states ``obs[obs_key]``; ``size`` = (width,
+    ``intrinsic`` (an :class:`misc.rewards.IntrinsicReward` or None) is asked, once the
+    episode has ended, for the rewards of all its transitions in one call on the flat
+    states ``obs[obs_key]``, as training scores an episode. (Empowerment's state reward is
+    a Monte-Carlo average with a fixed seed per call: asked one state at a time it reuses
+    the same draws at every step, and its mean on the navigation runs came out 0.016 nats
+    above the 1,024-draw value, positive where the whole-episode call and the 1,024-draw
+    value are both negative.) ``size`` = (width,
     height) crops and resizes frames that the env renders at another size. ``max_steps`` stops
     an episode that neither terminates nor truncates (default: 10,000 steps)."""
     if getattr(env, "render_mode", None) != "rgb_array":
@@ -151,28 +156,33 @@ def rollout(env, policy: Callable, seed: Optional[int] = None, intrinsic=None,
     ep = Episode()
     obs, _ = env.reset(seed=seed)
     ep.frames.append(_resize(env.render(), size))
-    rewards = []
+    states, next_states, actions, goals, last = [], [], [], [], []
     info: dict = {}
     for _ in range(limit):
         action = np.asarray(policy(obs))
         next_obs, reward, terminated, truncated, info = env.step(action)
         ep.task_return += float(reward)
         if intrinsic is not None:
-            kw = {}
+            states.append(flat_state(obs, obs_key))
+            next_states.append(flat_state(next_obs, obs_key))
+            actions.append(np.asarray(action, dtype=np.float32).reshape(-1))
             if intrinsic.uses_goals:  # DISCERN: the goal of the episode
-                kw = {"goals": flat_state(obs, "desired_goal")[None],
-                      "last": np.array([terminated or truncated])}
-            r = intrinsic.reward(flat_state(obs, obs_key)[None],
-                                 flat_state(next_obs, obs_key)[None],
-                                 np.asarray(action, dtype=np.float32).reshape(1, -1), **kw)
-            rewards.append(float(np.asarray(r).reshape(-1)[0]))
-        else:
-            rewards.append(np.nan)
+                goals.append(flat_state(obs, "desired_goal"))
+                last.append(bool(terminated or truncated))
         ep.frames.append(_resize(env.render(), size))
         obs = next_obs
         if terminated or truncated:
             break
-    ep.mi_rewards = np.asarray(rewards, dtype=np.float32)
+    n = len(ep.frames) - 1
+    if intrinsic is None or n == 0:
+        ep.mi_rewards = np.full(n, np.nan, dtype=np.float32)
+    else:
+        kw = {"goals": np.stack(goals), "last": np.asarray(last)} if intrinsic.uses_goals else {}
+        r = intrinsic.reward(np.stack(states), np.stack(next_states), np.stack(actions), **kw)
+        ep.mi_rewards = np.asarray(r, dtype=np.float32).reshape(-1)
+        if ep.mi_rewards.shape[0] != n:
+            raise ValueError(f"{type(intrinsic).__name__}.reward gave {ep.mi_rewards.shape[0]} "
+                             f"rewards for an episode of {n} transitions")
     ep.success = bool(info.get("is_success", False))
     return ep
 
