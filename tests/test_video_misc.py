@@ -176,3 +176,20 @@ def test_playground_video_follows_the_robot_unless_asked_for_the_arena(monkeypat
                                                        height=48)
     with pytest.raises(ValueError, match="unknown view"):
         mv._make_render_env(pg, None, None, "top")
+
+
+def test_strip_draws_negative_rewards_below_the_zero_line():
+    """Empowerment's bound is negative: the strip spans [min, max] with the zero line in it,
+    so negative values are told apart instead of all lying on the bottom line."""
+    frame = np.zeros((10, 200, 3), np.uint8)
+    rows = slice(16, STRIP_HEIGHT - 5)
+
+    def curve_rows(values):
+        out = draw_mi_strip(frame, values, t=len(values) - 1, length=len(values))[10:]
+        green = (out[rows, 20:180, 1] > 150) & (out[rows, 20:180, 0] < 120)
+        return np.nonzero(green.any(axis=1))[0]
+
+    spread = curve_rows([-1.0] * 5 + [-0.2] * 5)   # all negative, two levels
+    assert spread.max() - spread.min() > 20         # drawn at two heights
+    flat = curve_rows([-0.3] * 10)
+    assert flat.max() - flat.min() <= 2

@@ -34,13 +34,15 @@ _FONT = cv2.FONT_HERSHEY_SIMPLEX
 
 def draw_mi_strip(frame: np.ndarray, values: Sequence[float], t: int, length: int,
                   vmax: Optional[float] = None, height: int = STRIP_HEIGHT,
-                  caption: str = "") -> np.ndarray:
+                  caption: str = "", vmin: Optional[float] = None) -> np.ndarray:
     """Return ``frame`` (RGB uint8, (H, W, 3)) with a strip of ``height`` pixels appended
     below it, shape (H + height, W, 3).
 
     The strip plots ``values[0..t]`` (the MI reward of each step so far) as a curve over
-    an x axis of ``length`` steps (the episode length), from 0 at the bottom to ``vmax``
-    at the top (default: the maximum of the finite ``values``), highlights the current
+    an x axis of ``length`` steps (the episode length), from ``vmin`` at the bottom to
+    ``vmax`` at the top (defaults: 0, or the minimum of the finite ``values`` if that is
+    below 0, such as empowerment's negative bound; the maximum of the finite ``values``),
+    with the zero line drawn, highlights the current
     value ``values[t]`` with a dot and prints it. ``t = -1`` draws an empty strip (the
     frame before the first step). ``caption`` is printed at the top left.
     """
@@ -61,12 +63,17 @@ def draw_mi_strip(frame: np.ndarray, values: Sequence[float], t: int, length: in
 
     left, right = 6, w - 6
     top, bottom = 16, height - 6                     # plot area inside the strip
+    finite = values[np.isfinite(values)]
     if vmax is None:
-        finite = values[np.isfinite(values)]
         vmax = float(finite.max()) if len(finite) else 0.0
-    label = f"max {max(float(vmax), 0.0):.3g}"
+    if vmin is None:
+        vmin = min(float(finite.min()), 0.0) if len(finite) else 0.0
+    vmin = min(float(vmin), 0.0)
+    label = f"max {max(float(vmax), 0.0):.3g}" + (f"  min {vmin:.3g}" if vmin < 0 else "")
     vmax = max(float(vmax), 1e-8)
-    cv2.line(strip, (left, bottom), (right, bottom), _AXIS, 1)
+    span = vmax - vmin
+    zero = int(round(bottom - (0.0 - vmin) / span * (bottom - top)))
+    cv2.line(strip, (left, zero), (right, zero), _AXIS, 1)
     scale = 0.35 if w < 400 else 0.45
     if caption:
         cv2.putText(strip, caption, (left, 12), _FONT, scale, _TEXT, 1, cv2.LINE_AA)
@@ -78,7 +85,7 @@ def draw_mi_strip(frame: np.ndarray, values: Sequence[float], t: int, length: in
     steps = np.arange(t + 1)
     xs = left + steps * (right - left) / max(length - 1, 1)
     v = np.nan_to_num(values[: t + 1], nan=0.0)
-    ys = bottom - np.clip(v / vmax, 0.0, 1.0) * (bottom - top)
+    ys = bottom - np.clip((v - vmin) / span, 0.0, 1.0) * (bottom - top)
     pts = np.stack([xs, ys], axis=1).round().astype(np.int32)
     if len(pts) > 1:
         cv2.polylines(strip, [pts.reshape(-1, 1, 2)], False, _CURVE, 1, cv2.LINE_AA)
@@ -194,6 +201,7 @@ def episode_frames(ep: Episode, mi_strip: bool, index: int = 0,
     n = len(ep.mi_rewards)
     has_mi = n > 0 and bool(np.isfinite(ep.mi_rewards).any())
     vmax = float(np.nanmax(ep.mi_rewards)) if has_mi else 0.0
+    vmin = min(float(np.nanmin(ep.mi_rewards)), 0.0) if has_mi else 0.0
     for k, frame in enumerate(ep.frames):
         if not mi_strip:
             yield frame
@@ -201,7 +209,7 @@ def episode_frames(ep: Episode, mi_strip: bool, index: int = 0,
         caption = f"ep {index + 1}  step {k}/{n}" + ("  success" if ep.success and k == n else "")
         if not has_mi:
             caption += "  (no MI reward)"
-        yield draw_mi_strip(frame, ep.mi_rewards, k - 1, n, vmax=vmax,
+        yield draw_mi_strip(frame, ep.mi_rewards, k - 1, n, vmax=vmax, vmin=vmin,
                             height=strip_height, caption=caption)
 
 
