@@ -99,9 +99,41 @@ def test_rows_from_synthetic_episodes():
     # x in -.5 .. .5 (5 states, 0.5 m inclusive) then none; blue: none then all 9
     assert (row.red, row.blue) == (2.5, 4.5)
     assert (row.red_share, row.blue_share) == (0.5, 0.5)
-    assert "| two | 2 | 2.5 +- 3.5 | 4.5 +- 6.4 | 50% | 50% |" in A.two_ball_markdown([row])
+    assert row.both_share == 0.0 and row.hits == 0.0 and row.hit_share == 0.0
+    assert ("| two | 2 | 2.5 +- 3.5 | 4.5 +- 6.4 | 50% | 50% | 0% | 0.00 +- 0.00 | 0% |"
+            in A.two_ball_markdown([row]))
+    # one episode touching both balls, the red ball rolling into the blue one and away and
+    # back: two hits; the other episode as before
+    xb = np.array([-1.0, -0.5, -0.1, -0.05, -0.5, -0.1, -0.5, -0.9, -1.0])
+    both = _states(TWO, robot_pos=np.stack([xb - 0.2, 0 * xb, 0 * xb], 1),
+                   ball_pos=np.stack([xb, 0 * xb, 0 * xb + 0.127], 1),
+                   blue_ball_pos=np.tile([0.1, 0.0, 0.127], (9, 1)))
+    row = A.two_ball_rows("two", [both, ep], TWO)
+    assert row.both_share == 0.5 and row.red_share == 1.0
+    assert (row.hits, row.hit_share) == (1.0, 0.5)     # (2 + 0) / 2
+    assert "| 50% | 1.00 +- 1.41 | 50% |" in A.two_ball_markdown([row])
     with pytest.raises(ValueError, match="PlayGroundTwoBalls"):
         A.two_ball_rows("two", [straight], ONE)
+
+
+def test_ball_hits_counts_the_onsets_of_contact():
+    d = np.array([1.0, 0.5, 0.26, 0.2, 0.25, 0.4, 0.2, 0.3, 0.27])   # planar distances
+    a = np.stack([0 * d, 0 * d], 1)
+    b = np.stack([d, 0 * d], 1)
+    assert A.BALL_TOUCH == pytest.approx(0.264)
+    assert A.ball_hits(a, b) == 2                 # in at 0.26 (<= 0.264), out, in at 0.2
+    assert A.ball_hits(a[2:4], b[2:4]) == 0       # touching from the first state on
+    assert A.ball_hits(a, b, touch=0.1) == 0
+    with pytest.raises(ValueError, match="differ in length"):
+        A.ball_hits(a, b[:-1])
+    with pytest.raises(ValueError, match="touch"):
+        A.ball_hits(a, b, touch=0.0)
+
+
+def test_ball_touch_matches_the_env_balls():
+    from bullet_envs.playground.scene import BALL
+
+    assert A.BALL_TOUCH == pytest.approx(2 * BALL.radius + 0.01)
 
 
 # --------------------------------------------------------------------------- bad inputs

@@ -684,6 +684,10 @@ ONE_BALL_OBJECTIVE = "robot_pos:ball_pos"
 #: robot's chassis reaches about 0.25 m from its centre and the ball's radius is 0.127 m,
 #: so 0.5 m is "touching or about to touch" (the observation holds the centres only).
 CONTACT_RADIUS = 0.5
+#: two balls touch when their centres are this close (m) in the plane: twice the radius of
+#: PlayGround's balls (``bullet_envs.playground.scene.BALL``, 0.127 m) plus 1 cm of slack
+#: for the solver's penetration and the 0.1 s between observations
+BALL_TOUCH = 2 * 0.127 + 0.01
 WHEEL_POLICIES = ("run", "task", "random")
 
 
@@ -919,13 +923,30 @@ def ball_contacts(robot_xy: np.ndarray, ball_xy: np.ndarray,
     return int((np.linalg.norm(r - b, axis=1) <= float(radius)).sum())
 
 
+def ball_hits(a_xy: np.ndarray, b_xy: np.ndarray, touch: float = BALL_TOUCH) -> int:
+    """Number of ball-on-ball hits in an episode: the steps at which two balls (centres
+    ``a_xy``, ``b_xy``: ``(T+1, 2+)``, x and y used) come into contact, i.e. their planar
+    distance goes from above ``touch`` to at most ``touch``. Balls touching from the first
+    state on count no hit until they part and meet again."""
+    a, b = _planar(a_xy), _planar(b_xy)
+    if a.shape != b.shape:
+        raise ValueError(f"the two balls' paths differ in length: {len(a)} vs {len(b)}")
+    if not (isinstance(touch, (int, float)) and math.isfinite(touch) and touch > 0):
+        raise ValueError(f"touch must be a positive number of metres, got {touch!r}")
+    near = np.linalg.norm(a - b, axis=1) <= float(touch)
+    return int((near[1:] & ~near[:-1]).sum())
+
+
 @dataclass
 class TwoBallRow:
     """One row of :func:`two_ball`, per ``policy`` ("two": the run of both balls, "one":
     the run of the red ball, "random"), over ``episodes``: ``red`` / ``blue`` (mean
     contact steps per episode with each ball, see :func:`ball_contacts`) with their
     ``*_std`` and ``*_share`` (share of the episodes with at least one contact);
-    ``run_dir`` / ``objective`` of the measured run (None for random)."""
+    ``run_dir`` / ``objective`` of the measured run (None for random); ``both_share``
+    (share of the episodes with contacts with both balls), ``hits`` / ``hits_std`` (ball-on-ball
+    hits per episode, :func:`ball_hits`) and ``hit_share`` (share of the episodes with a
+    hit)."""
 
     policy: str
     episodes: int
@@ -937,6 +958,10 @@ class TwoBallRow:
     blue_share: float
     run_dir: Optional[str] = None
     objective: Optional[str] = None
+    both_share: float = math.nan
+    hits: float = math.nan
+    hits_std: float = math.nan
+    hit_share: float = math.nan
 
     def to_dict(self) -> Dict[str, Any]:
         return asdict(self)
@@ -955,14 +980,19 @@ def two_ball_rows(policy: str, trajectories: Sequence[np.ndarray], layout,
     if not trajectories:
         raise ValueError("no episodes to measure")
     idx = {n: layout.indices([n]) for n in ("robot_pos", "ball_pos", "blue_ball_pos")}
-    red, blue = [], []
+    red, blue, hits = [], [], []
     for s in trajectories:
         red.append(ball_contacts(s[:, idx["robot_pos"]], s[:, idx["ball_pos"]], radius))
         blue.append(ball_contacts(s[:, idx["robot_pos"]], s[:, idx["blue_ball_pos"]], radius))
-    red_a, blue_a = np.asarray(red), np.asarray(blue)
-    return TwoBallRow(policy, len(trajectories), *_stat(red_a), float((red_a > 0).mean()),
-                      *_stat(blue_a), float((blue_a > 0).mean()),
-                      None if run_dir is None else str(run_dir), objective)
+        hits.append(ball_hits(s[:, idx["ball_pos"]], s[:, idx["blue_ball_pos"]]))
+    red_a, blue_a, hits_a = np.asarray(red), np.asarray(blue), np.asarray(hits)
+    (red_m, red_s), (blue_m, blue_s), (hits_m, hits_s) = _stat(red_a), _stat(blue_a), _stat(hits_a)
+    return TwoBallRow(policy=policy, episodes=len(trajectories), red=red_m, red_std=red_s,
+                      red_share=float((red_a > 0).mean()), blue=blue_m, blue_std=blue_s,
+                      blue_share=float((blue_a > 0).mean()),
+                      run_dir=None if run_dir is None else str(run_dir), objective=objective,
+                      both_share=float(((red_a > 0) & (blue_a > 0)).mean()),
+                      hits=hits_m, hits_std=hits_s, hit_share=float((hits_a > 0).mean()))
 
 
 def two_ball(run_dir_two: Union[str, Path, None], run_dir_one: Union[str, Path, None] = None,
@@ -993,19 +1023,27 @@ def two_ball(run_dir_two: Union[str, Path, None], run_dir_one: Union[str, Path, 
 
 def two_ball_markdown(rows: Sequence[TwoBallRow]) -> str:
     """:func:`two_ball`'s rows as a Markdown table: contact steps per episode with each
-    ball (mean +- std) and the share of episodes with any contact."""
+    ball (mean +- std), the share of episodes with any contact with red, with blue and
+    with both, and the ball-on-ball hits per episode (mean +- std) with the share of
+    episodes with a hit."""
     lines = ["| policy | episodes | red contacts | blue contacts | episodes touching red "
-             "| episodes touching blue |", "|---|---:|---:|---:|---:|---:|"]
+             "| episodes touching blue | episodes touching both | ball-on-ball hits "
+             "| episodes with a hit |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+
+    def share(x: float) -> str:
+        return "n/a" if not math.isfinite(x) else f"{x:.0%}"
+
     for r in rows:
         name = r.policy + (f" ({r.objective})" if r.objective else "")
         lines.append(f"| {name} | {r.episodes} | {_pm(r.red, r.red_std, '.1f')} "
                      f"| {_pm(r.blue, r.blue_std, '.1f')} | {r.red_share:.0%} "
-                     f"| {r.blue_share:.0%} |")
+                     f"| {r.blue_share:.0%} | {share(r.both_share)} "
+                     f"| {_pm(r.hits, r.hits_std, '.2f')} | {share(r.hit_share)} |")
     return "\n".join(lines)
 
 
 __all__ += ["PLAYGROUND", "PLAYGROUND_TWO", "WHEEL_OBJECTIVE", "TWO_BALL_OBJECTIVE",
-            "ONE_BALL_OBJECTIVE", "CONTACT_RADIUS", "heading_drift", "path_length",
+            "ONE_BALL_OBJECTIVE", "CONTACT_RADIUS", "BALL_TOUCH", "ball_hits", "heading_drift", "path_length",
             "path_straightness", "WheelRow", "wheel_rows", "wheel_balance",
             "wheel_balance_markdown", "ball_contacts", "TwoBallRow", "two_ball_rows",
             "two_ball", "two_ball_markdown"]
