@@ -27,6 +27,13 @@ shows a saved run's beside them.
 
     OMP_NUM_THREADS=1 python benchmarks/fidelity.py
     OMP_NUM_THREADS=1 python benchmarks/fidelity.py --episodes 200 --slide-episodes 1000 --write
+
+``--controllers heldout`` (or ``all``) measures the held-out controllers of
+``benchmarks/heldout_controllers.py`` the same way (success on the same seeds with the paired
+standard error, replay errors) and what their failures show (issue 23):
+
+    OMP_NUM_THREADS=1 python benchmarks/fidelity.py --controllers heldout --tasks Push \
+        PickAndPlace Slide --out docs/results/fidelity_heldout.md
 """
 from __future__ import annotations
 
@@ -284,9 +291,14 @@ def run_episode(env, task, seed, policy=None, actions=None):
 # ==========================================================================
 # The measurements.
 # ==========================================================================
-def controllers_and_replay(task, episodes, replays, seed0=0, log=print):
+def controllers_and_replay(task, episodes, replays, seed0=0, log=print, controller=None,
+                           traces=None):
     """Success of the Fetch-v4-tuned controller on both sims (seeds seed0..), and the
-    replay errors of the first ``replays`` Fetch-v4 action sequences."""
+    replay errors of the first ``replays`` Fetch-v4 action sequences. ``controller``: a
+    factory of the controller (default ``CONTROLLERS[task]``); ``traces``: a list that, when
+    given, receives ``(seed, {sim: (grip (51, 3), object (51, 3), goal (3,), success)})``
+    for every episode."""
+    factory = controller or CONTROLLERS[task]
     v4, ours = make(task, "v4"), make(task, "ours")
     rng = np.random.default_rng(12345)
     wins = {"v4": [], "ours": []}
@@ -295,9 +307,14 @@ def controllers_and_replay(task, episodes, replays, seed0=0, log=print):
     t0 = time.perf_counter()
     for k in range(episodes):
         seed = seed0 + k
-        acts, grip, obj, win = run_episode(v4, task, seed, CONTROLLERS[task]())
+        acts, grip, obj, win = run_episode(v4, task, seed, factory())
         wins["v4"].append(win)
-        wins["ours"].append(run_episode(ours, task, seed, CONTROLLERS[task]())[3])
+        mine = run_episode(ours, task, seed, factory())
+        wins["ours"].append(mine[3])
+        if traces is not None:
+            traces.append((seed, {
+                "v4": (grip, obj, _goal(v4), win),
+                "ours": (mine[1], mine[2], _goal(ours), mine[3])}))
         if k >= replays:
             continue
         noisy = np.clip(acts + rng.normal(0.0, NOISE, acts.shape), -1.0, 1.0)
@@ -315,6 +332,10 @@ def controllers_and_replay(task, episodes, replays, seed0=0, log=print):
     log(f"  {task}: {episodes} episodes, {time.perf_counter() - t0:.0f} s")
     return (success_figures(wins["v4"], wins["ours"]),
             {k: {m: np.array(v) for m, v in d.items()} for k, d in err.items()})
+
+
+def _goal(env):
+    return np.array(env.unwrapped.goal, dtype=np.float64)
 
 
 def success_figures(v4_wins, ours_wins) -> dict:
@@ -358,6 +379,196 @@ def strike_set(n):
     g = (math.sqrt(5.0) - 1.0) / 2.0
     return [(0.3 + 0.7 * ((k * g) % 1.0), -0.6 + 1.2 * ((k * g * g + 0.5) % 1.0))
             for k in range(n)]
+
+
+# ==========================================================================
+# Held-out controllers (issue 23): benchmarks/heldout_controllers.py, tuned on Fetch-v4
+# only and frozen before they ran on ours.
+# ==========================================================================
+HELDOUT_FROZEN = "39b86cf"     # the commit that froze them
+CUBE_HALF = 0.025
+TIP_BELOW_GRIP = 0.0185        # fingertips below the grip site (Fetch-v4 MJCF)
+
+
+def load_heldout():
+    """``benchmarks/heldout_controllers.py`` as a module."""
+    spec = importlib.util.spec_from_file_location(
+        "heldout_controllers", ROOT / "benchmarks" / "heldout_controllers.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def edge_rest(grip, obj, task):
+    """Steps (of 50) at which the closed fingers rest on the cube's top: fingertips within
+    6 mm of the cube's top face, the grip within the cube's footprint grown by the fingers'
+    (xy), and the grip's height changing by under 2 mm over the step. Returns (steps, grip z,
+    xy and 3-d distances of the grip from the cube centre) over those steps (medians)."""
+    if task == "Slide" or obj is None:
+        return 0, None, None, None
+    tip = grip[1:, 2] - TIP_BELOW_GRIP
+    top = obj[1:, 2] + CUBE_HALF
+    rel = grip[1:, :2] - obj[1:, :2]
+    inside = (np.abs(rel[:, 0]) < CUBE_HALF + FINGER_PAD[0]) & (
+        np.abs(rel[:, 1]) < CUBE_HALF + FINGER_PAD[1])
+    still = np.abs(np.diff(grip[:, 2])) < 0.002
+    on = (np.abs(tip - top) < 0.006) & inside & still
+    if not on.any():
+        return 0, None, None, None
+    d3 = np.linalg.norm(grip[1:] - obj[1:], axis=1)
+    return (int(on.sum()), float(np.median(grip[1:, 2][on])),
+            float(np.median(np.linalg.norm(rel, axis=1)[on])), float(np.median(d3[on])))
+
+
+def episode_facts(task, grip, obj, goal, win):
+    """What an episode did, for the failure analysis (distances in m)."""
+    n, z, dxy, d3 = edge_rest(grip, obj, task)
+    return {"success": bool(win), "final_dist": float(np.linalg.norm(obj[-1] - goal)),
+            "travel": float(np.linalg.norm(obj[-1, :2] - obj[0, :2])),
+            "goal_dist0": float(np.linalg.norm(goal[:2] - obj[0, :2])),
+            "off_table": bool(obj[:, 2].min() < obj[0, 2] - 0.03),
+            "lifted": bool(obj[:, 2].max() > obj[0, 2] + 0.01),
+            "edge_steps": n, "edge_grip_z": z, "edge_dxy": dxy, "edge_d3": d3}
+
+
+def heldout_measure(tasks, episodes, slide_episodes, replays, seed0=0, names=None,
+                    log=print):
+    """{task: {name: figures}} for every held-out controller: success on both sims over the
+    same seeds, replay errors (:func:`controllers_and_replay`) and per-episode facts."""
+    hc = load_heldout()
+    out = {}
+    for task in tasks:
+        for name, cls in hc.HELDOUT.get(task, {}).items():
+            if names and name not in names:
+                continue
+            n = slide_episodes if task == "Slide" else episodes
+            traces = []
+            succ, err = controllers_and_replay(task, n, min(replays, n), seed0, log=log,
+                                               controller=cls, traces=traces)
+            facts = {sim: [episode_facts(task, *t[sim]) for _, t in traces]
+                     for sim in ("v4", "ours")}
+            out.setdefault(task, {})[name] = {
+                "style": cls.style, "success": succ, "seeds": [seed0, seed0 + n - 1],
+                "replay": {k: {m: {"median": _pct(x, 50), "p90": _pct(x, 90), "n": len(x)}
+                               for m, x in d.items() if len(x)} for k, d in err.items()},
+                "failures": failure_summary(task, facts, [sd for sd, _ in traces])}
+            log(f"    {name}: Fetch-v4 {100 * succ['v4']:.1f}%, ours {100 * succ['ours']:.1f}%")
+    return out
+
+
+def failure_summary(task, facts, seeds):
+    """Per sim: the failed seeds and what happened in them; for Slide the puck's travel on
+    both sims per seed as well."""
+    out = {}
+    for sim, fs in facts.items():
+        fail = [(sd, f) for sd, f in zip(seeds, fs) if not f["success"]]
+        edge = [f for _, f in fail if f["edge_steps"] >= 3]
+        d = {"n_fail": len(fail), "seeds": [sd for sd, _ in fail][:40],
+             "final_dist_median": _pct([f["final_dist"] for _, f in fail], 50),
+             "edge_rest": len(edge),
+             "edge_rest_in_successes": sum(1 for f in fs if f["success"] and f["edge_steps"] >= 3),
+             "off_table": sum(f["off_table"] for _, f in fail),
+             "not_moved": sum(f["travel"] < 0.01 for _, f in fail)}
+        if edge:
+            d["edge"] = {k: [_pct([f[key] for f in edge], q) for q in (10, 50, 90)]
+                         for k, key in (("grip_z", "edge_grip_z"), ("dxy", "edge_dxy"),
+                                        ("d3", "edge_d3"), ("steps", "edge_steps"))}
+        if task == "PickAndPlace":
+            d["never_lifted"] = sum(not f["lifted"] for _, f in fail)
+        out[sim] = d
+    v4t = np.array([f["travel"] for f in facts["v4"]])
+    ourt = np.array([f["travel"] for f in facts["ours"]])
+    if task == "Slide":
+        ok = v4t > 0.05
+        per = ourt[ok] / v4t[ok]
+        out["travel"] = {"v4_median": _pct(v4t, 50), "ours_median": _pct(ourt, 50),
+                         "ratio_of_medians": float(np.median(ourt) / max(np.median(v4t), 1e-9)),
+                         "per_seed_geomean": float(np.exp(np.mean(np.log(per)))) if len(per)
+                         else float("nan"),
+                         "per_seed_p10_p50_p90": [_pct(per, q) for q in (10, 50, 90)]}
+        # over- or undershoot of the failures, along the puck-goal distance
+        out["overshoot"] = {sim: sum(1 for f in facts[sim] if not f["success"]
+                                     and f["travel"] > f["goal_dist0"]) for sim in facts}
+    return out
+
+
+def heldout_report(fig, command_note=""):
+    """Markdown lines of the held-out section; also the (target, met) pairs."""
+    met = []
+    lines = ["## Held-out controllers (tuned on Fetch-v4 only, frozen at commit "
+             f"`{HELDOUT_FROZEN}`)", "",
+             "`benchmarks/heldout_controllers.py`; seeds from the first one below, disjoint "
+             "from the tuning seeds (100000-100199). Targets: success within 5 points of "
+             "Fetch-v4's; median final object replay error within the task's limit "
+             "(Push 3, PickAndPlace 1, Slide 10 cm). \"+- s.e.\": paired standard error.", "",
+             "| task | controller | episodes | Fetch-v4 | ours | difference | success target "
+             "| replay, ours: object final, median (p90) | v4 + noise | replay target |",
+             "|---|---|---:|---:|---:|---:|---|---:|---:|---|"]
+    for task, ctrls in fig.items():
+        for name, c in ctrls.items():
+            s = c["success"]
+            diff = 100.0 * (s["ours"] - s["v4"])
+            ok = abs(diff) <= 5.0
+            met.append((f"{name} success", ok))
+            r = c["replay"]
+            cells, rok = [], None
+            for sim in ("ours", "v4+noise"):
+                x = r.get(sim, {}).get("obj_final")
+                cells.append(f"{_cm(x['median'])} ({_cm(x['p90'])})" if x else "-")
+            x = r.get("ours", {}).get("obj_final")
+            if x:
+                rok = x["median"] <= TARGETS[task]
+                met.append((f"{name} replay", rok))
+            lines.append(
+                f"| {task} | {name} | {s['n']} | {100 * s['v4']:.1f}% | {100 * s['ours']:.1f}% "
+                f"| {diff:+.1f} +- {100 * s['diff_se']:.1f} | {'met' if ok else 'not met'} "
+                f"| {cells[0]} | {cells[1]} | "
+                + ("-" if rok is None else f"<= {_cm(TARGETS[task])}: "
+                   f"{'met' if rok else 'not met'}") + " |")
+    lines += ["", "Styles: " + "; ".join(f"`{n}` {c['style']}" for ctrls in fig.values()
+                                         for n, c in ctrls.items()) + ".", "",
+              "### Failures", "",
+              "Edge rest: an episode with 3 or more steps at which the closed fingertips sit "
+              "within 6 mm of the cube's top face, over its footprint, not moving down. "
+              "Distances from the cube centre are the grip site's (xy, and 3-d).", "",
+              "| controller | sim | failures | final distance, median (cm) | edge rest "
+              "(in successes) | grip z at rest (10/50/90%) | xy from cube centre (cm) | "
+              "3-d (cm) | steps at rest | cube off the table | not moved | other |",
+              "|---|---|---:|---:|---:|---|---|---|---|---:|---:|---|"]
+    for task, ctrls in fig.items():
+        for name, c in ctrls.items():
+            f = c["failures"]
+            for sim in ("v4", "ours"):
+                d = f[sim]
+                e = d.get("edge")
+                ez = " / ".join(f"{v:.3f}" for v in e["grip_z"]) if e else "-"
+                exy = " / ".join(_cm(v) for v in e["dxy"]) if e else "-"
+                e3 = " / ".join(_cm(v) for v in e["d3"]) if e else "-"
+                est = " / ".join(f"{v:.0f}" for v in e["steps"]) if e else "-"
+                other = []
+                if "never_lifted" in d:
+                    other.append(f"never lifted {d['never_lifted']}")
+                if "overshoot" in f:
+                    other.append(f"overshot {f['overshoot'][sim]}")
+                lines.append(
+                    f"| {name} | {'Fetch-v4' if sim == 'v4' else 'ours'} | {d['n_fail']} | "
+                    f"{_cm(d['final_dist_median']) if d['n_fail'] else '-'} | "
+                    f"{d['edge_rest']} ({d['edge_rest_in_successes']}) | {ez} | {exy} | {e3} "
+                    f"| {est} | {d['off_table']} | {d['not_moved']} | "
+                    f"{', '.join(other) or '-'} |")
+    slide = fig.get("Slide", {})
+    if slide:
+        lines += ["", "### Slide: the puck's travel per episode (same seeds)", "",
+                  "| controller | travel, Fetch-v4 (median) | ours | ratio of medians | "
+                  "per-seed ratio, geometric mean | per seed 10/50/90% |",
+                  "|---|---:|---:|---:|---:|---|"]
+        for name, c in slide.items():
+            t = c["failures"]["travel"]
+            lines.append(f"| {name} | {_cm(t['v4_median'])} cm | {_cm(t['ours_median'])} cm | "
+                         f"{t['ratio_of_medians']:.3f} | {t['per_seed_geomean']:.3f} | "
+                         + ", ".join(f"{v:.2f}" for v in t["per_seed_p10_p50_p90"]) + " |")
+    lines.append("")
+    return lines, met
 
 
 def throughput(steps, repeats):
@@ -507,6 +718,13 @@ def report(args, argv, fig, elapsed, before=None):
                   f"simulators): {'met' if ok else 'not met'}. Per strike, ours / "
                   f"Fetch-v4: 10th, 50th, 90th percentile "
                   + ", ".join(f"{v:.2f}" for v in st["per_strike_ratio"]) + ".", ""]
+    if fig.get("heldout"):
+        first = f" from seed {args.first_seed}" if args.first_seed else ""
+        extra, hmet = heldout_report(fig["heldout"])
+        lines += extra[:1] + ["", f"Seeded episodes{first}: {args.episodes} per controller, "
+                              f"{args.slide_episodes} for Slide; {args.replays} replays "
+                              "each."] + extra[1:]
+        met += hmet
     if fig["throughput"]:
         lines += [f"## Env throughput (random actions, best of {args.repeats} windows of "
                   f"{args.steps} steps)", "",
@@ -529,6 +747,12 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--tasks", nargs="*", default=list(TASKS), choices=TASKS)
+    ap.add_argument("--controllers", choices=("main", "heldout", "all"), default="main",
+                    help="main: the one controller per task above (default); heldout: only "
+                         "the held-out controllers of benchmarks/heldout_controllers.py "
+                         "(no strikes or throughput); all: both")
+    ap.add_argument("--heldout-names", nargs="*", default=None, metavar="NAME",
+                    help="only these held-out controllers")
     ap.add_argument("--episodes", type=int, default=200,
                     help="seeded controller episodes per task and sim")
     ap.add_argument("--slide-episodes", type=int, default=1000,
@@ -564,12 +788,23 @@ def main(argv=None) -> int:
     except ImportError:
         ap.error("needs the bench extra: pip install 'gymnasium-robotics>=1.4' "
                  "'mujoco>=3.3,<3.4'")
+    if args.controllers == "heldout" and args.write:
+        ap.error(f"--controllers heldout would replace {RESULTS.relative_to(ROOT)}'s figures "
+                 "with the held-out ones alone; write them with --out PATH")
+    if args.controllers != "main" and args.first_seed + max(args.episodes,
+                                                            args.slide_episodes) > 100_000:
+        ap.error("the held-out controllers were tuned on seeds 100000-100199: measure them "
+                 "on seeds below 100000")
     args.replays = min(args.replays, args.episodes, args.slide_episodes)
     out = RESULTS if args.write else args.out
     t0 = time.perf_counter()
     success, errors = {}, {}
-    print("controllers and replay:", flush=True)
-    for task in args.tasks:
+    main_tasks = args.tasks if args.controllers != "heldout" else []
+    if args.controllers == "heldout":
+        args.strikes = args.steps = 0
+    if main_tasks:
+        print("controllers and replay:", flush=True)
+    for task in main_tasks:
         n = args.slide_episodes if task == "Slide" else args.episodes
         success[task], errors[task] = controllers_and_replay(task, n, args.replays,
                                                              seed0=args.first_seed)
@@ -585,6 +820,10 @@ def main(argv=None) -> int:
         speed = {t: v for t, v in throughput(args.steps, args.repeats).items()
                  if t in args.tasks}
     fig = figures(success, errors if args.replays else {}, travel, speed)
+    if args.controllers != "main":
+        print("held-out controllers:", flush=True)
+        fig["heldout"] = heldout_measure(args.tasks, args.episodes, args.slide_episodes,
+                                         args.replays, args.first_seed, args.heldout_names)
     before = None
     if args.before is not None:
         before = json.loads(args.before.read_text())

@@ -115,3 +115,33 @@ def test_first_seed_moves_the_episodes(fidelity, tmp_path):
     assert figs[0]["median"] != figs[1]["median"]     # another episode was replayed
     with pytest.raises(SystemExit):
         fidelity.main(["--first-seed", "-1"])
+
+
+def test_heldout_controllers_are_measured_beside_fetch_v4(fidelity, tmp_path):
+    """--controllers heldout: the held-out controllers' table, replay and failure figures
+    (one episode each, Push only); refused with --write and on the tuning seeds."""
+    out, js = tmp_path / "h.md", tmp_path / "h.json"
+    assert fidelity.main(["--controllers", "heldout", "--tasks", "Push", "--episodes", "1",
+                          "--replays", "1", "--out", str(out), "--json", str(js)]) == 0
+    text = out.read_text()
+    assert "## Held-out controllers" in text and fidelity.HELDOUT_FROZEN in text
+    assert "## Controllers tuned on Fetch-v4" not in text and "## Slide strikes" not in text
+    fig = json.loads(js.read_text())["heldout"]["Push"]
+    assert len(fig) >= 3
+    for c in fig.values():
+        assert c["success"]["n"] == 1 and c["seeds"] == [0, 0]
+        assert c["replay"]["ours"]["obj_final"]["n"] == 1
+        assert set(c["failures"]) >= {"v4", "ours"}
+    with pytest.raises(SystemExit):
+        fidelity.main(["--controllers", "heldout", "--write"])
+    with pytest.raises(SystemExit):
+        fidelity.main(["--controllers", "heldout", "--first-seed", "99990"])
+
+
+def test_edge_rest_finds_fingers_on_the_cube_top(fidelity):
+    obj = np.tile([1.3, 0.75, 0.425], (51, 1))
+    grip = np.tile([1.3 - 0.03, 0.75, 0.425 + 0.025 + fidelity.TIP_BELOW_GRIP + 0.001], (51, 1))
+    n, z, dxy, d3 = fidelity.edge_rest(grip, obj, "Push")
+    assert n == 50 and dxy == pytest.approx(0.03) and z == pytest.approx(grip[0, 2])
+    grip[:, 2] = 0.425                                # beside the cube, at its centre height
+    assert fidelity.edge_rest(grip, obj, "Push")[0] == 0
