@@ -130,6 +130,7 @@ class PushAboveBeside(Controller):
     CLEAR = 0.006     # fingers' face to the cube's face along the push line, m
     Z = 0.0           # grip height while pushing, from the cube centre
     AIM = 0.03        # grip stops this far short of the goal (plus the contact offset)
+    DONE = 0.012      # cube this close to the goal: hold still
 
     def reset(self):
         self.down = False
@@ -138,7 +139,7 @@ class PushAboveBeside(Controller):
         o = obs["observation"]
         grip, obj, goal = o[:3], o[3:6], obs["desired_goal"]
         u, n, dist = _line(obj, goal)
-        if dist < 0.012:
+        if dist < self.DONE:
             return _action(np.zeros(3), -1.0)
         standoff = _extent(u, (CUBE_HALF, CUBE_HALF)) + _extent(u, PAD) + self.CLEAR
         rel = grip[:2] - obj[:2]
@@ -160,6 +161,23 @@ class PushAboveBeside(Controller):
         if grip[2] < hover - 0.02:
             return _action(_toward(grip, [*spot, hover]), -1.0)
         return _action(_toward(grip, [*spot, hover], 14.0), -1.0)
+
+
+class PushAboveFixed(PushAboveBeside):
+    """As :class:`PushAboveBeside`, with the standoff written the simple way: a fixed
+    ``STANDOFF`` from the cube centre along the push line (cube half-width + the fingers'
+    half-length + 6.5 mm), whatever the push direction (so along a diagonal the fingers come
+    down over the cube's corner)."""
+
+    style = "from above beside the cube, fixed 4.5 cm standoff (ignores the diagonal)"
+    STANDOFF = 0.045
+    DONE = 0.025      # Fetch-v4 tuning: 0.012 gave 95% (re-approaches after small misses)
+
+    def __call__(self, obs):
+        o = obs["observation"]
+        u, _, _ = _line(o[3:6], obs["desired_goal"])
+        self.CLEAR = self.STANDOFF - _extent(u, (CUBE_HALF, CUBE_HALF)) - _extent(u, PAD)
+        return super().__call__(obs)
 
 
 class PushDiagonal(Controller):
@@ -385,7 +403,7 @@ class SlideHighStrike(SlideStrike):
 
 HELDOUT = {
     "Push": {"PushBehindLow": PushBehindLow, "PushAboveBeside": PushAboveBeside,
-             "PushDiagonal": PushDiagonal},
+             "PushDiagonal": PushDiagonal, "PushAboveFixed": PushAboveFixed},
     "PickAndPlace": {"PickHighFast": PickHighFast, "PickLowSlow": PickLowSlow,
                      "PickMidDirect": PickMidDirect},
     "Slide": {"SlideSlowPush": SlideSlowPush, "SlideFastFlick": SlideFastFlick,
