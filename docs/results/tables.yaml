@@ -95,17 +95,25 @@ tables:
 
   # A table of policy evaluations is a policy-eval entry: each check loads every run's
   # final checkpoint and evaluates it, as `misc eval RUN --episodes 100 --seed 1000000`
-  # does (about 30 s of one core per PlayGround run here); nothing is cached. Example, for
-  # navigation.md's final policies (not registered: that doc has no markers yet):
-  #
-  # navigation-final:
-  #   doc: navigation.md
-  #   kind: policy-eval
-  #   episodes: 100
-  #   seed: 1000000
-  #   corner: run
-  #   rows:
-  #     - {label: "MISC, seed 0", run: navigation_runs/2026-12-22/nav-misc-s0}
-  #     - {label: "MISC, seed 1", run: navigation_runs/2026-12-22/nav-misc-s1}
-  #   columns:
-  #     - {header: "final policy: mean task reward, 100 episodes (seeds 1,000,000 + i)", cell: "{mean_task_reward:.1f}"}
+  # does (about 30 s of one core per PlayGround run here); nothing is cached.
+
+  # ---- navigation.md: the final policies of the navigation comparison, 100 episodes each
+  navigation-final:
+    doc: navigation.md
+    kind: policy-eval
+    episodes: 100
+    seed: 1000000
+    corner: run
+    rows:
+      - {label: "MISC, seed 0", run: navigation_runs/2026-12-22/nav-misc-s0}
+      - {label: "MISC, seed 1", run: navigation_runs/2026-12-22/nav-misc-s1}
+      - {label: "MISC, seed 2", run: navigation_runs/2026-12-22/nav-misc-s2}
+      - {label: "ICM, seed 0", run: navigation_runs/2026-12-22/nav-icm-s0}
+      - {label: "ICM, seed 1", run: navigation_runs/2026-12-22/nav-icm-s1}
+      - {label: "ICM, seed 2", run: navigation_runs/2026-12-22/nav-icm-s2}
+      - {label: "empowerment, seed 0", run: navigation_runs/2026-12-22/nav-empowerment-s0}
+      - {label: "empowerment, seed 1", run: navigation_runs/2026-12-22/nav-empowerment-s1}
+      - {label: "empowerment, seed 2", run: navigation_runs/2026-12-22/nav-empowerment-s2}
+    columns:
+      - {header: "final policy: mean task reward per episode, 100 episodes (seeds 1,000,000 + i)", cell: "{mean_task_reward:.1f}"}
+      - {header: "episodes ending within reach of the ball", cell: "{success_rate:.0%}"}
