@@ -269,6 +269,45 @@ def test_policy_eval_table_evaluates_the_final_policy(site, capsys, monkeypatch)
     assert "differs  tiny-policies" in capsys.readouterr().out
 
 
+def test_analysis_table_runs_the_playground_analysis(tmp_path, capsys):
+    """An analysis table: the wheel-balance analysis of a tiny PPO run, the same run as
+    the baseline, and random, each row with its label and the analysis's own cells."""
+    import tiny_goal_env  # noqa: F401
+    from misc.paper import analyses as an
+    from misc.run.train import train
+    from tiny_goal_env import tiny_config
+
+    run = train(tiny_config(tmp_path / "wheels", env_id=an.PLAYGROUND, algo="ppo",
+                            objective=an.WHEEL_OBJECTIVE, total_steps=80, eval_every=80,
+                            eval_episodes=1, checkpoint_every=80), progress=False)
+    manifest = tmp_path / "tables.yaml"
+    manifest.write_text(yaml.safe_dump({"tables": {"tiny-wheels": {
+        "doc": "results.md", "kind": "analysis", "analysis": "wheel-balance", "episodes": 2,
+        "seed": 0, "rows": [{"label": "MISC, tiny", "run": "wheels"},
+                            {"label": "task, tiny", "run": "wheels", "role": "baseline"},
+                            {"label": "uniform random", "role": "random"}]}}}))
+    doc = tmp_path / "results.md"
+    doc.write_text("# t\n\n<!-- table: tiny-wheels -->\n<!-- /table -->\n")
+    assert _tables(manifest, "--write") == 0
+    rows = _between(doc.read_text(), "tiny-wheels")
+    expected = an.wheel_balance_markdown(an.wheel_balance(run, episodes=2, seed=0,
+                                                          task_run_dir=run,
+                                                          policies=("run", "task", "random")))
+    exp_lines = expected.splitlines()
+    assert rows[1].replace(" ", "") == exp_lines[0].replace(" ", "")        # the header
+    for label, line in zip(("MISC, tiny", "task, tiny", "uniform random"), exp_lines[2:]):
+        cells = line.split(" | ", 1)[1]
+        assert f"| {label} | {cells}".replace(" ", "") in [x.replace(" ", "") for x in rows]
+    capsys.readouterr()
+    assert _tables(manifest, "--check") == 0
+    # a random row with a run, or a run row without one, is refused
+    bad = yaml.safe_load(manifest.read_text())
+    bad["tables"]["tiny-wheels"]["rows"][2]["run"] = "wheels"
+    manifest.write_text(yaml.safe_dump(bad))
+    assert _tables(manifest, "--check") == 2
+    assert "a random row takes no run" in capsys.readouterr().err
+
+
 def test_reproduction_table_script_prints_the_methods_rows(site, capsys):
     d, manifest = site
     spec = importlib.util.spec_from_file_location(

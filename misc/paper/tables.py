@@ -26,8 +26,8 @@ doc (a unified diff per table that differs); :func:`write` rewrites the docs bet
 the markers. A registered table without its markers, a marker of an unregistered table
 in a markdown file under the manifest's folder, or a marker left open, is an error.
 
-**Kinds** (:data:`KINDS`). All but ``policy-eval`` read ``eval.csv`` only, so re-making
-them costs nothing:
+**Kinds** (:data:`KINDS`). All but ``policy-eval`` and ``analysis`` read ``eval.csv``
+only, so re-making them costs nothing:
 
 ``methods``
     One row per method: ``rows`` of ``{label, runs (a glob: its seeds), paper}``; columns
@@ -50,6 +50,15 @@ them costs nothing:
     prints); ``columns`` of ``{header, cell}`` formatted over its result
     (``success_rate``, ``mean_task_reward``, ``episodes``). Nothing is cached: every check
     evaluates again, and ``policies=False`` skips these tables, each named as skipped.
+
+``analysis``
+    Runs one of the paper's PlayGround analyses (``analysis``: ``wheel-balance`` or
+    ``two-ball``, :mod:`misc.paper.analyses`, what ``misc reproduce NAME --from-run RUN
+    --baseline-run RUN`` prints) on ``episodes`` episodes from ``seed``: one row per entry
+    of ``rows`` (``{label, run, role}``; ``role`` ``run`` (default: the MISC run),
+    ``baseline`` (wheel-balance: the task-reward run; two-ball: MISC on the red ball only)
+    or ``random`` (no run)), with the analysis's own columns. Evaluates policies, like
+    ``policy-eval``.
 
 Common keys: ``doc`` (required), ``kind`` (required), ``corner`` (the first header),
 ``align`` (one letter per column: ``l``, ``r`` or ``c``), ``note`` (a sentence added to the
@@ -391,6 +400,62 @@ def _kind_policy_eval(table: Table, where: str):
     return [str(table.spec.get("corner", "run")), *[str(c["header"]) for c in columns]], body
 
 
+#: the analyses an ``analysis`` table can run (:mod:`misc.paper.analyses`), and the roles
+#: its rows may take
+ANALYSES = ("wheel-balance", "two-ball")
+ROLES = ("run", "baseline", "random")
+
+
+def _analysis_row(analysis: str, role: str, run: Optional[Path], episodes: int, seed: int,
+                  which: str):
+    from misc.paper import analyses as an
+
+    if analysis == "wheel-balance":
+        policy = {"run": "run", "baseline": "task", "random": "random"}[role]
+        (row,) = an.wheel_balance(run if role == "run" else None, episodes=episodes, seed=seed,
+                                  policies=(policy,),
+                                  task_run_dir=run if role == "baseline" else None,
+                                  checkpoint=which)
+        return row, an.wheel_balance_markdown
+    two = run if role == "run" else None
+    one = run if role == "baseline" else None
+    rows = an.two_ball(two, one, episodes=episodes, seed=seed, checkpoint=which)
+    return rows[0], an.two_ball_markdown
+
+
+def _split_markdown(md: str) -> Tuple[List[str], List[List[str]]]:
+    lines = [ln.strip() for ln in md.strip().splitlines()]
+    cells = [[c.strip() for c in ln.strip("|").split("|")] for ln in lines]
+    return cells[0], cells[2:]
+
+
+def _kind_analysis(table: Table, where: str):
+    rows = _list_of(table.spec, "rows", where, ("label",))
+    analysis = table.spec["analysis"]
+    if analysis not in ANALYSES:
+        raise ValueError(f"{where}: analysis must be one of {', '.join(ANALYSES)}, got {analysis!r}")
+    episodes, seed = table.spec["episodes"], table.spec["seed"]
+    for k, v in (("episodes", episodes), ("seed", seed)):
+        if not isinstance(v, int) or isinstance(v, bool) or v < (1 if k == "episodes" else 0):
+            raise ValueError(f"{where}: '{k}' must be a {'positive' if k == 'episodes' else 'non-negative'} integer")
+    which = table.spec.get("checkpoint", "latest")
+    header, body = None, []
+    for r in rows:
+        role = r.get("role", "run")
+        if role not in ROLES:
+            raise ValueError(f"{where}, row {r['label']!r}: role must be one of {', '.join(ROLES)}, "
+                             f"got {role!r}")
+        if (role == "random") != ("run" not in r):
+            raise ValueError(f"{where}, row {r['label']!r}: " + (
+                "a random row takes no run" if role == "random" else "needs a run"))
+        run = table.base / str(r["run"]) if "run" in r else None
+        row, to_markdown = _analysis_row(analysis, role, run, episodes, seed, which)
+        head, (cells,) = _split_markdown(to_markdown([row]))
+        header = header or head
+        body.append([str(r["label"])] + cells[1:])
+    return [str(table.spec.get("corner", header[0])), *header[1:]], body
+
+
 @dataclass(frozen=True)
 class Kind:
     build: Callable[[Table, str], Tuple[List[str], List[List[str]]]]
@@ -413,6 +478,9 @@ KINDS: Dict[str, Kind] = {
     "policy-eval": Kind(_kind_policy_eval,
                         frozenset({"rows", "columns", "episodes", "seed", "checkpoint"}),
                         frozenset({"rows", "columns", "episodes", "seed"}), needs_policy=True),
+    "analysis": Kind(_kind_analysis,
+                     frozenset({"rows", "analysis", "episodes", "seed", "checkpoint"}),
+                     frozenset({"rows", "analysis", "episodes", "seed"}), needs_policy=True),
 }
 
 
