@@ -386,6 +386,7 @@ def strike_set(n):
 # only and frozen before they ran on ours.
 # ==========================================================================
 HELDOUT_FROZEN = "39b86cf"     # the commit that froze them
+HELDOUT_FROZEN_LATER = {"PushAboveFixed": "aa12568"}   # added and frozen after that
 CUBE_HALF = 0.025
 TIP_BELOW_GRIP = 0.0185        # fingertips below the grip site (Fetch-v4 MJCF)
 
@@ -423,7 +424,10 @@ def edge_rest(grip, obj, task):
 def episode_facts(task, grip, obj, goal, win):
     """What an episode did, for the failure analysis (distances in m)."""
     n, z, dxy, d3 = edge_rest(grip, obj, task)
-    return {"success": bool(win), "final_dist": float(np.linalg.norm(obj[-1] - goal)),
+    d0 = goal[:2] - obj[0, :2]
+    u0 = d0 / max(float(np.linalg.norm(d0)), 1e-9)
+    miss = obj[-1, :2] - goal[:2]
+    return {"miss_along": float(miss @ u0), "miss_across": float(miss @ [-u0[1], u0[0]]),"success": bool(win), "final_dist": float(np.linalg.norm(obj[-1] - goal)),
             "travel": float(np.linalg.norm(obj[-1, :2] - obj[0, :2])),
             "goal_dist0": float(np.linalg.norm(goal[:2] - obj[0, :2])),
             "off_table": bool(obj[:, 2].min() < obj[0, 2] - 0.03),
@@ -486,6 +490,15 @@ def failure_summary(task, facts, seeds):
                          "per_seed_geomean": float(np.exp(np.mean(np.log(per)))) if len(per)
                          else float("nan"),
                          "per_seed_p10_p50_p90": [_pct(per, q) for q in (10, 50, 90)]}
+        for sim in facts:   # where the puck ends against the goal: along the line, across it
+            al = [f["miss_along"] for f in facts[sim]]
+            ac = [abs(f["miss_across"]) for f in facts[sim]]
+            fl = [f for f in facts[sim] if not f["success"]]
+            out["travel"][sim] = {
+                "along_p25_p50_p75": [_pct(al, q) for q in (25, 50, 75)],
+                "across_abs_median": _pct(ac, 50),
+                "fail_mostly_range": sum(abs(f["miss_along"]) > abs(f["miss_across"])
+                                         for f in fl)}
         # over- or undershoot of the failures, along the puck-goal distance
         out["overshoot"] = {sim: sum(1 for f in facts[sim] if not f["success"]
                                      and f["travel"] > f["goal_dist0"]) for sim in facts}
@@ -495,8 +508,9 @@ def failure_summary(task, facts, seeds):
 def heldout_report(fig, command_note=""):
     """Markdown lines of the held-out section; also the (target, met) pairs."""
     met = []
+    later = ", ".join(f"`{n}` at `{c}`" for n, c in HELDOUT_FROZEN_LATER.items())
     lines = ["## Held-out controllers (tuned on Fetch-v4 only, frozen at commit "
-             f"`{HELDOUT_FROZEN}`)", "",
+             f"`{HELDOUT_FROZEN}`" + (f"; {later}" if later else "") + ")", "",
              "`benchmarks/heldout_controllers.py`; seeds from the first one below, disjoint "
              "from the tuning seeds (100000-100199). Targets: success within 5 points of "
              "Fetch-v4's; median final object replay error within the task's limit "
@@ -559,14 +573,25 @@ def heldout_report(fig, command_note=""):
     slide = fig.get("Slide", {})
     if slide:
         lines += ["", "### Slide: the puck's travel per episode (same seeds)", "",
+                  "Miss along: where the puck ends past (+) or short of (-) the goal along the "
+                  "start-goal line, 25/50/75th percentile over all episodes (cm); across: the "
+                  "median distance off that line; failures mostly in range: failures whose "
+                  "miss along the line is the larger part.", "",
                   "| controller | travel, Fetch-v4 (median) | ours | ratio of medians | "
-                  "per-seed ratio, geometric mean | per seed 10/50/90% |",
-                  "|---|---:|---:|---:|---:|---|"]
+                  "per-seed ratio, geometric mean | per seed 10/50/90% | miss along, Fetch-v4 "
+                  "| ours | across, Fetch-v4 | ours | failures mostly in range, Fetch-v4 | ours |",
+                  "|---|---:|---:|---:|---:|---|---|---|---:|---:|---:|---:|"]
         for name, c in slide.items():
             t = c["failures"]["travel"]
+            mv, mo = t.get("v4", {}), t.get("ours", {})
+            al = [" / ".join(_cm(v) for v in m.get("along_p25_p50_p75", [])) or "-"
+                  for m in (mv, mo)]
             lines.append(f"| {name} | {_cm(t['v4_median'])} cm | {_cm(t['ours_median'])} cm | "
                          f"{t['ratio_of_medians']:.3f} | {t['per_seed_geomean']:.3f} | "
-                         + ", ".join(f"{v:.2f}" for v in t["per_seed_p10_p50_p90"]) + " |")
+                         + ", ".join(f"{v:.2f}" for v in t["per_seed_p10_p50_p90"])
+                         + f" | {al[0]} | {al[1]} | {_cm(mv.get('across_abs_median', 0))} | "
+                         f"{_cm(mo.get('across_abs_median', 0))} | "
+                         f"{mv.get('fail_mostly_range', '-')} | {mo.get('fail_mostly_range', '-')} |")
     lines.append("")
     return lines, met
 
