@@ -5,10 +5,12 @@ sideways deviation from its start-goal line once it has moved 10 cm along it, by
 direction (paired seeds). ``calm``: the Slide controllers on Fetch-v4 as reset leaves the
 puck, on Fetch-v4 with the puck put upright and at rest at its reset position
 (``fidelity.place_object``, as ours starts), and on ours; success and the median distance
-of the final puck from the start-goal line. Needs the bench extra. Prints only.
+of the final puck from the start-goal line. ``reach``: how near the robot base the grip
+gets at a few heights. Needs the bench extra. Prints only.
 
     OMP_NUM_THREADS=1 python benchmarks/heldout_checks.py drift PushBehindLow --episodes 200
     OMP_NUM_THREADS=1 python benchmarks/heldout_checks.py calm --episodes 300
+    OMP_NUM_THREADS=1 python benchmarks/heldout_checks.py reach
 """
 from __future__ import annotations
 
@@ -92,6 +94,24 @@ def calm(episodes):
               flush=True)
 
 
+def reach(heights=(0.43, 0.46, 0.50, 0.55)):
+    """How close to the robot base (smallest x) the grip gets, driven at full action towards
+    x = 1.0 at a fixed height for 30 steps from the Push start, in both sims."""
+    for sim in ("v4", "ours"):
+        env = fd.make("Push", sim)
+        row = []
+        for z in heights:
+            obs, _ = env.reset(seed=0)
+            for _ in range(30):
+                g = obs["observation"][:3]
+                a = np.clip([10 * (1.0 - g[0]), 10 * (0.75 - g[1]), 10 * (z - g[2]), -1], -1, 1)
+                obs = env.step(a.astype(np.float32))[0]
+            g = obs["observation"][:3]
+            row.append(f"z {z:.2f}: x {g[0]:.3f} (z {g[2]:.3f})")
+        env.close()
+        print(f"{'Fetch-v4' if sim == 'v4' else 'ours'}: grip's nearest x at y 0.75, " + "; ".join(row))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -102,10 +122,13 @@ def main(argv=None) -> int:
                    help="diagnostic variants of the controller's class constants")
     c = sub.add_parser("calm")
     c.add_argument("--episodes", type=int, default=300)
+    sub.add_parser("reach")
     args = ap.parse_args(argv)
     fd.load_fetch_v4()
     if args.cmd == "drift":
         drift(args.name, args.episodes, args.set)
+    elif args.cmd == "reach":
+        reach()
     else:
         calm(args.episodes)
     return 0
