@@ -1,0 +1,95 @@
+"""The cube's sideways drift when pushed along +-y (issue 23, finding (c)); both sims.
+
+Measures, changes nothing. Open loop, no controller: from ``FetchPush`` ``reset(seed=k)``
+the cube is put at rest (upright) at ``CUBE`` and the closed fingers are brought behind it
+on the push line at a standoff (the fingers' leading face ``--standoff`` from the cube's
+face) and a height (fingertips ``--tip`` over the table), then driven along +y or -y at a
+constant action (``--action``, no x or z command) for ``--steps`` steps. Recorded: the
+cube's x change (+ away from the robot), its yaw, and the grip's own x change.
+
+    OMP_NUM_THREADS=1 python benchmarks/push_drift.py --seeds 5
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import shlex
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import fidelity as fd  # noqa: E402
+
+CUBE = (1.34, 0.75)
+GAIN = 14.0
+
+
+def yaw(env, sim):
+    u = env.unwrapped
+    if sim == "ours":
+        q = u.sim.p.getBasePositionAndOrientation(u.object)[1]
+        x, y, z, w = q
+    else:
+        w, x, y, z = u._utils.get_joint_qpos(u.model, u.data, "object0:joint")[3:7]
+    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+def push(env, sim, seed, sign, standoff, tip, action, steps):
+    obs, _ = env.reset(seed=seed)
+    u = env.unwrapped
+    height = u.height_offset if sim == "v4" else u.task.height_offset
+    cube = np.array([CUBE[0], CUBE[1], height])
+    spot = cube[:2] - sign * np.array([0.0, fd.CUBE_HALF + fd.FINGER_PAD[1] + standoff])
+    z = height - fd.CUBE_HALF + fd.TIP_BELOW_GRIP + tip
+    for _ in range(12):   # above the spot, then down to the height (the cube out of the way)
+        g = obs["observation"][:3]
+        tgt = np.array([*spot, max(z, height + 0.06)])
+        obs = env.step(np.append(np.clip(GAIN * (tgt - g), -1, 1), -1).astype(np.float32))[0]
+    for _ in range(8):
+        g = obs["observation"][:3]
+        obs = env.step(np.append(np.clip(GAIN * (np.array([*spot, z]) - g), -1, 1),
+                                 -1).astype(np.float32))[0]
+    obs = fd.place_object(env, sim, cube)
+    g0, y0 = obs["observation"][:3].copy(), yaw(env, sim)
+    for _ in range(steps):
+        obs = env.step(np.array([0.0, sign * action, 0.0, -1.0], dtype=np.float32))[0]
+    o = obs["observation"]
+    return dict(cube_dx=float(o[3] - cube[0]), cube_dy=float(o[4] - cube[1]),
+                yaw=float(yaw(env, sim) - y0), grip_dx=float(o[0] - g0[0]),
+                grip_z=float(g0[2]))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--standoff", type=float, nargs="+", default=[0.075, 0.005])
+    ap.add_argument("--tip", type=float, default=0.002)
+    ap.add_argument("--action", type=float, default=0.5)
+    ap.add_argument("--steps", type=int, default=15)
+    args = ap.parse_args(argv)
+    print("command: OMP_NUM_THREADS=1 python benchmarks/push_drift.py "
+          + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:])))
+    fd.load_fetch_v4()
+    envs = {sim: fd.make("Push", sim) for sim in ("v4", "ours")}
+    for standoff in args.standoff:
+        for sign in (1, -1):
+            row = []
+            for sim, env in envs.items():
+                r = [push(env, sim, k, sign, standoff, args.tip, args.action, args.steps)
+                     for k in range(args.seeds)]
+                med = {key: np.median([x[key] for x in r]) for key in r[0]}
+                row.append(f"{'Fetch-v4' if sim == 'v4' else 'ours'}: cube dx "
+                           f"{100 * med['cube_dx']:+.2f} cm, dy {100 * med['cube_dy']:+.1f}, "
+                           f"yaw {math.degrees(med['yaw']):+.1f} deg, grip dx "
+                           f"{100 * med['grip_dx']:+.2f} cm (grip z {med['grip_z']:.3f})")
+            print(f"push {'+y' if sign > 0 else '-y'}, standoff {100 * standoff:.1f} cm, "
+                  f"tips {1000 * args.tip:.0f} mm over the table, action {args.action}, "
+                  f"{args.steps} steps, median of {args.seeds} seeds:\n  " + "\n  ".join(row),
+                  flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
