@@ -13,10 +13,10 @@ fill (the rest of ``RobotCamera.render`` but the RGBA to RGB conversion), that c
 (``cv2.cvtColor``), the rest of the observation (getters, the states array, the camera pose)
 and the rest of the step (action check, wheel command, task logic, info, Gymnasium's
 wrappers); best of 5 windows of 2,000 steps (timer overhead included: ~0.3 us a timed call,
-8 a step). Then ``getCameraImage`` alone at the poses of a random rollout: as the camera calls
-it, with every visual hidden (TinyRenderer's fixed cost of a frame: buffers cleared,
-flipped and copied), at 1 x 1 with every visual hidden (the call itself), and with only the
-walls shown.
+8 a step). ``--legacy``: the same with the camera as it was before (:func:`legacy_render`).
+Then ``getCameraImage`` alone at the poses of a random rollout: as the camera calls it,
+with every visual hidden (TinyRenderer's fixed cost of a frame: buffers cleared, flipped and
+copied), at 1 x 1 with every visual hidden (the call itself), and with only the walls shown.
 
 ``ab``: two envs made alike and reset with the same seed step the same random actions in
 turns of ``--block`` steps for ``--rounds`` rounds (order alternating); one has its camera's
@@ -58,6 +58,8 @@ HASH_CONFIGS = (
 def legacy_render(self, eye, forward, up):
     """``RobotCamera.render`` as of commit e35797a: the floor test over every pixel."""
     import cv2
+    cv2 = camera_module._CV2 or cv2  # (the profile's timed stand-ins)
+    pybullet = camera_module.pybullet
 
     side, cid = self.size, self.client
     ex, ey, ez = eye
@@ -115,15 +117,17 @@ def run_profile(args) -> list:
         def __getattr__(self, name):
             return getattr(pybullet, name)
 
-    class TimedCv2:
-        COLOR_RGBA2RGB = cv2.COLOR_RGBA2RGB
+    class TimedCv2:  # what camera.py (and legacy_render) see as ``cv2``
         cvtColor = staticmethod(timed("cvtColor", cv2.cvtColor))
+
+        def __getattr__(self, name):
+            return getattr(cv2, name)
 
     saved = (camera_module.pybullet, camera_module._CV2, camera_module.RobotCamera.render,
              robot_module.Pioneer.step_physics, robot_module.Pioneer.camera_frame,
              env_module.PlayGroundEnv._observe)
     camera_module.pybullet, camera_module._CV2 = TimedPyBullet(), TimedCv2()
-    camera_module.RobotCamera.render = timed("render", saved[2])
+    camera_module.RobotCamera.render = timed("render", legacy_render if args.legacy else saved[2])
     robot_module.Pioneer.step_physics = timed("physics", saved[3])
     robot_module.Pioneer.camera_frame = timed("camera_frame", saved[4])
     env_module.PlayGroundEnv._observe = timed("observe", saved[5])
@@ -159,7 +163,7 @@ def run_profile(args) -> list:
         ("physics: 20 stepSimulation calls and their loop", b["physics"]),
         ("camera: getCameraImage (TinyRenderer, PyBullet's copies)", b["getCameraImage"]),
         ("camera: computeViewMatrix", b["computeViewMatrix"]),
-        ("camera: floor fill (numpy)", b["render"] - b["getCameraImage"]
+        ("camera: floor fill (row plan, tests, paint)", b["render"] - b["getCameraImage"]
          - b["computeViewMatrix"] - b["cvtColor"]),
         ("camera: RGBA to RGB (cv2.cvtColor)", b["cvtColor"]),
         ("observation: the rest (getters, camera pose, states array)",
@@ -167,7 +171,8 @@ def run_profile(args) -> list:
         ("step: the rest (action, wheel command, task, info, wrappers)",
          b["step"] - b["observe"] - b["physics"]),
     ]
-    lines = [f"PlayGroundImage-v1 step, random actions: {b['step']:.1f} us CPU "
+    lines = [f"PlayGroundImage-v1 step{' (legacy camera)' if args.legacy else ''}, random "
+             f"actions: {b['step']:.1f} us CPU "
              f"({1e6 / b['step']:.0f} steps per CPU second; best of {args.windows} windows "
              f"of {args.steps} steps)", "", "| part | us per step | share |", "|---|---:|---:|"]
     lines += [f"| {name} | {v:.1f} | {100 * v / b['step']:.1f}% |" for name, v in parts]
@@ -320,6 +325,8 @@ def main(argv=None) -> int:
     p.add_argument("--rounds", type=int, default=16, help="ab: rounds")
     p.add_argument("--block", type=int, default=500, help="ab: steps per env and round")
     p.add_argument("--rollouts", type=int, default=12, help="hashes: rollouts")
+    p.add_argument("--legacy", action="store_true",
+                   help="profile: the camera as before (legacy_render)")
     p.add_argument("--save", type=Path)
     p.add_argument("--check", type=Path)
     args = p.parse_args(argv)
