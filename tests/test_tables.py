@@ -362,10 +362,11 @@ def test_every_registered_policy_table_of_docs_results_agrees():
 def test_the_committed_check_can_fail(tmp_path, capsys):
     """The same check on a copy of reproduction.md with one number changed fails, naming
     the table (the exports are linked, not copied)."""
-    for d in ("push_runs", "pnp_runs", "slide_runs", "navigation_runs"):
+    for d in ("push_runs", "pnp_runs", "slide_runs", "navigation_runs", "analyses_runs"):
         os.symlink(RESULTS / d, tmp_path / d)
     shutil.copy(RESULTS / "tables.yaml", tmp_path / "tables.yaml")
-    shutil.copy(RESULTS / "navigation.md", tmp_path / "navigation.md")  # its table is skipped
+    for doc in ("navigation.md", "analyses.md"):  # their policy tables are skipped
+        shutil.copy(RESULTS / doc, tmp_path / doc)
     text = (RESULTS / "reproduction.md").read_text()
     assert text.count("| Task-r + MISC | 3 | 4.00 M, 4.00 M, 4.00 M | 96.7% +- 3.2%") == 1
     (tmp_path / "reproduction.md").write_text(text.replace(

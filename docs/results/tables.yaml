@@ -117,3 +117,15 @@ tables:
     columns:
       - {header: "final policy: mean task reward per episode, 100 episodes (seeds 1,000,000 + i)", cell: "{mean_task_reward:.1f}"}
       - {header: "episodes ending within reach of the ball", cell: "{success_rate:.0%}"}
+
+  # ---- analyses.md: wheel balance at the paper's budget (misc reproduce wheel-balance)
+  wheel-balance-full:
+    doc: analyses.md
+    kind: analysis
+    analysis: wheel-balance
+    episodes: 20
+    seed: 0
+    rows:
+      - {label: "MISC, right_wheel:left_wheel, seed 0, 1.5 M steps", run: analyses_runs/2026-12-22/pg-wheel-s0}
+      - {label: "PPO, task reward, seed 0, 1.5 M steps", run: analyses_runs/2026-12-22/pg-task-s0, role: baseline}
+      - {label: "uniform random", role: random}
