@@ -6,8 +6,12 @@ on the push line at a standoff (the fingers' leading face ``--standoff`` from th
 face) and a height (fingertips ``--tip`` over the table), then driven along +y or -y at a
 constant action (``--action``, no x or z command) for ``--steps`` steps. Recorded: the
 cube's x change (+ away from the robot), its yaw, and the grip's own x change.
+``--contacts`` prints, on ours, the finger-cube contact points of each push step.
+``--controller NAME`` instead runs a held-out Push controller's episodes and gives, for
+its pushes along +-y, the grip's x offset from the cube and the cube's x drift.
 
-    OMP_NUM_THREADS=1 python benchmarks/push_drift.py --seeds 5
+    OMP_NUM_THREADS=1 python benchmarks/push_drift.py --seeds 3 --standoff 0.075 --steps 12 --tip 0.013
+    OMP_NUM_THREADS=1 python benchmarks/push_drift.py --controller PushBehindLow --episodes 200
 """
 from __future__ import annotations
 
@@ -36,11 +40,11 @@ def yaw(env, sim):
     return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
-def push(env, sim, seed, sign, standoff, tip, action, steps):
+def push(env, sim, seed, sign, standoff, tip, action, steps, cube_xy=CUBE, contacts=False):
     obs, _ = env.reset(seed=seed)
     u = env.unwrapped
     height = u.height_offset if sim == "v4" else u.task.height_offset
-    cube = np.array([CUBE[0], CUBE[1], height])
+    cube = np.array([cube_xy[0], cube_xy[1], height])
     spot = cube[:2] - sign * np.array([0.0, fd.CUBE_HALF + fd.FINGER_PAD[1] + standoff])
     z = height - fd.CUBE_HALF + fd.TIP_BELOW_GRIP + tip
     for _ in range(12):   # above the spot, then down to the height (the cube out of the way)
@@ -53,12 +57,51 @@ def push(env, sim, seed, sign, standoff, tip, action, steps):
                                  -1).astype(np.float32))[0]
     obs = fd.place_object(env, sim, cube)
     g0, y0 = obs["observation"][:3].copy(), yaw(env, sim)
-    for _ in range(steps):
+    for t in range(steps):
         obs = env.step(np.array([0.0, sign * action, 0.0, -1.0], dtype=np.float32))[0]
+        if contacts and sim == "ours":
+            cps = u.sim.p.getContactPoints(u.robot.body, u.object)
+            print(f"    seed {seed} step {t}: yaw {math.degrees(yaw(env, sim) - y0):+.1f} deg; "
+                  "finger-cube points (link, x from the cube centre mm, z, normal force N): "
+                  + ", ".join(f"({c[3]}, {1000 * (c[5][0] - obs['observation'][3]):+.1f}, "
+                              f"{c[5][2]:.4f}, {c[9]:.0f})" for c in cps))
     o = obs["observation"]
     return dict(cube_dx=float(o[3] - cube[0]), cube_dy=float(o[4] - cube[1]),
                 yaw=float(yaw(env, sim) - y0), grip_dx=float(o[0] - g0[0]),
                 grip_z=float(g0[2]))
+
+
+def controller_pushes(name, episodes, log=print):
+    """``name`` (a held-out Push controller) on seeds 0.. in both sims: for the episodes
+    pushing along +-y (45..135 deg from +x either way), while the cube is 1-10 cm along its
+    start-goal line: the grip's x offset from the cube centre and the cube's x drift (cm),
+    medians over the episodes of their medians."""
+    hc = fd.load_heldout()
+    traces = []
+    fd.controllers_and_replay("Push", episodes, 0, 0, log=lambda *a: None,
+                              controller=hc.HELDOUT["Push"][name], traces=traces)
+    for label, lo, hi in (("+y", 45, 135), ("-y", -135, -45)):
+        row = []
+        for sim in ("v4", "ours"):
+            offs, drifts, zs = [], [], []
+            for _, t in traces:
+                grip, obj, goal, _ = t[sim]
+                d0 = goal[:2] - obj[0, :2]
+                ang = math.degrees(math.atan2(d0[1], d0[0]))
+                if not lo <= ang < hi:
+                    continue
+                u = d0 / np.linalg.norm(d0)
+                along = (obj[:, :2] - obj[0, :2]) @ u
+                k = np.nonzero((along > 0.01) & (along < 0.10))[0]
+                if len(k) < 2:
+                    continue
+                offs.append(np.median(grip[k, 0] - obj[k, 0]))
+                drifts.append(obj[k[-1], 0] - obj[k[0], 0])
+                zs.append(np.median(grip[k, 2]))
+            row.append(f"{'Fetch-v4' if sim == 'v4' else 'ours'} ({len(offs)}): grip x - cube x "
+                       f"{100 * np.median(offs):+.2f} cm, cube x drift {100 * np.median(drifts):+.2f}"
+                       f" cm, grip z {np.median(zs):.4f}")
+        log(f"{name}, push {label}, cube 1-10 cm along its line: " + "; ".join(row))
 
 
 def main(argv=None) -> int:
@@ -68,23 +111,32 @@ def main(argv=None) -> int:
     ap.add_argument("--tip", type=float, default=0.002)
     ap.add_argument("--action", type=float, default=0.5)
     ap.add_argument("--steps", type=int, default=15)
+    ap.add_argument("--cube", nargs=2, type=float, default=CUBE, metavar=("X", "Y"))
+    ap.add_argument("--contacts", action="store_true",
+                    help="print ours' finger-cube contact points at each push step")
+    ap.add_argument("--controller", help="instead: this held-out Push controller's episodes")
+    ap.add_argument("--episodes", type=int, default=200)
     args = ap.parse_args(argv)
     print("command: OMP_NUM_THREADS=1 python benchmarks/push_drift.py "
           + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:])))
     fd.load_fetch_v4()
+    if args.controller:
+        controller_pushes(args.controller, args.episodes)
+        return 0
     envs = {sim: fd.make("Push", sim) for sim in ("v4", "ours")}
     for standoff in args.standoff:
         for sign in (1, -1):
             row = []
             for sim, env in envs.items():
-                r = [push(env, sim, k, sign, standoff, args.tip, args.action, args.steps)
+                r = [push(env, sim, k, sign, standoff, args.tip, args.action, args.steps,
+                          args.cube, args.contacts)
                      for k in range(args.seeds)]
                 med = {key: np.median([x[key] for x in r]) for key in r[0]}
                 row.append(f"{'Fetch-v4' if sim == 'v4' else 'ours'}: cube dx "
                            f"{100 * med['cube_dx']:+.2f} cm, dy {100 * med['cube_dy']:+.1f}, "
                            f"yaw {math.degrees(med['yaw']):+.1f} deg, grip dx "
                            f"{100 * med['grip_dx']:+.2f} cm (grip z {med['grip_z']:.3f})")
-            print(f"push {'+y' if sign > 0 else '-y'}, standoff {100 * standoff:.1f} cm, "
+            print(f"cube at {args.cube}, push {'+y' if sign > 0 else '-y'}, standoff {100 * standoff:.1f} cm, "
                   f"tips {1000 * args.tip:.0f} mm over the table, action {args.action}, "
                   f"{args.steps} steps, median of {args.seeds} seeds:\n  " + "\n  ".join(row),
                   flush=True)

@@ -76,10 +76,11 @@ class _Recorder:
     """Per sub-step: the finger-puck contact force (world, on the puck) and point."""
 
     def __init__(self):
-        self.rows = []   # (step, force xyz, point xyz) per sub-step in contact
+        self.rows = []   # (step, force xyz, point xyz, normal xyz, depth, points) per sub-step
 
-    def add(self, step, force, point):
-        self.rows.append((step, *force, *point))
+    def add(self, step, force, point, normal=(np.nan,) * 3, depth=np.nan, points=0,
+            vel=(np.nan,) * 2):
+        self.rows.append((step, *force, *point, *normal, depth, points, *vel))
 
 
 def _hook_v4(env, rec, state):
@@ -89,25 +90,28 @@ def _hook_v4(env, rec, state):
     fingers = {mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n) for n in (
         "robot0:r_gripper_finger_link", "robot0:l_gripper_finger_link")}
     puck = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "object0")
+    qv = m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "object0:joint")]
     f6 = np.zeros(6)
 
     def step(action):
         for _ in range(u.n_substeps):
             mujoco.mj_step(m, d)
-            tot, pt, w = np.zeros(3), np.zeros(3), 0.0
+            tot, pt, w, nrm, depth, npts = np.zeros(3), np.zeros(3), 0.0, np.zeros(3), 0.0, 0
             for i in range(d.ncon):
                 c = d.contact[i]
                 pair = {c.geom1, c.geom2}
                 if puck in pair and pair & fingers:
                     mujoco.mj_contactForce(m, d, i, f6)
-                    f = c.frame.reshape(3, 3).T @ f6[:3]
-                    if c.geom1 == puck:   # the force on geom2; the puck's is the opposite
-                        f = -f
+                    sign = -1.0 if c.geom1 == puck else 1.0   # the puck's force, normal into it
+                    f = sign * (c.frame.reshape(3, 3).T @ f6[:3])
                     tot += f
                     pt += c.pos * np.linalg.norm(f)
                     w += np.linalg.norm(f)
+                    nrm += sign * np.array(c.frame[:3]) * max(f6[0], 0.0)
+                    depth = max(depth, -c.dist)
+                    npts += 1
             if w > 0:
-                rec.add(state["step"], tot, pt / w)
+                rec.add(state["step"], tot, pt / w, nrm, depth, npts, d.qvel[qv:qv + 2].copy())
     u._mujoco_step = step
     return m.opt.timestep
 
@@ -120,15 +124,19 @@ def _hook_ours(env, rec, state):
 
     def step(**kw):
         plain(**kw)
-        tot, pt, w = np.zeros(3), np.zeros(3), 0.0
+        tot, pt, w, nrm, depth, npts = np.zeros(3), np.zeros(3), 0.0, np.zeros(3), 0.0, 0
         for c in pybullet.getContactPoints(robot.body, obj, physicsClientId=cid):
             n = np.array(c[7])   # normal on B (the puck), from B to A
             f = -n * c[9] - np.array(c[11]) * c[10] - np.array(c[13]) * c[12]
             tot += f
             pt += np.array(c[6]) * np.linalg.norm(f)
             w += np.linalg.norm(f)
+            nrm += -n * c[9]
+            depth = max(depth, -c[8])
+            npts += 1
         if w > 0:
-            rec.add(state["step"], tot, pt / w)
+            rec.add(state["step"], tot, pt / w, nrm, depth, npts,
+                    pybullet.getBaseVelocity(obj, physicsClientId=cid)[0][:2])
     robot._step_sim = step
     return u.sim.timestep
 
@@ -192,19 +200,23 @@ def analyse(puck, grips, spins, tilts, rows, u, strike_steps, dt):
     puck, grips, spins = np.array(puck), np.array(grips), np.array(spins)
     start, grip = puck[0], grips[0]
     lat = signed_offset(puck, start, u)
-    rows = np.array(rows) if len(rows) else np.zeros((0, 7))
+    rows = np.array(rows) if len(rows) else np.zeros((0, 14))
     out = dict(travel=float(np.linalg.norm(puck[-1] - start)), lateral=float(lat[-1]),
                contact=int(len(rows)))
     end = int(rows[:, 0].max()) + 1 if len(rows) else strike_steps   # step after the last contact
     end = min(end, len(puck) - 4)
     v = puck[end + 3] - puck[end]
     n = np.array([-u[1], u[0]])
+    if len(rows) and np.linalg.norm(rows[-1, 12:14]) > 1e-4:
+        out["launch"] = angle_to(rows[-1, 12:14], u)   # the puck's velocity as contact ends
+    else:
+        out["launch"] = float("nan")
     if np.linalg.norm(v) > 1e-4:
-        out["launch"] = angle_to(v, u)
+        out["launch_3"] = angle_to(v, u)
         e = v / np.linalg.norm(v)
         out["glide"] = float(lat[-1] - (lat[end] + np.linalg.norm(puck[-1] - puck[end]) * (e @ n)))
     else:
-        out["launch"] = out["glide"] = float("nan")
+        out["launch_3"] = out["glide"] = float("nan")
     out["spin"] = float(spins[min(end, len(spins) - 1), 2])
     out["spin_mid"] = float(spins[min(end + 10, len(spins) - 1), 2])
     out["tilt"] = float(max(tilts))
@@ -217,8 +229,16 @@ def analyse(puck, grips, spins, tilts, rows, u, strike_steps, dt):
         pk = puck[np.clip(rows[:, 0].astype(int), 0, len(puck) - 1)]
         out["offset_rel"] = float(np.average(signed_offset(rows[:, 4:6], 0, u)
                                              - signed_offset(pk, 0, u), weights=wts))
+        nsum = rows[:, 7:9].sum(axis=0)
+        out["normal_angle"] = angle_to(nsum, u) if np.linalg.norm(nsum) > 0 else float("nan")
+        out["depth"] = float(rows[:, 10].max())
+        out["points"] = float(rows[:, 11].max())
+        out["friction_share"] = float(np.linalg.norm(rows[:, 1:3].sum(axis=0) - nsum)
+                                      / max(np.linalg.norm(rows[:, 1:3].sum(axis=0)), 1e-12))
     else:
-        out.update(impulse=0.0, impulse_angle=float("nan"), offset_rel=float("nan"))
+        out.update(impulse=0.0, impulse_angle=float("nan"), offset_rel=float("nan"),
+                   normal_angle=float("nan"), depth=float("nan"), points=0.0,
+                   friction_share=float("nan"))
     dev = signed_offset(grips[:strike_steps + 2], grip, u)
     out["grip"] = float(np.abs(dev).max())
     out["grip_dev"] = float(dev[np.argmax(np.abs(dev))])
@@ -328,8 +348,10 @@ def decompose(pairs):
     for key, label, f in (("goal_lateral", "final offset from the start-goal line, cm", 100),
                           ("lateral", "offset from the strike line, cm", 100),
                           ("launch", "launch angle, mrad", 1000),
+                          ("launch_3", "direction over 3 steps after the contact, mrad", 1000),
                           ("glide", "bend of the glide, cm", 100),
                           ("impulse_angle", "impulse angle, mrad", 1000),
+                          ("normal_angle", "contact normal angle, mrad", 1000),
                           ("grip_dev", "grip's signed sideways departure, mm", 1000)):
         row = []
         for sim, col in (("Fetch-v4", 0), ("ours", 1)):
@@ -341,6 +363,29 @@ def decompose(pairs):
             row.append(f"{sim} systematic {np.nanstd(med):.2f}, scatter {rest.std():.2f} "
                        f"(bin medians {' '.join(f'{m:+.1f}' for m in med)})")
         print(f"    {label}: " + "; ".join(row))
+
+
+DIRS = ((-0.7, -0.35), (-0.35, -0.15), (-0.15, 0.0), (0.0, 0.15), (0.15, 0.35), (0.35, 0.7))
+
+
+def by_direction(pairs):
+    """Medians by the strike's own direction (rad from +x, the puck-goal direction turned
+    by the aim): launch, impulse and contact-normal angles to the strike line (mrad)."""
+    th = np.array([a["phi_goal"] + a["aim"] for a, _ in pairs])
+    print("  by strike direction (rad from +x): launch (over the 3 steps after) / impulse / "
+          "contact normal angle to the strike line, mrad, median; deepest penetration, mm")
+    for lo, hi in DIRS:
+        m = (th >= lo) & (th < hi)
+        if not m.any():
+            continue
+        cells = []
+        for sim, col in (("Fetch-v4", 0), ("ours", 1)):
+            med = {k: np.nanmedian([p[col].get(k, np.nan) for p, keep in zip(pairs, m) if keep])
+                   for k in ("launch", "launch_3", "impulse_angle", "normal_angle", "depth")}
+            cells.append(f"{sim} {1000 * med['launch']:+.0f} ({1000 * med['launch_3']:+.0f}) / "
+                         f"{1000 * med['impulse_angle']:+.0f}"
+                         f" / {1000 * med['normal_angle']:+.0f}, {1000 * med['depth']:.2f}")
+        print(f"    {lo:+.2f}..{hi:+.2f} ({m.sum()}): " + "; ".join(cells))
 
 
 def report_episodes(res):
@@ -356,6 +401,7 @@ def report_episodes(res):
             print(f"  {label}: Fetch-v4 {_q([a[key] for a, _ in both], f, nd)}; ours "
                   f"{_q([b[key] for _, b in both], f, nd)}")
         decompose(both)
+        by_direction(both)
         for sim, col in (("Fetch-v4", 0), ("ours", 1)):
             rs = [p[col] for p in both]
             lat = np.array([r["lateral"] for r in rs])
@@ -366,6 +412,56 @@ def report_episodes(res):
                   f" {100 * (lat[ok] - pred[ok]).std():.2f}")
 
 
+FINGER_BOX = '<collision><origin xyz="0 0 0.02" rpy="0 0 0"/><geometry><box size="0.027 0.014 0.077"/></geometry></collision>'
+
+
+def rounded_finger_collisions(r, side):
+    """URDF collision elements of one closed finger (box 27 x 14 x 77 mm at z 0.02 in its
+    link frame) with its two outer vertical edges (``side`` +1: the finger at +y) rounded
+    to radius ``r``; the same outline otherwise."""
+    def box(x, y, z, sx, sy):
+        return (f'<collision><origin xyz="{x:.6f} {y:.6f} {z}" rpy="0 0 0"/><geometry>'
+                f'<box size="{sx:.6f} {sy:.6f} 0.077"/></geometry></collision>')
+    out = [box(0.0, 0.0, 0.02, 0.027 - 2 * r, 0.014),
+           box(0.0, -side * r / 2, 0.02, 0.027, 0.014 - r)]
+    for sx in (1, -1):
+        out.append(f'<collision><origin xyz="{sx * (0.0135 - r):.6f} {side * (0.007 - r):.6f} '
+                   f'0.02" rpy="0 0 0"/><geometry><cylinder radius="{r}" length="0.077"/>'
+                   '</geometry></collision>')
+    return "".join(out)
+
+
+def use_rounded_fingers(r):
+    """A diagnostic variant: our envs built after this call load a copy of the gripper URDF
+    whose fingers' outer vertical edges are rounded to radius ``r`` (m). Nothing in
+    ``bullet_envs`` is changed; the copy lives in a temporary folder."""
+    import tempfile
+    from bullet_envs import sim as bsim
+    src = Path(bsim.asset_path("fetch/fetch_gripper.urdf")).read_text()
+    head, rest = src.split('<link name="r_gripper_finger_link">', 1)
+    r_part, l_part = rest.split('<link name="l_gripper_finger_link">', 1)
+    if r_part.count(FINGER_BOX) != 1 or l_part.count(FINGER_BOX) != 1:
+        raise RuntimeError("the gripper URDF's finger collision boxes are not as expected")
+    text = (head + '<link name="r_gripper_finger_link">'
+            + r_part.replace(FINGER_BOX, rounded_finger_collisions(r, 1))
+            + '<link name="l_gripper_finger_link">'
+            + l_part.replace(FINGER_BOX, rounded_finger_collisions(r, -1)))
+    path = Path(tempfile.mkdtemp()) / "fetch_gripper_rounded.urdf"
+    path.write_text(text)
+    plain = bsim.BulletSim.load_urdf
+
+    def load_urdf(self, relative, *a, **kw):
+        if relative == "fetch/fetch_gripper.urdf":
+            self.check_open()
+            pos = kw.get("base_pos", a[0] if a else (0, 0, 0))
+            orn = kw.get("base_orn", a[1] if len(a) > 1 else (0, 0, 0, 1))
+            return self.p.loadURDF(str(path), basePosition=list(pos), baseOrientation=list(orn),
+                                   flags=self.p.URDF_USE_IMPLICIT_CYLINDER)
+        return plain(self, relative, *a, **kw)
+    bsim.BulletSim.load_urdf = load_urdf
+    return path
+
+
 def _q(x, f=1.0, nd=1):
     x = np.asarray([v for v in x if not (isinstance(v, float) and math.isnan(v))], float) * f
     if not len(x):
@@ -374,9 +470,17 @@ def _q(x, f=1.0, nd=1):
 
 
 FIELDS = (("lateral", "final offset from the strike line, cm", 100, 2),
-          ("launch", "launch angle to the line, mrad", 1000, 1),
+          ("launch", "launch angle to the line (the puck's velocity as contact ends), mrad",
+           1000, 1),
+          ("launch_3", "the puck's direction over the 3 steps after the contact, mrad", 1000, 1),
           ("glide", "bend of the glide, cm", 100, 2),
           ("impulse_angle", "impulse angle to the line, mrad", 1000, 1),
+          ("normal_angle", "contact normal (normal-force weighted) angle to the line, mrad",
+           1000, 1),
+          ("friction_share", "friction's share of the impulse (|impulse - normal part| / |impulse|)",
+           1, 2),
+          ("depth", "deepest finger-puck penetration, mm", 1000, 2),
+          ("points", "most finger-puck contact points at once", 1, 0),
           ("offset_rel", "contact point off the puck's centre line, mm", 1000, 2),
           ("grip", "grip's largest sideways departure in the strike, mm", 1000, 2),
           ("spin", "spin about z after the contact, rad/s", 1, 2),
@@ -428,6 +532,12 @@ def main(argv=None) -> int:
     ap.add_argument("--episodes", type=int, default=0,
                     help="also run this many controller episodes (seeds 0..) per controller")
     ap.add_argument("--no-strikes", action="store_true", help="controller episodes only")
+    ap.add_argument("--finger-contact", nargs=2, type=float, metavar=("K", "D"),
+                    help="a diagnostic variant: ours with this finger-puck contact stiffness "
+                         "(N/m) and damping (N s/m) instead of tasks.SLIDE_FINGER_CONTACT")
+    ap.add_argument("--round-fingers", type=float, metavar="R",
+                    help="a diagnostic variant: ours with the fingers' outer vertical edges "
+                         "rounded to radius R (m), from a temporary copy of the gripper URDF")
     ap.add_argument("--json", help="save the per-strike figures here")
     args = ap.parse_args(argv)
     print("command: OMP_NUM_THREADS=1 python benchmarks/slide_lateral.py "
@@ -435,6 +545,17 @@ def main(argv=None) -> int:
           flush=True)
     fd.load_fetch_v4()
     hc = fd.load_heldout()
+    if args.round_fingers:
+        print(f"ours with the fingers' outer vertical edges rounded to {args.round_fingers} m "
+              f"(a diagnostic variant): {use_rounded_fingers(args.round_fingers)}")
+    if args.finger_contact:
+        import dataclasses
+        import slide_strikes
+        from bullet_envs.fetch import tasks
+        slide_strikes.set_slide_task(dataclasses.replace(
+            tasks.SLIDE, finger_contact=tuple(args.finger_contact)))
+        print(f"ours with finger contact {args.finger_contact} (a diagnostic variant; "
+              f"tasks.SLIDE_FINGER_CONTACT is {tasks.SLIDE_FINGER_CONTACT})")
     res, eps = {}, {}
     for name in args.controllers:
         cls = hc.HELDOUT["Slide"][name]

@@ -108,3 +108,23 @@ def test_vectorised_model_matches(ws):
     got = ws.kinematic_settle_np(start, pts[:20], p)
     for row, v in zip(pts[:20], got):
         assert v == pytest.approx(ws.kinematic_settle(start, row, p), abs=1e-9)
+
+
+def test_rounded_finger_outline():
+    """The diagnostic rounded fingers of slide_lateral.py keep the finger's outline."""
+    pytest.importorskip("gymnasium")
+    pytest.importorskip("pybullet")
+    import re
+    sl = _load("slide_lateral")
+    xml = sl.rounded_finger_collisions(0.0025, 1)
+    boxes = [(float(x), float(y), float(sx), float(sy)) for x, y, sx, sy in re.findall(
+        r'origin xyz="(\S+) (\S+) 0.02".*?box size="(\S+) (\S+) 0.077"', xml)]
+    cyl = [(float(x), float(y)) for x, y in re.findall(
+        r'origin xyz="(\S+) (\S+) 0.02" rpy="0 0 0"/><geometry><cylinder', xml)]
+    xs = [b[0] + s * b[2] / 2 for b in boxes for s in (1, -1)] + [c[0] + s * 0.0025
+                                                                  for c in cyl for s in (1, -1)]
+    ys = [b[1] + s * b[3] / 2 for b in boxes for s in (1, -1)] + [c[1] + s * 0.0025
+                                                                  for c in cyl for s in (1, -1)]
+    assert max(xs) == pytest.approx(0.0135) and min(xs) == pytest.approx(-0.0135)
+    assert max(ys) == pytest.approx(0.007) and min(ys) == pytest.approx(-0.007)
+    assert len(cyl) == 2 and all(c[1] > 0 for c in cyl)
