@@ -30,6 +30,13 @@ CUBE = (1.34, 0.75)
 GAIN = 14.0
 
 
+def split_finger_collisions(side):
+    """One closed finger's collision box (27 x 14 x 77 mm) as two boxes side by side along
+    x, the same outline (a diagnostic variant: each half keeps its own contact points)."""
+    return "".join(f'<collision><origin xyz="{sx * 0.00675:.5f} 0 0.02" rpy="0 0 0"/><geometry>'
+                   '<box size="0.0135 0.014 0.077"/></geometry></collision>' for sx in (1, -1))
+
+
 def yaw(env, sim):
     u = env.unwrapped
     if sim == "ours":
@@ -40,12 +47,14 @@ def yaw(env, sim):
     return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
-def push(env, sim, seed, sign, standoff, tip, action, steps, cube_xy=CUBE, contacts=False):
+def push(env, sim, seed, sign, standoff, tip, action, steps, cube_xy=CUBE, contacts=False,
+         offset=0.0, ax=0.0):
     obs, _ = env.reset(seed=seed)
     u = env.unwrapped
     height = u.height_offset if sim == "v4" else u.task.height_offset
     cube = np.array([cube_xy[0], cube_xy[1], height])
     spot = cube[:2] - sign * np.array([0.0, fd.CUBE_HALF + fd.FINGER_PAD[1] + standoff])
+    spot[0] += offset
     z = height - fd.CUBE_HALF + fd.TIP_BELOW_GRIP + tip
     for _ in range(12):   # above the spot, then down to the height (the cube out of the way)
         g = obs["observation"][:3]
@@ -58,7 +67,7 @@ def push(env, sim, seed, sign, standoff, tip, action, steps, cube_xy=CUBE, conta
     obs = fd.place_object(env, sim, cube)
     g0, y0 = obs["observation"][:3].copy(), yaw(env, sim)
     for t in range(steps):
-        obs = env.step(np.array([0.0, sign * action, 0.0, -1.0], dtype=np.float32))[0]
+        obs = env.step(np.array([ax, sign * action, 0.0, -1.0], dtype=np.float32))[0]
         if contacts and sim == "ours":
             cps = u.sim.p.getContactPoints(u.robot.body, u.object)
             print(f"    seed {seed} step {t}: yaw {math.degrees(yaw(env, sim) - y0):+.1f} deg; "
@@ -112,6 +121,13 @@ def main(argv=None) -> int:
     ap.add_argument("--action", type=float, default=0.5)
     ap.add_argument("--steps", type=int, default=15)
     ap.add_argument("--cube", nargs=2, type=float, default=CUBE, metavar=("X", "Y"))
+    ap.add_argument("--offset", type=float, default=0.0,
+                    help="the grip's x offset from the cube's centre line (m)")
+    ap.add_argument("--ax", type=float, default=0.0,
+                    help="a sideways (x) action added to the push, as a controller's steering")
+    ap.add_argument("--split-fingers", action="store_true",
+                    help="a diagnostic variant: ours with each finger's collision box split in "
+                         "two along x (a temporary copy of the gripper URDF)")
     ap.add_argument("--contacts", action="store_true",
                     help="print ours' finger-cube contact points at each push step")
     ap.add_argument("--controller", help="instead: this held-out Push controller's episodes")
@@ -120,6 +136,10 @@ def main(argv=None) -> int:
     print("command: OMP_NUM_THREADS=1 python benchmarks/push_drift.py "
           + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:])))
     fd.load_fetch_v4()
+    if args.split_fingers:
+        import slide_lateral
+        print("ours with split finger boxes (diagnostic variant): "
+              f"{slide_lateral.use_finger_collisions(split_finger_collisions, 'split')}")
     if args.controller:
         controller_pushes(args.controller, args.episodes)
         return 0
@@ -129,14 +149,16 @@ def main(argv=None) -> int:
             row = []
             for sim, env in envs.items():
                 r = [push(env, sim, k, sign, standoff, args.tip, args.action, args.steps,
-                          args.cube, args.contacts)
+                          args.cube, args.contacts, args.offset, args.ax)
                      for k in range(args.seeds)]
                 med = {key: np.median([x[key] for x in r]) for key in r[0]}
                 row.append(f"{'Fetch-v4' if sim == 'v4' else 'ours'}: cube dx "
                            f"{100 * med['cube_dx']:+.2f} cm, dy {100 * med['cube_dy']:+.1f}, "
                            f"yaw {math.degrees(med['yaw']):+.1f} deg, grip dx "
                            f"{100 * med['grip_dx']:+.2f} cm (grip z {med['grip_z']:.3f})")
-            print(f"cube at {args.cube}, push {'+y' if sign > 0 else '-y'}, standoff {100 * standoff:.1f} cm, "
+            print(f"cube at {args.cube}, grip x offset {100 * args.offset:+.1f} cm, x action "
+                  f"{args.ax:+.2f}, push "
+                  f"{'+y' if sign > 0 else '-y'}, standoff {100 * standoff:.1f} cm, "
                   f"tips {1000 * args.tip:.0f} mm over the table, action {args.action}, "
                   f"{args.steps} steps, median of {args.seeds} seeds:\n  " + "\n  ".join(row),
                   flush=True)

@@ -27,9 +27,20 @@ tilt and angular velocity, and the grip's position. Per strike, from those:
   from the puck's centre line, mm; ``grip``: the grip's largest sideways departure from the
   strike line during the strike, mm.
 
+``--episodes N`` also runs the controllers' own episodes (seeds 0..N-1) recorded the same
+way from their strike, with each quantity split by the puck-goal direction into a
+systematic part and the scatter about it, and a table by the strike's own direction.
+Diagnostic variants of ours (nothing in ``bullet_envs`` or ``assets`` is changed; the
+gripper variants load a temporary copy of its URDF): ``--grow-fingers G`` (finger boxes
+grown outwards by G), ``--round-fingers R`` (outer vertical edges rounded to R),
+``--finger-contact K D`` and ``--finger-margin M``.
+
 Needs the bench extra. Prints the figures and the command; ``--json PATH`` saves them.
 
     OMP_NUM_THREADS=1 python benchmarks/slide_lateral.py --strikes 60
+    OMP_NUM_THREADS=1 python benchmarks/slide_lateral.py --no-strikes --episodes 300
+    OMP_NUM_THREADS=1 python benchmarks/slide_lateral.py --no-strikes --episodes 300 \
+        --controllers SlideFastFlick --grow-fingers 0.001
 """
 from __future__ import annotations
 
@@ -247,6 +258,8 @@ def analyse(puck, grips, spins, tilts, rows, u, strike_steps, dt):
 
 def run(sim, cls, strikes, seed0=0):
     env = fd.make("Slide", sim)
+    if sim == "ours" and FINGER_MARGIN is not None:
+        _set_finger_margin(env)
     rec, state = _Recorder(), {"step": -1}
     dt = (_hook_v4 if sim == "v4" else _hook_ours)(env, rec, state)
     out = [one_strike(env, sim, seed0 + k, s, phi, cls, rec, state, dt)
@@ -312,8 +325,19 @@ def episode(env, sim, seed, cls, rec, state, dt):
     return out
 
 
+FINGER_MARGIN = None   # --finger-margin: a diagnostic collision margin of ours' finger links
+
+
+def _set_finger_margin(env):
+    u = env.unwrapped
+    for link in (0, 1):
+        u.sim.p.changeDynamics(u.robot.body, link, collisionMargin=FINGER_MARGIN)
+
+
 def run_episodes(sim, cls, seeds):
     env = fd.make("Slide", sim)
+    if sim == "ours" and FINGER_MARGIN is not None:
+        _set_finger_margin(env)
     rec, state = _Recorder(), {"step": -1}
     dt = (_hook_v4 if sim == "v4" else _hook_ours)(env, rec, state)
     out = [episode(env, sim, k, cls, rec, state, dt) for k in seeds]
@@ -431,10 +455,25 @@ def rounded_finger_collisions(r, side):
     return "".join(out)
 
 
+def grown_finger_collisions(g, side):
+    """One closed finger's collision box grown by ``g`` (m) outwards: by ``g`` on its front
+    and back faces (x) and its outer face (y), so that the box's rounded edges (PyBullet's
+    collision margin rounds a box's edges to the margin's radius) are centred on the
+    nominal sharp edges when ``g`` is the margin."""
+    return (f'<collision><origin xyz="0 {side * g / 2:.6f} 0.02" rpy="0 0 0"/><geometry>'
+            f'<box size="{0.027 + 2 * g:.6f} {0.014 + g:.6f} 0.077"/></geometry></collision>')
+
+
 def use_rounded_fingers(r):
     """A diagnostic variant: our envs built after this call load a copy of the gripper URDF
     whose fingers' outer vertical edges are rounded to radius ``r`` (m). Nothing in
     ``bullet_envs`` is changed; the copy lives in a temporary folder."""
+    return use_finger_collisions(lambda side: rounded_finger_collisions(r, side), "rounded")
+
+
+def use_finger_collisions(make, name):
+    """Our envs built after this call load a temporary copy of the gripper URDF with each
+    finger's collision box replaced by ``make(side)`` (side +1: the finger at +y)."""
     import tempfile
     from bullet_envs import sim as bsim
     src = Path(bsim.asset_path("fetch/fetch_gripper.urdf")).read_text()
@@ -442,11 +481,9 @@ def use_rounded_fingers(r):
     r_part, l_part = rest.split('<link name="l_gripper_finger_link">', 1)
     if r_part.count(FINGER_BOX) != 1 or l_part.count(FINGER_BOX) != 1:
         raise RuntimeError("the gripper URDF's finger collision boxes are not as expected")
-    text = (head + '<link name="r_gripper_finger_link">'
-            + r_part.replace(FINGER_BOX, rounded_finger_collisions(r, 1))
-            + '<link name="l_gripper_finger_link">'
-            + l_part.replace(FINGER_BOX, rounded_finger_collisions(r, -1)))
-    path = Path(tempfile.mkdtemp()) / "fetch_gripper_rounded.urdf"
+    text = (head + '<link name="r_gripper_finger_link">' + r_part.replace(FINGER_BOX, make(1))
+            + '<link name="l_gripper_finger_link">' + l_part.replace(FINGER_BOX, make(-1)))
+    path = Path(tempfile.mkdtemp()) / f"fetch_gripper_{name}.urdf"
     path.write_text(text)
     plain = bsim.BulletSim.load_urdf
 
@@ -538,6 +575,13 @@ def main(argv=None) -> int:
     ap.add_argument("--round-fingers", type=float, metavar="R",
                     help="a diagnostic variant: ours with the fingers' outer vertical edges "
                          "rounded to radius R (m), from a temporary copy of the gripper URDF")
+    ap.add_argument("--finger-margin", type=float, metavar="M",
+                    help="a diagnostic variant: ours with the finger links' collision margin "
+                         "set to M (m; PyBullet's URDF default is 0.001, which rounds the "
+                         "boxes' edges to that radius) on the live env")
+    ap.add_argument("--grow-fingers", type=float, metavar="G",
+                    help="a diagnostic variant: ours with each finger's collision box grown "
+                         "outwards by G (m), from a temporary copy of the gripper URDF")
     ap.add_argument("--json", help="save the per-strike figures here")
     args = ap.parse_args(argv)
     print("command: OMP_NUM_THREADS=1 python benchmarks/slide_lateral.py "
@@ -545,6 +589,15 @@ def main(argv=None) -> int:
           flush=True)
     fd.load_fetch_v4()
     hc = fd.load_heldout()
+    if args.finger_margin is not None:
+        global FINGER_MARGIN
+        FINGER_MARGIN = args.finger_margin
+        print(f"ours with the finger links' collision margin {FINGER_MARGIN} m (a diagnostic "
+              "variant)")
+    if args.grow_fingers:
+        print(f"ours with the finger boxes grown outwards by {args.grow_fingers} m (a diagnostic "
+              "variant): " + str(use_finger_collisions(
+                  lambda side: grown_finger_collisions(args.grow_fingers, side), "grown")))
     if args.round_fingers:
         print(f"ours with the fingers' outer vertical edges rounded to {args.round_fingers} m "
               f"(a diagnostic variant): {use_rounded_fingers(args.round_fingers)}")

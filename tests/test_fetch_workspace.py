@@ -128,3 +128,26 @@ def test_rounded_finger_outline():
     assert max(xs) == pytest.approx(0.0135) and min(xs) == pytest.approx(-0.0135)
     assert max(ys) == pytest.approx(0.007) and min(ys) == pytest.approx(-0.007)
     assert len(cyl) == 2 and all(c[1] > 0 for c in cyl)
+
+
+def _boxes(xml):
+    import re
+    return [tuple(float(v) for v in m) for m in re.findall(
+        r'origin xyz="(\S+) (\S+) 0.02" rpy="0 0 0"/><geometry><box size="(\S+) (\S+) 0.077"',
+        xml)]
+
+
+def test_grown_and_split_finger_outlines():
+    pytest.importorskip("gymnasium")
+    pytest.importorskip("pybullet")
+    sl = _load("slide_lateral")
+    (x, y, sx, sy), = _boxes(sl.grown_finger_collisions(0.001, 1))
+    assert (x + sx / 2, y + sy / 2, y - sy / 2) == pytest.approx((0.0145, 0.008, -0.007))
+    (x, y, sx, sy), = _boxes(sl.grown_finger_collisions(0.001, -1))
+    assert (y + sy / 2, y - sy / 2) == pytest.approx((0.007, -0.008))
+    pd = _load("push_drift")
+    halves = _boxes(pd.split_finger_collisions(1))
+    assert len(halves) == 2
+    xs = [b[0] + s * b[2] / 2 for b in halves for s in (1, -1)]
+    assert (min(xs), max(xs)) == pytest.approx((-0.0135, 0.0135))
+    assert all(b[3] == pytest.approx(0.014) for b in halves)
