@@ -77,6 +77,15 @@ def proposed_params():
     return p
 
 
+def use_proposed_reach():
+    """A diagnostic variant: our envs built after this call use ``PROPOSED_CHANGES`` (the
+    module constants of ``bullet_envs/fetch/robot.py`` are set in this process only; the
+    file is not changed)."""
+    from bullet_envs.fetch import robot as r
+    for k, v in PROPOSED_CHANGES.items():
+        setattr(r, k.upper(), v)
+
+
 def clip_to_reach(x, y, z, p, base=BASE):
     """``FetchRobot.clip_to_reach`` as a pure function of the parameters ``p`` (the
     module constants of ``bullet_envs/fetch/robot.py``, lower-cased) and the base."""
@@ -345,6 +354,12 @@ def main(argv=None) -> int:
                     help="task: x 0.8..1.9, y 0.2..1.3, z 0.3..1.0 every 5/10/10 cm; wide: x "
                          "0.4..2.0, y -0.1..1.6, z 0.1..1.3 every 10/15/15 cm")
     ap.add_argument("--steps", type=int, default=STEPS)
+    ap.add_argument("--v4-from", metavar="JSON",
+                    help="take Fetch-v4's run from this saved measurement of the same grid "
+                         "and steps (measure ours only)")
+    ap.add_argument("--ours-proposed", action="store_true",
+                    help="a diagnostic variant: measure ours with the proposed reach constants "
+                         "(set in this process; robot.py is not changed)")
     ap.add_argument("--from-json", nargs="+",
                     help="re-read saved measurements (several: their targets are pooled)")
     ap.add_argument("--fit", nargs="+", metavar="PARAM",
@@ -376,7 +391,17 @@ def main(argv=None) -> int:
         targets = grid(xs, ys, zs)
         print(f"{len(targets)} targets: x {xs[0]}..{xs[-1]}, y {ys[0]}..{ys[-1]}, z "
               f"{zs[0]}..{zs[-1]}; {args.steps} steps each", flush=True)
-        runs = {sim: measure(sim, targets, args.steps) for sim in args.sims}
+        if args.ours_proposed:
+            use_proposed_reach()
+            print(f"ours with the proposed reach constants {PROPOSED_CHANGES} (diagnostic)")
+        sims = ["ours"] if args.v4_from else args.sims
+        runs = {sim: measure(sim, targets, args.steps) for sim in sims}
+        if args.v4_from:
+            saved = json.loads(Path(args.v4_from).read_text())
+            if (saved["steps"] != args.steps
+                    or not np.allclose(np.array(saved["targets"]), targets)):
+                ap.error("--v4-from: that measurement is of another grid or --steps")
+            runs = {"v4": saved["runs"]["v4"], **runs}
         if args.json:
             Path(args.json).write_text(json.dumps(
                 {"command": "benchmarks/fetch_workspace.py", "gain": GAIN, "steps": args.steps,
