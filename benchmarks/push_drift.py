@@ -48,7 +48,7 @@ def yaw(env, sim):
 
 
 def push(env, sim, seed, sign, standoff, tip, action, steps, cube_xy=CUBE, contacts=False,
-         offset=0.0, ax=0.0):
+         offset=0.0, ax=0.0, az=0.0):
     obs, _ = env.reset(seed=seed)
     u = env.unwrapped
     height = u.height_offset if sim == "v4" else u.task.height_offset
@@ -67,7 +67,7 @@ def push(env, sim, seed, sign, standoff, tip, action, steps, cube_xy=CUBE, conta
     obs = fd.place_object(env, sim, cube)
     g0, y0 = obs["observation"][:3].copy(), yaw(env, sim)
     for t in range(steps):
-        obs = env.step(np.array([ax, sign * action, 0.0, -1.0], dtype=np.float32))[0]
+        obs = env.step(np.array([ax, sign * action, az, -1.0], dtype=np.float32))[0]
         if contacts and sim == "ours":
             cps = u.sim.p.getContactPoints(u.robot.body, u.object)
             print(f"    seed {seed} step {t}: yaw {math.degrees(yaw(env, sim) - y0):+.1f} deg; "
@@ -113,6 +113,50 @@ def controller_pushes(name, episodes, log=print):
         log(f"{name}, push {label}, cube 1-10 cm along its line: " + "; ".join(row))
 
 
+def controller_yaw(name, episodes, log=print):
+    """``name``'s episodes on seeds 0.. in both sims, recording the cube's yaw: for its
+    pushes along +-y, the cube's yaw change and x drift while it moves 1-10 cm along its
+    line, and the share of the drift made before it has moved 3 cm (the first impact)."""
+    hc = fd.load_heldout()
+    envs = {sim: fd.make("Push", sim) for sim in ("v4", "ours")}
+    rows = {("+y", s): [] for s in envs} | {("-y", s): [] for s in envs}
+    for seed in range(episodes):
+        for sim, env in envs.items():
+            pol = hc.HELDOUT["Push"][name]()
+            obs, _ = env.reset(seed=seed)
+            pol.reset()
+            goal = obs["desired_goal"][:2].copy()
+            objs, yaws = [obs["observation"][3:5].copy()], [yaw(env, sim)]
+            for _ in range(fd.STEPS):
+                obs = env.step(pol(obs))[0]
+                objs.append(obs["observation"][3:5].copy())
+                yaws.append(yaw(env, sim))
+            objs, yaws = np.array(objs), np.unwrap(np.array(yaws))
+            d0 = goal - objs[0]
+            ang = math.degrees(math.atan2(d0[1], d0[0]))
+            label = "+y" if 45 <= ang < 135 else "-y" if -135 <= ang < -45 else None
+            if label is None:
+                continue
+            u = d0 / np.linalg.norm(d0)
+            along = (objs - objs[0]) @ u
+            k = np.nonzero((along > 0.01) & (along < 0.10))[0]
+            k3 = np.nonzero(along > 0.03)[0]
+            if len(k) < 2 or not len(k3):
+                continue
+            drift = objs[k[-1], 0] - objs[0, 0]
+            rows[(label, sim)].append((math.degrees(yaws[k[-1]] - yaws[0]), drift,
+                                       objs[k3[0], 0] - objs[0, 0]))
+    for label in ("+y", "-y"):
+        cells = []
+        for sim in envs:
+            r = np.array(rows[(label, sim)])
+            cells.append(f"{'Fetch-v4' if sim == 'v4' else 'ours'} ({len(r)}): yaw change median "
+                         f"{np.median(r[:, 0]):+.1f} deg (|.| {np.median(abs(r[:, 0])):.1f}), x "
+                         f"drift {100 * np.median(r[:, 1]):+.2f} cm, of it by 3 cm along "
+                         f"{100 * np.median(r[:, 2]):+.2f}")
+        log(f"{name}, push {label}: " + "; ".join(cells))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", type=int, default=5)
@@ -125,6 +169,11 @@ def main(argv=None) -> int:
                     help="the grip's x offset from the cube's centre line (m)")
     ap.add_argument("--ax", type=float, default=0.0,
                     help="a sideways (x) action added to the push, as a controller's steering")
+    ap.add_argument("--az", type=float, default=0.0,
+                    help="a vertical action added to the push (the grip sinking while it pushes)")
+    ap.add_argument("--engine", nargs="*", default=(), metavar="KEY=VALUE",
+                    help="a diagnostic variant: PyBullet engine parameters set on ours' live env "
+                         "(setPhysicsEngineParameter)")
     ap.add_argument("--split-fingers", action="store_true",
                     help="a diagnostic variant: ours with each finger's collision box split in "
                          "two along x (a temporary copy of the gripper URDF)")
@@ -142,14 +191,19 @@ def main(argv=None) -> int:
               f"{slide_lateral.use_finger_collisions(split_finger_collisions, 'split')}")
     if args.controller:
         controller_pushes(args.controller, args.episodes)
+        controller_yaw(args.controller, args.episodes)
         return 0
     envs = {sim: fd.make("Push", sim) for sim in ("v4", "ours")}
+    if args.engine:
+        kw = {k: float(v) for k, v in (x.split("=") for x in args.engine)}
+        envs["ours"].unwrapped.sim.p.setPhysicsEngineParameter(**kw)
+        print(f"ours with engine parameters {kw} (diagnostic variant)")
     for standoff in args.standoff:
         for sign in (1, -1):
             row = []
             for sim, env in envs.items():
                 r = [push(env, sim, k, sign, standoff, args.tip, args.action, args.steps,
-                          args.cube, args.contacts, args.offset, args.ax)
+                          args.cube, args.contacts, args.offset, args.ax, args.az)
                      for k in range(args.seeds)]
                 med = {key: np.median([x[key] for x in r]) for key in r[0]}
                 row.append(f"{'Fetch-v4' if sim == 'v4' else 'ours'}: cube dx "
@@ -157,7 +211,7 @@ def main(argv=None) -> int:
                            f"yaw {math.degrees(med['yaw']):+.1f} deg, grip dx "
                            f"{100 * med['grip_dx']:+.2f} cm (grip z {med['grip_z']:.3f})")
             print(f"cube at {args.cube}, grip x offset {100 * args.offset:+.1f} cm, x action "
-                  f"{args.ax:+.2f}, push "
+                  f"{args.ax:+.2f}, z action {args.az:+.2f}, push "
                   f"{'+y' if sign > 0 else '-y'}, standoff {100 * standoff:.1f} cm, "
                   f"tips {1000 * args.tip:.0f} mm over the table, action {args.action}, "
                   f"{args.steps} steps, median of {args.seeds} seeds:\n  " + "\n  ".join(row),
