@@ -129,3 +129,15 @@ tables:
       - {label: "MISC, right_wheel:left_wheel, seed 0, 1.5 M steps", run: analyses_runs/2026-12-22/pg-wheel-s0}
       - {label: "PPO, task reward, seed 0, 1.5 M steps", run: analyses_runs/2026-12-22/pg-task-s0, role: baseline}
       - {label: "uniform random", role: random}
+
+  # ---- analyses.md: two balls at the paper's budget (misc reproduce two-ball)
+  two-ball-full:
+    doc: analyses.md
+    kind: analysis
+    analysis: two-ball
+    episodes: 20
+    seed: 0
+    rows:
+      - {label: "MISC, robot_pos:ball_pos+blue_ball_pos, seed 0, 1.5 M steps", run: analyses_runs/2026-12-22/pg2-two-s0}
+      - {label: "MISC, robot_pos:ball_pos (red only), seed 0, 1.5 M steps", run: analyses_runs/2026-12-22/pg2-one-s0, role: baseline}
+      - {label: "uniform random", role: random}
