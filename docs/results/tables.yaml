@@ -127,6 +127,7 @@ tables:
     seed: 0
     rows:
       - {label: "MISC, right_wheel:left_wheel, seed 0, 1.5 M steps", run: analyses_runs/2026-12-22/pg-wheel-s0}
+      - {label: "MISC, right_wheel:left_wheel, seed 1, 1.5 M steps", run: analyses_runs/2026-12-22/pg-wheel-s1}
       - {label: "PPO, task reward, seed 0, 1.5 M steps", run: analyses_runs/2026-12-22/pg-task-s0, role: baseline}
       - {label: "uniform random", role: random}
 
